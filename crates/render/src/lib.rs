@@ -1,0 +1,1 @@
+//! Cameras, view rigs and a CPU rasterizer. TODO(helper)

@@ -1,0 +1,9 @@
+//! One module per subcommand: each has `Args` (clap) and `run(Args) -> anyhow::Result<()>`.
+
+pub mod eval;
+pub mod flow;
+pub mod gen_pairs;
+pub mod info;
+pub mod register;
+pub mod render;
+pub mod train;
