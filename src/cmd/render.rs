@@ -1,8 +1,63 @@
-//! Subcommand (stub until its issue lands).
+//! `stablescore render MESH --out DIR`: multi-view renders to PNG.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use stablescore_mesh::io;
+use stablescore_render as render;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    Normal,
+    Rgb,
+    Mask,
+    Depth,
+}
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Mesh file (obj, off, ply, gltf, glb).
+    pub mesh: PathBuf,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Image size in pixels (square).
+    #[arg(long, default_value_t = 512)]
+    pub size: u32,
+    /// Views as "azimuth:elevation" in degrees, comma separated (default: the registration rig).
+    #[arg(long)]
+    pub views: Option<String>,
+    /// What to write per view.
+    #[arg(long, value_enum, default_value_t = Mode::Normal)]
+    pub mode: Mode,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mesh = io::load(&args.mesh).with_context(|| format!("cannot load {}", args.mesh.display()))?;
+    anyhow::ensure!(args.size >= 8 && args.size <= 8192, "--size must be between 8 and 8192");
+    let views = match &args.views {
+        Some(s) => render::parse_views(s).with_context(|| format!("bad --views '{s}'"))?,
+        None => render::default_views(),
+    };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let rig = render::ViewRig::for_meshes(&[&mesh], &views, args.size);
+    let mode = match args.mode {
+        Mode::Normal => "normal",
+        Mode::Rgb => "rgb",
+        Mode::Mask => "mask",
+        Mode::Depth => "depth",
+    };
+    for (i, cam) in rig.cameras.iter().enumerate() {
+        let raster = render::rasterize(&mesh.v, &mesh.f, cam);
+        let path = args.out.join(format!("view_{i:02}_{mode}.png"));
+        match args.mode {
+            Mode::Normal => render::save_normal_png(&path, &raster, &mesh, cam)?,
+            Mode::Rgb => render::save_rgb_png(&path, &raster, &mesh, cam)?,
+            Mode::Mask => render::save_mask_png(&path, &raster)?,
+            Mode::Depth => render::save_depth_png(&path, &raster)?,
+        }
+        println!("{}", path.display());
+    }
+    Ok(())
 }
