@@ -7,7 +7,11 @@ use clap::{Parser, Subcommand};
 mod cmd;
 
 #[derive(Parser)]
-#[command(name = "stablescore", version, about = "Dense 3D character correspondence (Stable-SCore) in pure Rust")]
+#[command(
+    name = "stablescore",
+    version,
+    about = "Dense 3D character correspondence (Stable-SCore) in pure Rust"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -29,6 +33,10 @@ enum Command {
     Train(cmd::train::Args),
     /// Compute multi-view semantic flow between two meshes with the 2D model.
     Flow(cmd::flow::Args),
+    /// Transfer a texture or a rig through a registration.
+    Transfer(cmd::transfer::Args),
+    /// Blend two registrations of one source (shape interpolation).
+    Interpolate(cmd::interpolate::Args),
 }
 
 fn main() {
@@ -41,6 +49,8 @@ fn main() {
         Command::GenPairs(a) => cmd::gen_pairs::run(a),
         Command::Train(a) => cmd::train::run(a),
         Command::Flow(a) => cmd::flow::run(a),
+        Command::Transfer(a) => cmd::transfer::run(a),
+        Command::Interpolate(a) => cmd::interpolate::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -15,7 +15,8 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mesh = io::load(&args.mesh).with_context(|| format!("cannot load {}", args.mesh.display()))?;
+    let mesh =
+        io::load(&args.mesh).with_context(|| format!("cannot load {}", args.mesh.display()))?;
     let report = clean::topology_report(&mesh);
     let (lo, hi) = mesh.bounding_box();
     let area = mesh.area();
@@ -46,11 +47,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("vertices:              {}", mesh.n_vertices());
     println!("faces:                 {}", mesh.n_faces());
     println!("area:                  {area:.6}");
-    println!("bbox min:              [{:.6}, {:.6}, {:.6}]", lo.x, lo.y, lo.z);
-    println!("bbox max:              [{:.6}, {:.6}, {:.6}]", hi.x, hi.y, hi.z);
+    println!(
+        "bbox min:              [{:.6}, {:.6}, {:.6}]",
+        lo.x, lo.y, lo.z
+    );
+    println!(
+        "bbox max:              [{:.6}, {:.6}, {:.6}]",
+        hi.x, hi.y, hi.z
+    );
     println!("bbox diagonal:         {:.6}", (hi - lo).length());
     println!("components:            {}", report.n_components);
-    println!("boundary loops:        {} {:?}", boundary_lengths.len(), boundary_lengths);
+    println!(
+        "boundary loops:        {} {:?}",
+        boundary_lengths.len(),
+        boundary_lengths
+    );
     println!("non-manifold edges:    {}", report.non_manifold_edges.len());
     println!("degenerate faces:      {}", report.degenerate_faces);
     println!("duplicate faces:       {}", report.duplicate_faces);
@@ -67,7 +78,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     .collect();
     println!(
         "attributes:            {}",
-        if attrs.is_empty() { "none".to_string() } else { attrs.join(", ") }
+        if attrs.is_empty() {
+            "none".to_string()
+        } else {
+            attrs.join(", ")
+        }
     );
     Ok(())
 }

@@ -4,6 +4,8 @@ pub mod eval;
 pub mod flow;
 pub mod gen_pairs;
 pub mod info;
+pub mod interpolate;
 pub mod register;
 pub mod render;
 pub mod train;
+pub mod transfer;

@@ -33,15 +33,24 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mesh = io::load(&args.mesh).with_context(|| format!("cannot load {}", args.mesh.display()))?;
-    anyhow::ensure!(args.size >= 8 && args.size <= 8192, "--size must be between 8 and 8192");
+    let mesh =
+        io::load(&args.mesh).with_context(|| format!("cannot load {}", args.mesh.display()))?;
+    anyhow::ensure!(
+        args.size >= 8 && args.size <= 8192,
+        "--size must be between 8 and 8192"
+    );
     let views = match &args.views {
         Some(s) => render::parse_views(s).with_context(|| format!("bad --views '{s}'"))?,
         None => render::default_views(),
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let rig = render::ViewRig::for_meshes(&[&mesh], &views, args.size);
+    let config = render::RigConfig {
+        width: args.size,
+        height: args.size,
+        ..Default::default()
+    };
+    let rig = render::ViewRig::for_meshes(&[&mesh], &views, &config)?;
     let mode = match args.mode {
         Mode::Normal => "normal",
         Mode::Rgb => "rgb",
@@ -51,9 +60,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for (i, cam) in rig.cameras.iter().enumerate() {
         let raster = render::rasterize(&mesh.v, &mesh.f, cam);
         let path = args.out.join(format!("view_{i:02}_{mode}.png"));
+        let bg = render::Background::Black;
         match args.mode {
-            Mode::Normal => render::save_normal_png(&path, &raster, &mesh, cam)?,
-            Mode::Rgb => render::save_rgb_png(&path, &raster, &mesh, cam)?,
+            Mode::Normal => {
+                let mut n = render::normal_map(&raster, &mesh.v, &mesh.f, cam, true);
+                render::face_camera(&mut n, &raster);
+                render::save_normal_png(&path, &raster, &n, bg)?
+            }
+            Mode::Rgb => {
+                let rgb = render::rgb(&raster, &mesh, cam, &render::Light::default());
+                render::save_rgb_png(&path, &raster, &rgb, bg)?
+            }
             Mode::Mask => render::save_mask_png(&path, &raster)?,
             Mode::Depth => render::save_depth_png(&path, &raster)?,
         }

@@ -1,1 +1,342 @@
-//! TODO(helper): geodesic
+//! Graph geodesics on the mesh edge graph: Dijkstra (single, multi-source and seeded),
+//! pairwise distance matrices and geodesic farthest point sampling.
+//!
+//! Distances are shortest paths along mesh edges (edge length `|v_a - v_b|`), an upper
+//! bound of the true surface geodesic that converges to it under refinement up to a
+//! mesh-dependent metric distortion (on a regular grid the paths are 8-neighbour
+//! taxicab-like paths). Unreachable vertices get `f64::INFINITY`.
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+use crate::error::Result;
+use crate::ops;
+
+/// A point on the surface: face index and barycentric coordinates of its corners.
+pub type SurfacePoint = (u32, [f64; 3]);
+
+/// Undirected edge graph in CSR form: the neighbours of vertex `i` are
+/// `neighbors[offsets[i]..offsets[i + 1]]` with matching `lengths`.
+#[derive(Clone, Debug)]
+pub struct EdgeGraph {
+    pub offsets: Vec<usize>,
+    pub neighbors: Vec<u32>,
+    pub lengths: Vec<f64>,
+}
+
+/// Min-heap entry (BinaryHeap is a max-heap, so the ordering is reversed).
+#[derive(Copy, Clone, PartialEq)]
+struct Entry {
+    dist: f64,
+    vertex: u32,
+}
+impl Eq for Entry {}
+impl Ord for Entry {
+    fn cmp(&self, other: &Self) -> Ordering {
+        other
+            .dist
+            .total_cmp(&self.dist)
+            .then_with(|| other.vertex.cmp(&self.vertex))
+    }
+}
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl EdgeGraph {
+    /// Builds the graph of the unique edges of `f` over `v.len()` vertices, weighted by
+    /// Euclidean edge length. Errors if a face index is out of range.
+    pub fn new(v: &[DVec3], f: &[[u32; 3]]) -> Result<Self> {
+        ops::check_indices(v.len(), f)?;
+        let n = v.len();
+        let edges = ops::edges(f);
+        let mut degree = vec![0usize; n + 1];
+        for &[a, b] in &edges {
+            degree[a as usize + 1] += 1;
+            degree[b as usize + 1] += 1;
+        }
+        for i in 0..n {
+            degree[i + 1] += degree[i];
+        }
+        let offsets = degree;
+        let mut fill = offsets.clone();
+        let mut neighbors = vec![0u32; 2 * edges.len()];
+        let mut lengths = vec![0.0; 2 * edges.len()];
+        for &[a, b] in &edges {
+            let len = (v[a as usize] - v[b as usize]).length();
+            for (s, t) in [(a, b), (b, a)] {
+                let slot = fill[s as usize];
+                neighbors[slot] = t;
+                lengths[slot] = len;
+                fill[s as usize] += 1;
+            }
+        }
+        Ok(Self {
+            offsets,
+            neighbors,
+            lengths,
+        })
+    }
+
+    /// Number of vertices.
+    pub fn n_vertices(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    /// Neighbours of `i` with edge lengths.
+    #[inline]
+    pub fn neighbors_of(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let r = self.offsets[i]..self.offsets[i + 1];
+        self.neighbors[r.clone()]
+            .iter()
+            .zip(&self.lengths[r])
+            .map(|(&j, &l)| (j as usize, l))
+    }
+
+    /// Single-source shortest path lengths `d(source, ·)` (Dijkstra).
+    /// Panics if `source >= n_vertices()`.
+    pub fn dijkstra(&self, source: usize) -> Vec<f64> {
+        self.dijkstra_seeded(&[(source, 0.0)])
+    }
+
+    /// Dijkstra from several seeds with initial offsets:
+    /// `d(i) = min_s (offset_s + d_graph(seed_s, i))`.
+    pub fn dijkstra_seeded(&self, seeds: &[(usize, f64)]) -> Vec<f64> {
+        let mut dist = vec![f64::INFINITY; self.n_vertices()];
+        let mut heap = BinaryHeap::new();
+        for &(s, d0) in seeds {
+            if d0 < dist[s] {
+                dist[s] = d0;
+                heap.push(Entry {
+                    dist: d0,
+                    vertex: s as u32,
+                });
+            }
+        }
+        self.run(&mut dist, &mut heap, |_, _| {}, None);
+        dist
+    }
+
+    /// Multi-source Dijkstra: `dist[i] = min_s d(sources[s], i)` and
+    /// `nearest[i]` = the slot `s` (index into `sources`) attaining it
+    /// (`u32::MAX` where unreachable).
+    pub fn dijkstra_multi(&self, sources: &[usize]) -> (Vec<f64>, Vec<u32>) {
+        let n = self.n_vertices();
+        let mut dist = vec![f64::INFINITY; n];
+        let mut nearest = vec![u32::MAX; n];
+        let mut heap = BinaryHeap::new();
+        for (slot, &s) in sources.iter().enumerate() {
+            if dist[s] > 0.0 {
+                dist[s] = 0.0;
+                nearest[s] = slot as u32;
+                heap.push(Entry {
+                    dist: 0.0,
+                    vertex: s as u32,
+                });
+            }
+        }
+        // Relaxation callback propagates the label of the vertex it came from.
+        self.run(
+            &mut dist,
+            &mut heap,
+            |from, to| nearest[to] = nearest[from],
+            None,
+        );
+        (dist, nearest)
+    }
+
+    /// Core Dijkstra loop over a prepared `dist`/`heap`. `on_relax(from, to)` is called
+    /// whenever `dist[to]` decreases via `from`. With `targets`, stops once all of them
+    /// are settled (their distances are then final; others may be upper bounds).
+    fn run(
+        &self,
+        dist: &mut [f64],
+        heap: &mut BinaryHeap<Entry>,
+        mut on_relax: impl FnMut(usize, usize),
+        targets: Option<(&[usize], &mut [bool])>,
+    ) {
+        let (targets, mut is_target) = match targets {
+            Some((t, flags)) => (t, Some(flags)),
+            None => (&[][..], None),
+        };
+        let mut remaining = targets.len();
+        if let Some(flags) = is_target.as_deref_mut() {
+            for &t in targets {
+                flags[t] = true;
+            }
+            remaining = flags.iter().filter(|&&b| b).count();
+        }
+        while let Some(Entry { dist: d, vertex }) = heap.pop() {
+            let u = vertex as usize;
+            if d > dist[u] {
+                continue;
+            }
+            if let Some(flags) = is_target.as_deref_mut()
+                && flags[u]
+            {
+                flags[u] = false;
+                remaining -= 1;
+                if remaining == 0 {
+                    break;
+                }
+            }
+            for (w, len) in self.neighbors_of(u) {
+                let nd = d + len;
+                if nd < dist[w] {
+                    dist[w] = nd;
+                    on_relax(u, w);
+                    heap.push(Entry {
+                        dist: nd,
+                        vertex: w as u32,
+                    });
+                }
+            }
+        }
+        if let Some(flags) = is_target {
+            for &t in targets {
+                flags[t] = false;
+            }
+        }
+    }
+
+    /// Dijkstra from `source` that stops once every vertex in `targets` is settled;
+    /// returns `d(source, targets[k])` in target order.
+    pub fn distances_to(&self, source: usize, targets: &[usize]) -> Vec<f64> {
+        let mut dist = vec![f64::INFINITY; self.n_vertices()];
+        let mut flags = vec![false; self.n_vertices()];
+        self.distances_to_with(&[(source, 0.0)], targets, &mut dist, &mut flags)
+    }
+
+    fn distances_to_with(
+        &self,
+        seeds: &[(usize, f64)],
+        targets: &[usize],
+        dist: &mut [f64],
+        flags: &mut [bool],
+    ) -> Vec<f64> {
+        dist.fill(f64::INFINITY);
+        let mut heap = BinaryHeap::new();
+        for &(s, d0) in seeds {
+            if d0 < dist[s] {
+                dist[s] = d0;
+                heap.push(Entry {
+                    dist: d0,
+                    vertex: s as u32,
+                });
+            }
+        }
+        if !targets.is_empty() {
+            self.run(dist, &mut heap, |_, _| {}, Some((targets, flags)));
+        }
+        targets.iter().map(|&t| dist[t]).collect()
+    }
+
+    /// Pairwise geodesic distances between the vertices of `subset` (k x k, row-major,
+    /// f32): `D[a][b] = (d(s_a, s_b) + d(s_b, s_a)) / 2` (the two runs agree up to
+    /// rounding; averaging makes `D` exactly symmetric), zero diagonal. Rows run in
+    /// parallel, each an early-terminating Dijkstra. Panics on an out-of-range vertex.
+    pub fn distance_matrix(&self, subset: &[usize]) -> Vec<f32> {
+        let k = subset.len();
+        let n = self.n_vertices();
+        let rows: Vec<Vec<f64>> = subset
+            .par_iter()
+            .map_init(
+                || (vec![f64::INFINITY; n], vec![false; n]),
+                |(dist, flags), &s| self.distances_to_with(&[(s, 0.0)], subset, dist, flags),
+            )
+            .collect();
+        let mut out = vec![0f32; k * k];
+        for a in 0..k {
+            for b in a + 1..k {
+                let d = (0.5 * (rows[a][b] + rows[b][a])) as f32;
+                out[a * k + b] = d;
+                out[b * k + a] = d;
+            }
+        }
+        out
+    }
+
+    /// Geodesic farthest point sampling: starts at `start`, then repeatedly adds the
+    /// unselected vertex maximizing `min_{s ∈ S} d(s, ·)`. The distance field is kept up
+    /// to date incrementally: each new sample runs a Dijkstra that only expands vertices
+    /// whose distance it lowers. Returns `min(k, n)` distinct vertices; vertices in other
+    /// connected components (infinite distance) are picked as soon as they are the
+    /// farthest, so every component gets covered. Ties go to the lowest index.
+    /// Panics if `k > 0` and `start >= n_vertices()`.
+    pub fn farthest_point_sampling(&self, k: usize, start: usize) -> Vec<usize> {
+        let n = self.n_vertices();
+        let k = k.min(n);
+        if k == 0 {
+            return Vec::new();
+        }
+        let mut dist = vec![f64::INFINITY; n];
+        let mut selected = vec![false; n];
+        let mut out = Vec::with_capacity(k);
+        let mut next = start;
+        let mut heap = BinaryHeap::new();
+        loop {
+            out.push(next);
+            selected[next] = true;
+            dist[next] = 0.0;
+            if out.len() == k {
+                break;
+            }
+            heap.push(Entry {
+                dist: 0.0,
+                vertex: next as u32,
+            });
+            self.run(&mut dist, &mut heap, |_, _| {}, None);
+            let mut best = (f64::NEG_INFINITY, usize::MAX);
+            for (i, &d) in dist.iter().enumerate() {
+                if !selected[i] && d > best.0 {
+                    best = (d, i);
+                }
+            }
+            next = best.1;
+        }
+        out
+    }
+
+    /// Approximate geodesic distance between two surface points `a`, `b` (face,
+    /// barycentrics): seeds the corners `c` of `a`'s face with `|p_a - v_c|`, runs a
+    /// Dijkstra until the corners of `b`'s face are settled, and returns
+    /// `min_c' (d(c') + |v_c' - p_b|)`. Points on the same face also take the straight
+    /// segment `|p_a - p_b|` (exact within a flat face). An upper bound of the edge-graph
+    /// path through the corners; `f64::INFINITY` if unreachable. `v`, `f` must be the
+    /// mesh the graph was built from (panics on an out-of-range face).
+    pub fn surface_point_distance(
+        &self,
+        v: &[DVec3],
+        f: &[[u32; 3]],
+        a: SurfacePoint,
+        b: SurfacePoint,
+    ) -> f64 {
+        let eval = |(fi, w): SurfacePoint| -> (DVec3, [usize; 3]) {
+            let t = f[fi as usize];
+            let c = [t[0] as usize, t[1] as usize, t[2] as usize];
+            (v[c[0]] * w[0] + v[c[1]] * w[1] + v[c[2]] * w[2], c)
+        };
+        let (pa, ca) = eval(a);
+        let (pb, cb) = eval(b);
+        let seeds: Vec<(usize, f64)> = ca.iter().map(|&c| (c, (pa - v[c]).length())).collect();
+        let n = self.n_vertices();
+        let mut dist = vec![f64::INFINITY; n];
+        let mut flags = vec![false; n];
+        let d = self.distances_to_with(&seeds, &cb, &mut dist, &mut flags);
+        let via_graph = cb
+            .iter()
+            .zip(d)
+            .map(|(&c, dc)| dc + (v[c] - pb).length())
+            .fold(f64::INFINITY, f64::min);
+        if a.0 == b.0 {
+            via_graph.min((pa - pb).length())
+        } else {
+            via_graph
+        }
+    }
+}

@@ -1,0 +1,272 @@
+//! Semantic flow (paper Sec. 3.2): for a source and a target view rendered with the same
+//! camera, every source foreground pixel gets the displacement to its corresponding target
+//! pixel, `S(p) = q(p) - p` (pixels, x right / y down), from nearest neighbours in the
+//! embedding space filtered by cycle consistency.
+//!
+//! Matching runs on a `match_size x match_size` grid (the model's embeddings bilinearly
+//! upsampled and renormalised, as the paper upsamples the adapter output before matching);
+//! the flow is then bilinearly upsampled to the render resolution.
+
+use burn::prelude::*;
+
+use crate::adapter::l2_normalize_channels;
+use crate::backbone::resize_bilinear;
+use crate::input::{ViewImage, encode_view, encoded_mask};
+use crate::matcher::{GridMatches, MatchFilter, match_grids};
+use crate::model::{EmbeddingMap, LoadedModel, input_tensor};
+
+/// Semantic flow settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FlowConfig {
+    /// Side of the matching grid (embeddings are upsampled to it). `0` = the model's
+    /// embedding resolution.
+    pub match_size: usize,
+    pub filter: MatchFilter,
+    /// Views per forward pass.
+    pub batch: usize,
+}
+
+impl Default for FlowConfig {
+    fn default() -> Self {
+        Self {
+            match_size: 128,
+            filter: MatchFilter::default(),
+            batch: 8,
+        }
+    }
+}
+
+/// A dense flow field over the source view's pixels.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SemanticFlow {
+    pub width: usize,
+    pub height: usize,
+    /// `target pixel - source pixel` per source pixel (0 where not valid).
+    pub flow: Vec<[f32; 2]>,
+    /// Cosine similarity of the match, interpolated (0 where not valid).
+    pub confidence: Vec<f32>,
+    /// Source foreground pixels with a match that passed the filter.
+    pub valid: Vec<bool>,
+}
+
+impl SemanticFlow {
+    /// Number of valid pixels.
+    pub fn n_valid(&self) -> usize {
+        self.valid.iter().filter(|v| **v).count()
+    }
+}
+
+/// Centre of grid cell `c` (of `cells` across) in the pixel coordinates of an image `px`
+/// wide: `(c + 0.5) * px / cells`.
+#[inline]
+fn cell_centre(c: usize, cells: usize, px: usize) -> f32 {
+    (c as f32 + 0.5) * px as f32 / cells as f32
+}
+
+/// Converts grid matches to a flow over the source render: the cell flow
+/// `centre_t(j) - centre_s(i)` (each in its own image's pixels) is bilinearly interpolated
+/// over valid cells at every source foreground pixel; a pixel is valid when valid cells carry
+/// more than half of its bilinear weight inside the grid.
+pub fn flow_from_matches(
+    m: &GridMatches,
+    tgt_grid: (usize, usize),
+    src_view: (usize, usize, &[bool]),
+    tgt_size: (usize, usize),
+) -> SemanticFlow {
+    let (gw, gh) = (m.width, m.height);
+    let (w, h, mask) = src_view;
+    let cell_flow: Vec<[f32; 2]> = (0..gw * gh)
+        .map(|i| {
+            if !m.valid[i] {
+                return [0.0, 0.0];
+            }
+            let j = m.target[i] as usize;
+            let (tx, ty) = (
+                cell_centre(j % tgt_grid.0, tgt_grid.0, tgt_size.0),
+                cell_centre(j / tgt_grid.0, tgt_grid.1, tgt_size.1),
+            );
+            [
+                tx - cell_centre(i % gw, gw, w),
+                ty - cell_centre(i / gw, gh, h),
+            ]
+        })
+        .collect();
+    let mut out = SemanticFlow {
+        width: w,
+        height: h,
+        flow: vec![[0.0; 2]; w * h],
+        confidence: vec![0.0; w * h],
+        valid: vec![false; w * h],
+    };
+    for y in 0..h {
+        // Continuous grid coordinate of the pixel centre.
+        let gy = (y as f32 + 0.5) * gh as f32 / h as f32 - 0.5;
+        for x in 0..w {
+            let p = y * w + x;
+            if !mask[p] {
+                continue;
+            }
+            let gx = (x as f32 + 0.5) * gw as f32 / w as f32 - 0.5;
+            let (x0, y0) = (gx.floor(), gy.floor());
+            let (fx, fy) = (gx - x0, gy - y0);
+            let mut acc = [0.0f32; 2];
+            let mut conf = 0.0f32;
+            let mut wsum = 0.0f32;
+            let mut win = 0.0f32;
+            for (dx, dy, wt) in [
+                (0, 0, (1.0 - fx) * (1.0 - fy)),
+                (1, 0, fx * (1.0 - fy)),
+                (0, 1, (1.0 - fx) * fy),
+                (1, 1, fx * fy),
+            ] {
+                let (cx, cy) = (x0 as i64 + dx, y0 as i64 + dy);
+                if cx < 0 || cy < 0 || cx >= gw as i64 || cy >= gh as i64 || wt <= 0.0 {
+                    continue;
+                }
+                let c = cy as usize * gw + cx as usize;
+                win += wt;
+                if m.valid[c] {
+                    acc[0] += wt * cell_flow[c][0];
+                    acc[1] += wt * cell_flow[c][1];
+                    conf += wt * m.similarity[c];
+                    wsum += wt;
+                }
+            }
+            if wsum > 0.5 * win {
+                out.flow[p] = [acc[0] / wsum, acc[1] / wsum];
+                out.confidence[p] = conf / wsum;
+                out.valid[p] = true;
+            }
+        }
+    }
+    out
+}
+
+/// Embedding grids of `views` at `match_size` (0 = native), masks from the views.
+pub fn embedding_grids(
+    model: &LoadedModel,
+    views: &[&ViewImage],
+    match_size: usize,
+    batch: usize,
+    device: &Device,
+) -> anyhow::Result<Vec<EmbeddingMap>> {
+    for v in views {
+        v.validate().map_err(anyhow::Error::msg)?;
+    }
+    let cfg = &model.config;
+    let net = model.model.valid();
+    let stride = 2usize; // finest level of the U-Net
+    let native = cfg.input_size / stride;
+    let size = if match_size == 0 { native } else { match_size };
+    let mut out = Vec::with_capacity(views.len());
+    for chunk in views.chunks(batch.max(1)) {
+        let x = input_tensor(chunk, cfg.image_kind, cfg.input_size, device);
+        let mut e = net.embed(x);
+        let [n, d, h, w] = e.dims();
+        if [h, w] != [size, size] {
+            e = l2_normalize_channels(resize_bilinear(e, [size, size]));
+        }
+        let data = crate::host_f32(e.permute([0, 2, 3, 1]));
+        let per = size * size * d;
+        for (b, v) in chunk.iter().enumerate().take(n) {
+            let mask = encoded_mask(&encode_view(v, cfg.image_kind, size), size);
+            out.push(EmbeddingMap {
+                width: size,
+                height: size,
+                dim: d,
+                data: data[b * per..(b + 1) * per].to_vec(),
+                mask,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Semantic flows of several `(source, target)` view pairs (forward passes batched).
+pub fn semantic_flows(
+    model: &LoadedModel,
+    pairs: &[(&ViewImage, &ViewImage)],
+    cfg: &FlowConfig,
+    device: &Device,
+) -> anyhow::Result<Vec<SemanticFlow>> {
+    let views: Vec<&ViewImage> = pairs.iter().flat_map(|(s, t)| [*s, *t]).collect();
+    let grids = embedding_grids(model, &views, cfg.match_size, cfg.batch, device)?;
+    Ok(pairs
+        .iter()
+        .enumerate()
+        .map(|(k, (s, t))| {
+            let (gs, gt) = (&grids[2 * k], &grids[2 * k + 1]);
+            let m = match_grids(gs, gt, &cfg.filter);
+            flow_from_matches(
+                &m,
+                (gt.width, gt.height),
+                (s.width, s.height, &s.mask),
+                (t.width, t.height),
+            )
+        })
+        .collect())
+}
+
+/// Semantic flow of one view pair: `S = q - p` for every source foreground pixel `p`.
+pub fn semantic_flow(
+    model: &LoadedModel,
+    src: &ViewImage,
+    tgt: &ViewImage,
+    cfg: &FlowConfig,
+    device: &Device,
+) -> anyhow::Result<SemanticFlow> {
+    let mut f = semantic_flows(model, &[(src, tgt)], cfg, device)?;
+    Ok(f.remove(0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cell_flow_upsamples_to_a_constant_shift() {
+        // 2x2 grid, every cell matched to the cell one to the right in a 4x2 target grid:
+        // shift of one target cell = 2 px on 8 px wide renders... with equal sizes 4x4 px.
+        let m = GridMatches {
+            width: 2,
+            height: 2,
+            target: vec![1, 2, 5, 6],
+            similarity: vec![0.9; 4],
+            valid: vec![true; 4],
+        };
+        // Target grid 4x2 on an 8x4 px render: cell centres x = 1,3,5,7; y = 1,3.
+        // Source grid 2x2 on a 4x4 px render: centres x = 1,3; y = 1,3.
+        let mask = vec![true; 16];
+        let f = flow_from_matches(&m, (4, 2), (4, 4, &mask), (8, 4));
+        // Cell (0,0) -> target cell 1 at (3,1): flow (2,0); cell (1,0) -> cell 2 at (5,1):
+        // flow (2,0); bottom row likewise. Every pixel interpolates (2, 0).
+        assert_eq!(f.n_valid(), 16);
+        for p in 0..16 {
+            assert!(
+                (f.flow[p][0] - 2.0).abs() < 1e-5 && f.flow[p][1].abs() < 1e-5,
+                "{p}: {:?}",
+                f.flow[p]
+            );
+            assert!((f.confidence[p] - 0.9).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn invalid_cells_do_not_leak_into_pixels() {
+        // Left cell valid (flow +1 px), right cell invalid: pixels nearer the right cell
+        // lose more than half their weight and become invalid; background stays invalid.
+        let m = GridMatches {
+            width: 2,
+            height: 1,
+            target: vec![1, u32::MAX],
+            similarity: vec![0.5, 0.0],
+            valid: vec![true, false],
+        };
+        let mut mask = vec![true; 4];
+        mask[0] = false;
+        let f = flow_from_matches(&m, (2, 1), (4, 1, &mask), (4, 1));
+        assert_eq!(f.valid, vec![false, true, false, false]);
+        // Cell 0 centre x = 1, cell 1 centre x = 3: flow of cell 0 = 3 - 1 = 2 px.
+        assert!((f.flow[1][0] - 2.0).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,423 @@
+//! The 2D character correspondence model: backbone + adapter, its configuration, and
+//! persistence (a single file holding the JSON config and the burnpack weights).
+
+use std::path::Path;
+
+use anyhow::{Context, bail};
+use burn::module::{Module, ModuleMapper, Param};
+use burn::prelude::*;
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, DType};
+
+use crate::adapter::{Adapter, AdapterConfig};
+use crate::backbone::{Backbone, UNetBackbone, UNetConfig};
+use crate::input::{ImageKind, ViewImage, encode_view};
+
+/// Full model configuration.
+#[derive(Config, Debug, PartialEq)]
+pub struct ModelConfig {
+    #[config(default = "UNetConfig::new()")]
+    pub unet: UNetConfig,
+    #[config(default = "AdapterConfig::new()")]
+    pub adapter: AdapterConfig,
+    /// Square input size the model runs at (views are resampled to it). Must be a
+    /// multiple of the backbone's coarsest stride.
+    #[config(default = 128)]
+    pub input_size: usize,
+    /// What the input images hold.
+    #[config(default = "ImageKind::Normal")]
+    pub image_kind: ImageKind,
+}
+
+impl ModelConfig {
+    /// Checks the configuration can build a model.
+    pub fn validate(&self) -> Result<(), String> {
+        self.unet.validate()?;
+        let multiple = 1usize << self.unet.encoder_channels.len();
+        if self.input_size == 0 || !self.input_size.is_multiple_of(multiple) {
+            return Err(format!(
+                "input_size {} must be a positive multiple of {multiple} (2^encoder levels)",
+                self.input_size
+            ));
+        }
+        if self.adapter.embed_dim == 0 {
+            return Err("adapter.embed_dim must be positive".into());
+        }
+        Ok(())
+    }
+
+    /// Builds a freshly initialised model.
+    pub fn init(&self, device: &Device) -> anyhow::Result<Corr2d> {
+        self.validate().map_err(anyhow::Error::msg)?;
+        let backbone = self.unet.init(device);
+        let adapter = self.adapter.init(&backbone.level_channels(), device);
+        Ok(CorrespondenceModel { backbone, adapter })
+    }
+}
+
+/// Backbone + adapter. Generic over the backbone so frozen foundation features and the
+/// trainable U-Net are interchangeable.
+#[derive(Module, Debug)]
+pub struct CorrespondenceModel<B: Module + Backbone> {
+    pub backbone: B,
+    pub adapter: Adapter,
+}
+
+/// The default model: trainable U-Net backbone + adapter.
+pub type Corr2d = CorrespondenceModel<UNetBackbone>;
+
+/// Per-pixel embeddings of one view on the host: `data[(y * width + x) * dim + k]`.
+#[derive(Clone, Debug)]
+pub struct EmbeddingMap {
+    pub width: usize,
+    pub height: usize,
+    pub dim: usize,
+    pub data: Vec<f32>,
+    /// Foreground cells (the encoded input mask resampled to this grid).
+    pub mask: Vec<bool>,
+}
+
+impl EmbeddingMap {
+    /// Embedding of cell `i`.
+    pub fn at(&self, i: usize) -> &[f32] {
+        &self.data[i * self.dim..(i + 1) * self.dim]
+    }
+}
+
+impl<B: Module + Backbone> CorrespondenceModel<B> {
+    /// Unit-length embeddings `[B, D, H/s, W/s]` of `x: [B, C, H, W]`.
+    pub fn embed(&self, x: Tensor<4>) -> Tensor<4> {
+        self.adapter.forward(self.backbone.features(x))
+    }
+
+    /// Contrastive temperature `tau = exp(clamp(ln tau, ln 0.01, ln 1))`.
+    pub fn temperature(&self) -> f32 {
+        let v = crate::host_f32(self.adapter.log_temperature.val());
+        v.first()
+            .map(|t| t.clamp(0.01f32.ln(), 0.0).exp())
+            .unwrap_or(0.07)
+    }
+}
+
+/// Builds the `[N, 4, S, S]` input tensor of `views` (see [`encode_view`]).
+pub fn input_tensor(
+    views: &[&ViewImage],
+    kind: ImageKind,
+    size: usize,
+    device: &Device,
+) -> Tensor<4> {
+    let mut data = Vec::with_capacity(views.len() * 4 * size * size);
+    for v in views {
+        data.extend(encode_view(v, kind, size));
+    }
+    Tensor::from_data(TensorData::new(data, [views.len(), 4, size, size]), device)
+}
+
+/// Converts an embedding tensor `[N, D, h, w]` to host maps; `masks` are the encoded input
+/// masks (size `S x S`), downsampled to `h x w` by majority of their cells.
+pub fn to_host_maps(emb: Tensor<4>, masks: &[Vec<bool>], input_size: usize) -> Vec<EmbeddingMap> {
+    let [n, d, h, w] = emb.dims();
+    // [N, h, w, D] so each pixel's embedding is contiguous.
+    let data = crate::host_f32(emb.permute([0, 2, 3, 1]));
+    let per = h * w * d;
+    (0..n)
+        .map(|b| {
+            let mask = downsample_mask(&masks[b], input_size, w, h);
+            EmbeddingMap {
+                width: w,
+                height: h,
+                dim: d,
+                data: data[b * per..(b + 1) * per].to_vec(),
+                mask,
+            }
+        })
+        .collect()
+}
+
+/// Majority downsampling of a square `size x size` mask to `w x h` (integer factor).
+fn downsample_mask(mask: &[bool], size: usize, w: usize, h: usize) -> Vec<bool> {
+    let (fx, fy) = ((size / w).max(1), (size / h).max(1));
+    let mut out = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut fg = 0;
+            for dy in 0..fy {
+                for dx in 0..fx {
+                    let (sx, sy) = (x * fx + dx, y * fy + dy);
+                    if sx < size && sy < size && mask[sy * size + sx] {
+                        fg += 1;
+                    }
+                }
+            }
+            out[y * w + x] = 2 * fg >= fx * fy && fg > 0;
+        }
+    }
+    out
+}
+
+impl Corr2d {
+    /// Host embedding maps of `views`, run in batches of `batch` on `device`.
+    pub fn embed_views(
+        &self,
+        views: &[&ViewImage],
+        kind: ImageKind,
+        input_size: usize,
+        batch: usize,
+        device: &Device,
+    ) -> anyhow::Result<Vec<EmbeddingMap>> {
+        for v in views {
+            v.validate().map_err(anyhow::Error::msg)?;
+        }
+        let model = self.valid();
+        let mut out = Vec::with_capacity(views.len());
+        for chunk in views.chunks(batch.max(1)) {
+            let masks: Vec<Vec<bool>> = chunk
+                .iter()
+                .map(|v| crate::input::encoded_mask(&encode_view(v, kind, input_size), input_size))
+                .collect();
+            let x = input_tensor(chunk, kind, input_size, device);
+            out.extend(to_host_maps(model.embed(x), &masks, input_size));
+        }
+        Ok(out)
+    }
+}
+
+/// Casts every float parameter to `dtype` (used to store weights in half precision).
+struct CastParams(DType);
+
+impl ModuleMapper for CastParams {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let dtype = self.0;
+        param.map(|t| t.cast(dtype))
+    }
+}
+
+const MAGIC: &[u8; 8] = b"SSC2DM01";
+
+/// A model together with the configuration that built it.
+#[derive(Debug)]
+pub struct LoadedModel {
+    pub config: ModelConfig,
+    pub model: Corr2d,
+}
+
+/// Serialises `model` and `config` into one buffer:
+/// `MAGIC | u32 LE json length | json config | burnpack weights` (f16 when `half`).
+pub fn model_to_bytes(model: &Corr2d, config: &ModelConfig, half: bool) -> anyhow::Result<Vec<u8>> {
+    let json = serde_json::to_vec(config)?;
+    let m = model.clone();
+    let m = if half {
+        m.map(&mut CastParams(DType::F16))
+    } else {
+        m
+    };
+    let weights = m
+        .into_record()
+        .into_bytes()
+        .map_err(|e| anyhow::anyhow!("cannot serialise weights: {e}"))?;
+    let mut out = Vec::with_capacity(12 + json.len() + weights.len());
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&weights);
+    Ok(out)
+}
+
+/// Parses a buffer written by [`model_to_bytes`]; `what` names the source in errors.
+pub fn model_from_bytes(bytes: &[u8], what: &str, device: &Device) -> anyhow::Result<LoadedModel> {
+    if bytes.len() < 12 || &bytes[..8] != MAGIC {
+        bail!("{what}: not a stablescore 2D model file (bad magic)");
+    }
+    let n = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
+    if bytes.len() < 12 + n {
+        bail!("{what}: truncated (config of {n} bytes announced)");
+    }
+    let config: ModelConfig = serde_json::from_slice(&bytes[12..12 + n])
+        .with_context(|| format!("{what}: bad model config"))?;
+    let model = config
+        .init(device)
+        .with_context(|| format!("{what}: invalid model config"))?;
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes[12 + n..].to_vec()))
+        .map_err(|e| anyhow::anyhow!("{what}: bad weights: {e}"))?
+        .cast_to_module_dtype();
+    let model = model
+        .try_load_record(record)
+        .map_err(|e| anyhow::anyhow!("{what}: weights do not fit the config: {e}"))?;
+    Ok(LoadedModel { config, model })
+}
+
+/// Writes the model file atomically (temp file + rename).
+pub fn save_model(
+    path: &Path,
+    model: &Corr2d,
+    config: &ModelConfig,
+    half: bool,
+) -> anyhow::Result<()> {
+    let bytes = model_to_bytes(model, config, half)?;
+    write_atomic(path, &bytes)
+}
+
+/// Loads a model file written by [`save_model`].
+pub fn load_model(path: &Path, device: &Device) -> anyhow::Result<LoadedModel> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    model_from_bytes(&bytes, &path.display().to_string(), device)
+}
+
+/// The default weights shipped in `models/corr2d.ssc`, embedded at build time (if present).
+pub fn default_model_bytes() -> Option<&'static [u8]> {
+    let b: &'static [u8] = include_bytes!(concat!(env!("OUT_DIR"), "/default_model.bin"));
+    (!b.is_empty()).then_some(b)
+}
+
+/// Loads the embedded default model.
+pub fn load_default_model(device: &Device) -> anyhow::Result<LoadedModel> {
+    match default_model_bytes() {
+        Some(b) => model_from_bytes(b, "embedded default model", device),
+        None => bail!(
+            "no default 2D model was embedded at build time (models/corr2d.ssc missing); \
+             pass --model FILE or train one with `stablescore train`"
+        ),
+    }
+}
+
+/// Writes `bytes` to `path` via a temporary file in the same directory and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename to {}", path.display()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_config() -> ModelConfig {
+        ModelConfig::new()
+            .with_unet(
+                UNetConfig::new()
+                    .with_encoder_channels(vec![8, 8, 16])
+                    .with_decoder_channels(vec![8, 8])
+                    .with_bottleneck_dilations(vec![2]),
+            )
+            .with_adapter(AdapterConfig::new().with_embed_dim(16))
+            .with_input_size(32)
+    }
+
+    fn random_input(n: usize, size: usize, device: &Device) -> Tensor<4> {
+        Tensor::random(
+            [n, 4, size, size],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            device,
+        )
+    }
+
+    #[test]
+    fn embeddings_have_expected_shape_and_unit_norm() {
+        let device = Device::flex();
+        let cfg = small_config();
+        let model = cfg.init(&device).unwrap();
+        assert_eq!(model.backbone.level_strides(), vec![8, 4, 2]);
+        assert_eq!(model.backbone.level_channels(), vec![16, 8, 8]);
+        let e = model.embed(random_input(2, 32, &device));
+        assert_eq!(e.dims(), [2, 16, 16, 16]);
+        let norms = crate::host_f32(e.square().sum_dim(1).sqrt());
+        assert!(
+            norms.iter().all(|n| (n - 1.0).abs() < 1e-4),
+            "{:?}",
+            &norms[..4]
+        );
+    }
+
+    #[test]
+    fn default_config_reaches_8x8_at_128() {
+        let cfg = ModelConfig::new();
+        assert!(cfg.validate().is_ok());
+        let model = cfg.init(&Device::flex()).unwrap();
+        // 4 encoder levels: 128 / 16 = 8 at the bottleneck, embeddings at stride 2.
+        assert_eq!(model.backbone.level_strides(), vec![16, 8, 4, 2]);
+        assert!((model.temperature() - 0.07).abs() < 1e-6);
+    }
+
+    #[test]
+    fn invalid_configs_are_rejected() {
+        assert!(small_config().with_input_size(36).validate().is_err());
+        let bad = small_config().with_unet(UNetConfig::new().with_decoder_channels(vec![8; 5]));
+        assert!(bad.validate().unwrap_err().contains("decoder"));
+    }
+
+    #[test]
+    fn save_load_round_trip_full_and_half_precision() {
+        let device = Device::flex();
+        let cfg = small_config();
+        let model = cfg.init(&device).unwrap();
+        let x = random_input(1, 32, &device);
+        let reference = crate::host_f32(model.embed(x.clone()));
+        for half in [false, true] {
+            let bytes = model_to_bytes(&model, &cfg, half).unwrap();
+            let loaded = model_from_bytes(&bytes, "test", &device).unwrap();
+            assert_eq!(loaded.config, cfg);
+            let out = crate::host_f32(loaded.model.embed(x.clone()));
+            let max_err = reference
+                .iter()
+                .zip(&out)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            let tol = if half { 2e-2 } else { 1e-6 };
+            assert!(max_err <= tol, "half={half}: max error {max_err}");
+        }
+        let full = model_to_bytes(&model, &cfg, false).unwrap().len();
+        let half = model_to_bytes(&model, &cfg, true).unwrap().len();
+        // Per-tensor headers and alignment dominate this tiny model; weights halve.
+        assert!(half < full * 7 / 10, "f16 file {half} vs f32 {full}");
+    }
+
+    #[test]
+    fn corrupt_files_give_clear_errors() {
+        let device = Device::flex();
+        let err = model_from_bytes(b"not a model", "x.ssc", &device).unwrap_err();
+        assert!(format!("{err:#}").contains("x.ssc"));
+        let cfg = small_config();
+        let model = cfg.init(&device).unwrap();
+        let mut bytes = model_to_bytes(&model, &cfg, true).unwrap();
+        bytes.truncate(bytes.len() / 2);
+        assert!(model_from_bytes(&bytes, "y.ssc", &device).is_err());
+        // Weights of another architecture do not load into this config.
+        let other = ModelConfig::new().with_input_size(32).with_unet(
+            UNetConfig::new()
+                .with_encoder_channels(vec![8, 8, 16])
+                .with_decoder_channels(vec![8, 8]),
+        );
+        let mut bytes = model_to_bytes(&model, &cfg, false).unwrap();
+        let json = serde_json::to_vec(&other).unwrap();
+        let n = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
+        bytes.splice(12..12 + n, json.iter().copied());
+        bytes[8..12].copy_from_slice(&(json.len() as u32).to_le_bytes());
+        let err = model_from_bytes(&bytes, "z.ssc", &device).unwrap_err();
+        assert!(format!("{err:#}").contains("z.ssc"));
+    }
+
+    #[test]
+    fn save_model_writes_atomically_and_loads() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sub/m.ssc");
+        let device = Device::flex();
+        let cfg = small_config();
+        let model = cfg.init(&device).unwrap();
+        save_model(&path, &model, &cfg, true).unwrap();
+        let names: Vec<_> = std::fs::read_dir(path.parent().unwrap()).unwrap().collect();
+        assert_eq!(names.len(), 1, "no temp file left behind");
+        assert!(load_model(&path, &device).is_ok());
+        let err = load_model(&dir.path().join("missing.ssc"), &device).unwrap_err();
+        assert!(format!("{err:#}").contains("missing.ssc"));
+    }
+}

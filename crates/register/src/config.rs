@@ -1,0 +1,261 @@
+//! Registration settings (paper Sec. 3.3 and "Implementation Details"), loadable from TOML.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{RegisterError, Result};
+
+/// How point-to-point distances enter the Chamfer term.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ChamferMetric {
+    /// `sqrt(d^2 + eps^2) - eps`: an (eps-smoothed) distance. Its gradient does not vanish
+    /// near the optimum, so the unsquared regularizers cannot bias the fit by much.
+    L2,
+    /// `d^2` (PyTorch3D's default Chamfer distance).
+    Squared,
+}
+
+/// How the per-face regularizer residuals `J~_f - I` and `J~_f - R_f` are measured.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RegularizerNorm {
+    /// `||.||_F`, as written in the paper.
+    Frobenius,
+    /// `||.||_F^2`: penalises concentrated distortion more than spread-out distortion.
+    Squared,
+}
+
+/// Chamfer term settings.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ChamferConfig {
+    pub metric: ChamferMetric,
+    /// Smoothing length of the `l2` metric, in normalised units (sqrt(area) = 1).
+    pub eps: f64,
+    /// Area-uniform samples on the target for the target -> source direction
+    /// (0: use the target's vertices).
+    pub target_samples: usize,
+    /// Seed of the target sampling.
+    pub seed: u64,
+}
+
+impl Default for ChamferConfig {
+    fn default() -> Self {
+        Self {
+            metric: ChamferMetric::L2,
+            eps: 1e-3,
+            target_samples: 20_000,
+            seed: 7,
+        }
+    }
+}
+
+/// Rendered-normal term settings.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NormalConfig {
+    /// Square render size in pixels (the paper renders 512; 128 keeps iterations fast).
+    pub resolution: u32,
+    /// Re-rasterize the deformed source every this many iterations (face ids and
+    /// barycentrics are constants in between; the normals stay differentiable).
+    pub refresh_every: usize,
+    /// Views as "azimuth:elevation,..." in degrees; empty: the render crate's default rig.
+    pub views: String,
+}
+
+impl Default for NormalConfig {
+    fn default() -> Self {
+        Self {
+            resolution: 128,
+            refresh_every: 10,
+            views: String::new(),
+        }
+    }
+}
+
+/// All registration settings. Defaults are the paper's where it gives them.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RegisterConfig {
+    /// Adam iterations (paper: 5000).
+    pub iterations: usize,
+    /// Adam learning rate on the Jacobians (and translations).
+    pub learning_rate: f64,
+    /// The learning rate decays linearly to `learning_rate * lr_final_fraction`.
+    pub lr_final_fraction: f64,
+    /// Chamfer weight (paper: 1.0).
+    pub lambda_cd: f64,
+    /// Normal-render weight (paper: 0.1).
+    pub lambda_normal: f64,
+    /// Semantic-flow weight (paper: 10.0); used once a flow loss is attached.
+    pub lambda_flow: f64,
+    /// Identity weight at the first iteration (paper: 0.01) ...
+    pub lambda_identity_start: f64,
+    /// ... decaying linearly to this at the last (paper: 0.0001).
+    pub lambda_identity_end: f64,
+    /// Shear weight (paper: 0.1).
+    pub lambda_shear: f64,
+    /// Norm of the identity and shear residuals.
+    pub regularizer_norm: RegularizerNorm,
+    /// Also optimise one translation per connected component of the source (NJF leaves
+    /// translations free; without this, disconnected parts cannot move relative to each
+    /// other).
+    pub optimize_translation: bool,
+    pub chamfer: ChamferConfig,
+    pub normal: NormalConfig,
+}
+
+impl Default for RegisterConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 5000,
+            learning_rate: 2e-3,
+            lr_final_fraction: 0.1,
+            lambda_cd: 1.0,
+            lambda_normal: 0.1,
+            lambda_flow: 10.0,
+            lambda_identity_start: 0.01,
+            lambda_identity_end: 0.0001,
+            lambda_shear: 0.1,
+            regularizer_norm: RegularizerNorm::Frobenius,
+            optimize_translation: true,
+            chamfer: ChamferConfig::default(),
+            normal: NormalConfig::default(),
+        }
+    }
+}
+
+impl RegisterConfig {
+    /// Parses a TOML document; missing keys take their defaults, unknown keys are errors.
+    pub fn from_toml_str(s: &str, what: &str) -> Result<Self> {
+        let cfg: Self = toml::from_str(s).map_err(|e| RegisterError::Config {
+            path: what.to_string(),
+            msg: e.to_string(),
+        })?;
+        cfg.validate(what)?;
+        Ok(cfg)
+    }
+
+    /// Loads a TOML file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let s = std::fs::read_to_string(path).map_err(|e| RegisterError::Config {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })?;
+        Self::from_toml_str(&s, &path.display().to_string())
+    }
+
+    /// Rejects settings that cannot work (negative weights, zero resolution, ...).
+    pub fn validate(&self, what: &str) -> Result<()> {
+        let bad = |msg: String| {
+            Err(RegisterError::Config {
+                path: what.to_string(),
+                msg,
+            })
+        };
+        let weights = [
+            ("lambda_cd", self.lambda_cd),
+            ("lambda_normal", self.lambda_normal),
+            ("lambda_flow", self.lambda_flow),
+            ("lambda_identity_start", self.lambda_identity_start),
+            ("lambda_identity_end", self.lambda_identity_end),
+            ("lambda_shear", self.lambda_shear),
+        ];
+        for (name, w) in weights {
+            if !(w >= 0.0 && w.is_finite()) {
+                return bad(format!("{name} must be a finite number >= 0, got {w}"));
+            }
+        }
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            return bad(format!(
+                "learning_rate must be > 0, got {}",
+                self.learning_rate
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.lr_final_fraction) {
+            return bad(format!(
+                "lr_final_fraction must be in [0, 1], got {}",
+                self.lr_final_fraction
+            ));
+        }
+        if self.lambda_normal > 0.0 && !(8..=4096).contains(&self.normal.resolution) {
+            return bad(format!(
+                "normal.resolution must be in 8..=4096, got {}",
+                self.normal.resolution
+            ));
+        }
+        if self.normal.refresh_every == 0 {
+            return bad("normal.refresh_every must be >= 1".into());
+        }
+        if !(self.chamfer.eps >= 0.0) {
+            return bad(format!(
+                "chamfer.eps must be >= 0, got {}",
+                self.chamfer.eps
+            ));
+        }
+        Ok(())
+    }
+
+    /// Identity weight at iteration `iter` of `n_iter`: linear from start to end.
+    pub fn lambda_identity(&self, iter: usize, n_iter: usize) -> f64 {
+        let t = if n_iter <= 1 {
+            0.0
+        } else {
+            iter as f64 / (n_iter - 1) as f64
+        };
+        self.lambda_identity_start + (self.lambda_identity_end - self.lambda_identity_start) * t
+    }
+
+    /// Learning rate at iteration `iter` of `n_iter`: linear decay to the final fraction.
+    pub fn lr(&self, iter: usize, n_iter: usize) -> f64 {
+        let t = if n_iter <= 1 {
+            0.0
+        } else {
+            iter as f64 / (n_iter - 1) as f64
+        };
+        self.learning_rate * (1.0 + (self.lr_final_fraction - 1.0) * t)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_papers() {
+        let c = RegisterConfig::default();
+        assert_eq!(c.iterations, 5000);
+        assert_eq!(
+            (c.lambda_cd, c.lambda_normal, c.lambda_flow, c.lambda_shear),
+            (1.0, 0.1, 10.0, 0.1)
+        );
+        assert!((c.lambda_identity(0, 5000) - 0.01).abs() < 1e-15);
+        assert!((c.lambda_identity(4999, 5000) - 0.0001).abs() < 1e-15);
+        assert!((c.lambda_identity(2500, 5001) - 0.00505).abs() < 1e-12);
+    }
+
+    #[test]
+    fn toml_partial_override_and_unknown_key() {
+        let c = RegisterConfig::from_toml_str(
+            "iterations = 10\n[chamfer]\nmetric = \"squared\"\n",
+            "t.toml",
+        )
+        .unwrap();
+        assert_eq!(c.iterations, 10);
+        assert_eq!(c.chamfer.metric, ChamferMetric::Squared);
+        assert_eq!(c.lambda_shear, 0.1);
+        let e = RegisterConfig::from_toml_str("iteratons = 10\n", "t.toml").unwrap_err();
+        assert!(e.to_string().contains("t.toml"), "{e}");
+        let e = RegisterConfig::from_toml_str("lambda_cd = -1.0\n", "w.toml").unwrap_err();
+        assert!(e.to_string().contains("lambda_cd"), "{e}");
+    }
+
+    #[test]
+    fn shipped_config_file_matches_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/register.toml");
+        let c = RegisterConfig::load(&path).unwrap();
+        assert_eq!(c, RegisterConfig::default());
+    }
+}

@@ -1,0 +1,520 @@
+//! The registration loop: Adam on per-face Jacobians (and per-component translations),
+//! NJF Poisson solve, loss terms, and the map back to the target's frame.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use burn::module::{Module, Param};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use glam::{DMat3, DVec3};
+use rayon::prelude::*;
+use serde::Serialize;
+use stablescore_mesh::Mesh;
+use stablescore_mesh::clean::{CleanOptions, clean};
+use stablescore_render::{RigConfig, ViewRig, default_views, parse_views};
+
+use crate::config::{RegisterConfig, RegularizerNorm};
+use crate::error::{RegisterError, Result};
+use crate::frame::{Similarity, closest_rotation};
+use crate::loss::{ChamferLoss, Loss, NormalLoss, to_points};
+use crate::op::poisson_solve;
+use crate::poisson::PoissonSolver;
+
+/// The optimised deformation: one 3x3 matrix per face, one translation per component.
+#[derive(Module, Debug)]
+pub struct Deformation {
+    /// `J~_f`, `[F, 3, 3]` (`J[f, c, k]` = d phi_c / d x_k).
+    pub jacobians: Param<Tensor<3>>,
+    /// `[C, 3]`, added to every vertex of its component after the Poisson solve.
+    pub translations: Param<Tensor<2>>,
+}
+
+/// A loss term with its weight.
+pub struct WeightedLoss {
+    pub weight: f64,
+    pub loss: Box<dyn Loss>,
+}
+
+/// How a run is controlled from outside.
+#[derive(Clone, Default)]
+pub struct RunControl {
+    /// Set to stop early; the current state is still returned.
+    pub stop: Option<Arc<AtomicBool>>,
+    /// Show an indicatif progress bar with the losses.
+    pub progress: bool,
+    /// Override the configured iteration count.
+    pub iterations: Option<usize>,
+}
+
+/// Wall-clock time per stage, seconds (per-iteration averages in milliseconds).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Timings {
+    pub setup_s: f64,
+    pub optimize_s: f64,
+    /// Mean time of one iteration, and its parts (ms).
+    pub iteration_ms: f64,
+    pub solve_ms: f64,
+    pub losses_ms: BTreeMap<String, f64>,
+    pub regularizers_ms: f64,
+    pub backward_ms: f64,
+    pub optimizer_ms: f64,
+}
+
+/// What a registration returns.
+#[derive(Clone, Debug, Serialize)]
+pub struct RegistrationResult {
+    /// Deformed position of every *input* source vertex, in the target's frame.
+    #[serde(skip)]
+    pub vertices: Vec<DVec3>,
+    pub iterations_run: usize,
+    pub stopped_early: bool,
+    /// Unweighted values of every term at the last iteration.
+    pub final_losses: BTreeMap<String, f64>,
+    /// Unweighted values every `history_every` iterations (and the last).
+    pub history: Vec<(usize, BTreeMap<String, f64>)>,
+    pub timings: Timings,
+    pub source_frame: Similarity,
+    pub target_frame: Similarity,
+}
+
+/// A prepared registration of one source onto one target.
+pub struct Registrar {
+    cfg: RegisterConfig,
+    device: Device,
+    /// Input source vertex -> vertex of the cleaned source (`u32::MAX` if dropped).
+    vertex_map: Vec<u32>,
+    /// Input source vertices (for the ones cleaning dropped).
+    input_source_v: Vec<DVec3>,
+    source_frame: Similarity,
+    target_frame: Similarity,
+    /// Cleaned source, unit frame.
+    source_v: Vec<DVec3>,
+    source_f: Vec<[u32; 3]>,
+    /// Target, unit frame.
+    target_v: Vec<DVec3>,
+    target_f: Vec<[u32; 3]>,
+    solver: Arc<PoissonSolver>,
+    losses: Vec<WeightedLoss>,
+    cameras: Vec<stablescore_render::Camera>,
+    setup_start: Instant,
+}
+
+fn check_mesh(m: &Mesh, what: &str) -> Result<()> {
+    if m.f.is_empty() {
+        return Err(RegisterError::bad_mesh(what, "mesh has no faces"));
+    }
+    stablescore_mesh::ops::check_indices(m.v.len(), &m.f)
+        .map_err(|e| RegisterError::bad_mesh(what, e.kind.to_string()))?;
+    if let Some(i) = m.v.iter().position(|p| !p.is_finite()) {
+        return Err(RegisterError::bad_mesh(
+            what,
+            format!("vertex {i} has a non-finite coordinate"),
+        ));
+    }
+    Ok(())
+}
+
+impl Registrar {
+    /// Cleans the source (weld coincident vertices, drop degenerate/duplicate faces; the
+    /// result is mapped back to the input topology at the end), normalises both meshes to
+    /// their unit frames, factors the Poisson system and sets up the geometry losses
+    /// (Chamfer, and rendered normals when `lambda_normal > 0`).
+    ///
+    /// `device` must be an autodiff device (e.g. `Device::flex().autodiff()`).
+    pub fn new(
+        source: &Mesh,
+        target: &Mesh,
+        cfg: RegisterConfig,
+        device: Device,
+        names: (&str, &str),
+    ) -> Result<Self> {
+        let setup_start = Instant::now();
+        cfg.validate("config")?;
+        check_mesh(source, names.0)?;
+        check_mesh(target, names.1)?;
+        let cleaned = clean(source, &CleanOptions::default());
+        if cleaned.mesh.f.is_empty() {
+            return Err(RegisterError::bad_mesh(
+                names.0,
+                "no faces left after removing degenerate faces",
+            ));
+        }
+        let source_frame = Similarity::unit_frame(&cleaned.mesh.v, &cleaned.mesh.f);
+        let target_frame = Similarity::unit_frame(&target.v, &target.f);
+        let source_v: Vec<DVec3> = cleaned
+            .mesh
+            .v
+            .iter()
+            .map(|&p| source_frame.to_unit(p))
+            .collect();
+        let source_f = cleaned.mesh.f.clone();
+        let target_v: Vec<DVec3> = target.v.iter().map(|&p| target_frame.to_unit(p)).collect();
+        let target_f = target.f.clone();
+        let solver = Arc::new(PoissonSolver::new(&source_v, &source_f, names.0)?);
+
+        let mut losses = Vec::new();
+        if cfg.lambda_cd > 0.0 {
+            let points = if cfg.chamfer.target_samples == 0 {
+                target_v.clone()
+            } else {
+                let s = stablescore_mesh::sample::sample_surface(
+                    &target_v,
+                    &target_f,
+                    cfg.chamfer.target_samples,
+                    cfg.chamfer.seed,
+                );
+                stablescore_mesh::sample::eval_points(&target_v, &target_f, &s)
+            };
+            losses.push(WeightedLoss {
+                weight: cfg.lambda_cd,
+                loss: Box::new(ChamferLoss::new(
+                    &target_v,
+                    &target_f,
+                    points,
+                    cfg.chamfer.metric,
+                    cfg.chamfer.eps,
+                )?),
+            });
+        }
+        let views = if cfg.normal.views.trim().is_empty() {
+            default_views()
+        } else {
+            parse_views(&cfg.normal.views).map_err(|e| RegisterError::Config {
+                path: "normal.views".into(),
+                msg: e.to_string(),
+            })?
+        };
+        let rig_cfg = RigConfig {
+            width: cfg.normal.resolution,
+            height: cfg.normal.resolution,
+            ..RigConfig::default()
+        };
+        let src_unit = Mesh::new(source_v.clone(), source_f.clone());
+        let tgt_unit = Mesh::new(target_v.clone(), target_f.clone());
+        let cameras = ViewRig::for_meshes(&[&src_unit, &tgt_unit], &views, &rig_cfg)
+            .map_err(|e| RegisterError::bad_mesh(names.1, e.to_string()))?
+            .cameras;
+        if cfg.lambda_normal > 0.0 {
+            losses.push(WeightedLoss {
+                weight: cfg.lambda_normal,
+                loss: Box::new(NormalLoss::new(
+                    &source_f,
+                    &target_v,
+                    &target_f,
+                    cameras.clone(),
+                    cfg.normal.refresh_every,
+                )),
+            });
+        }
+        Ok(Self {
+            cfg,
+            device,
+            vertex_map: cleaned.vertex_map,
+            input_source_v: source.v.clone(),
+            source_frame,
+            target_frame,
+            source_v,
+            source_f,
+            target_v,
+            target_f,
+            solver,
+            losses,
+            cameras,
+            setup_start,
+        })
+    }
+
+    /// Attaches a further loss term (e.g. the semantic flow, with `cfg.lambda_flow`). It
+    /// sees `phi` for the cleaned source ([`source_faces`](Self::source_faces)) in the
+    /// target's unit frame.
+    pub fn add_loss(&mut self, weight: f64, loss: Box<dyn Loss>) {
+        self.losses.push(WeightedLoss { weight, loss });
+    }
+
+    pub fn config(&self) -> &RegisterConfig {
+        &self.cfg
+    }
+    /// Cleaned source vertices in the source's unit frame (the undeformed `phi`).
+    pub fn source_vertices(&self) -> &[DVec3] {
+        &self.source_v
+    }
+    pub fn source_faces(&self) -> &[[u32; 3]] {
+        &self.source_f
+    }
+    /// Target vertices in the target's unit frame (where `phi` lives).
+    pub fn target_vertices(&self) -> &[DVec3] {
+        &self.target_v
+    }
+    pub fn target_faces(&self) -> &[[u32; 3]] {
+        &self.target_f
+    }
+    /// The fixed cameras shared by the source and target renders (unit frame).
+    pub fn cameras(&self) -> &[stablescore_render::Camera] {
+        &self.cameras
+    }
+    pub fn solver(&self) -> &Arc<PoissonSolver> {
+        &self.solver
+    }
+    pub fn source_frame(&self) -> Similarity {
+        self.source_frame
+    }
+    pub fn target_frame(&self) -> Similarity {
+        self.target_frame
+    }
+
+    fn initial_deformation(&self) -> Deformation {
+        let nf = self.source_f.len();
+        let j: Vec<f32> = self
+            .solver
+            .identity_jacobians()
+            .iter()
+            .map(|&x| x as f32)
+            .collect();
+        let jac = Tensor::<3>::from_data(TensorData::new(j, [nf, 3, 3]), &self.device);
+        let t = Tensor::<2>::zeros([self.solver.n_components(), 3], &self.device);
+        Deformation {
+            jacobians: Param::from_tensor(jac),
+            translations: Param::from_tensor(t),
+        }
+    }
+
+    /// Runs the optimisation and returns the deformed source in the target's frame.
+    pub fn run(&self, control: &RunControl) -> Result<RegistrationResult> {
+        let cfg = &self.cfg;
+        let n_iter = control.iterations.unwrap_or(cfg.iterations);
+        let nf = self.source_f.len();
+        let device = &self.device;
+        let mut model = self.initial_deformation();
+        let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+
+        // Area weights (sum 1): regularizers are area-weighted means over faces, so the
+        // paper's weights mean the same at any face count or resolution.
+        let total_area = self.solver.total_area();
+        let w: Vec<f32> = self
+            .solver
+            .face_areas()
+            .iter()
+            .map(|a| (a / total_area) as f32)
+            .collect();
+        let area_w = Tensor::<1>::from_data(TensorData::new(w, [nf]), device);
+        let eye = {
+            let j: Vec<f32> = self
+                .solver
+                .identity_jacobians()
+                .iter()
+                .map(|&x| x as f32)
+                .collect();
+            Tensor::<3>::from_data(TensorData::new(j, [nf, 3, 3]), device)
+        };
+        let component: Vec<i64> = self.solver.components().iter().map(|&c| c as i64).collect();
+        let n_vert = component.len();
+        let component = Tensor::<1, Int>::from_data(TensorData::new(component, [n_vert]), device);
+
+        let bar = if control.progress {
+            let b = indicatif::ProgressBar::new(n_iter as u64);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{elapsed_precise} [{bar:30}] {pos}/{len} {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            Some(b)
+        } else {
+            None
+        };
+
+        let setup_s = self.setup_start.elapsed().as_secs_f64();
+        let t_opt = Instant::now();
+        let mut timings = Timings {
+            setup_s,
+            ..Timings::default()
+        };
+        let mut loss_time: Vec<f64> = vec![0.0; self.losses.len()];
+        let mut history = Vec::new();
+        let mut last = BTreeMap::new();
+        let mut stopped_early = false;
+        let mut iters_run = 0usize;
+        let history_every = (n_iter / 50).max(1);
+
+        for it in 0..n_iter {
+            if control
+                .stop
+                .as_ref()
+                .is_some_and(|s| s.load(Ordering::SeqCst))
+            {
+                stopped_early = true;
+                break;
+            }
+            let t0 = Instant::now();
+            let jac = model.jacobians.val();
+            let mut phi = poisson_solve(jac.clone(), &self.solver);
+            if cfg.optimize_translation {
+                phi = phi + model.translations.val().select(0, component.clone());
+            }
+            let t1 = Instant::now();
+            timings.solve_ms += (t1 - t0).as_secs_f64();
+
+            let mut values: BTreeMap<String, f64> = BTreeMap::new();
+            let phi_host = to_points(&phi);
+            if let Some(bad) = phi_host.iter().position(|p| !p.is_finite()) {
+                return Err(RegisterError::BadMesh {
+                    what: "registration".into(),
+                    msg: format!(
+                        "optimisation diverged at iteration {it} (vertex {bad} is not finite); \
+                         lower the learning rate"
+                    ),
+                });
+            }
+            let mut total: Option<Tensor<1>> = None;
+            let mut add = |t: Tensor<1>| {
+                total = Some(match total.take() {
+                    None => t,
+                    Some(s) => s + t,
+                });
+            };
+            for (k, wl) in self.losses.iter().enumerate() {
+                let ts = Instant::now();
+                let l = wl.loss.loss(&phi, it);
+                values.insert(wl.loss.name().to_string(), l.clone().into_scalar::<f64>());
+                add(l.mul_scalar(wl.weight));
+                loss_time[k] += ts.elapsed().as_secs_f64();
+            }
+
+            let tr = Instant::now();
+            let lam_id = cfg.lambda_identity(it, n_iter);
+            let per_face_norm = |d: Tensor<3>| -> Tensor<1> {
+                let sq = d.powi_scalar(2).sum_dim(2).sum_dim(1).reshape([nf]);
+                match cfg.regularizer_norm {
+                    RegularizerNorm::Frobenius => sq.add_scalar(1e-12).sqrt(),
+                    RegularizerNorm::Squared => sq,
+                }
+            };
+            if lam_id > 0.0 {
+                let l = (per_face_norm(jac.clone() - eye.clone()) * area_w.clone()).sum();
+                values.insert("identity".into(), l.clone().into_scalar::<f64>());
+                add(l.mul_scalar(lam_id));
+            }
+            if cfg.lambda_shear > 0.0 {
+                // R_f (closest rotation of J~_f) is a constant: by the envelope theorem the
+                // gradient of min_R ||J - R|| is that of ||J - R*|| with R* fixed.
+                let jh: Vec<f64> = jac.to_data().iter::<f64>().collect();
+                let rot: Vec<f32> = jh
+                    .par_chunks_exact(9)
+                    .flat_map_iter(|m| {
+                        // Row-major J[c][k] -> glam column-major.
+                        let mm = DMat3::from_cols_array(&[
+                            m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8],
+                        ]);
+                        let r = closest_rotation(mm).transpose().to_cols_array();
+                        r.map(|x| x as f32)
+                    })
+                    .collect();
+                let rot = Tensor::<3>::from_data(TensorData::new(rot, [nf, 3, 3]), device);
+                let l = (per_face_norm(jac.clone() - rot) * area_w.clone()).sum();
+                values.insert("shear".into(), l.clone().into_scalar::<f64>());
+                add(l.mul_scalar(cfg.lambda_shear));
+            }
+            let tb = Instant::now();
+            timings.regularizers_ms += (tb - tr).as_secs_f64();
+
+            let Some(total) = total else {
+                break; // nothing to optimise
+            };
+            let total_value = total.clone().into_scalar::<f64>();
+            values.insert("total".into(), total_value);
+            let grads = total.backward();
+            let grads = GradientsParams::from_grads(grads, &model);
+            let ts = Instant::now();
+            timings.backward_ms += (ts - tb).as_secs_f64();
+            model = optim.step(cfg.lr(it, n_iter), model, grads);
+            timings.optimizer_ms += ts.elapsed().as_secs_f64();
+
+            if it % history_every == 0 || it + 1 == n_iter {
+                history.push((it, values.clone()));
+            }
+            if let Some(b) = &bar {
+                if it % 10 == 0 {
+                    let msg: Vec<String> =
+                        values.iter().map(|(k, v)| format!("{k} {v:.3e}")).collect();
+                    b.set_message(msg.join("  "));
+                }
+                b.inc(1);
+            }
+            last = values;
+            iters_run = it + 1;
+        }
+        if let Some(b) = &bar {
+            b.finish();
+        }
+
+        // Final positions (no gradient needed).
+        let jac = model.jacobians.val().inner();
+        let mut phi = poisson_solve(jac, &self.solver);
+        if cfg.optimize_translation {
+            phi = phi
+                + model
+                    .translations
+                    .val()
+                    .inner()
+                    .select(0, component.inner());
+        }
+        let phi_unit = to_points(&phi);
+        timings.optimize_s = t_opt.elapsed().as_secs_f64();
+        let per = |s: f64| {
+            if iters_run == 0 {
+                0.0
+            } else {
+                1e3 * s / iters_run as f64
+            }
+        };
+        timings.iteration_ms = per(timings.optimize_s);
+        timings.solve_ms = per(timings.solve_ms);
+        timings.regularizers_ms = per(timings.regularizers_ms);
+        timings.backward_ms = per(timings.backward_ms);
+        timings.optimizer_ms = per(timings.optimizer_ms);
+        for (k, wl) in self.losses.iter().enumerate() {
+            timings
+                .losses_ms
+                .insert(wl.loss.name().to_string(), per(loss_time[k]));
+        }
+
+        // Back to the input source topology, in the target's frame. Vertices the cleaning
+        // dropped (unreferenced) follow the rough alignment.
+        let vertices = (0..self.input_source_v.len())
+            .map(|i| {
+                let m = self.vertex_map[i];
+                if m == u32::MAX {
+                    let p = self.source_frame.to_unit(self.input_source_v[i]);
+                    self.target_frame.from_unit(p)
+                } else {
+                    self.target_frame.from_unit(phi_unit[m as usize])
+                }
+            })
+            .collect();
+        Ok(RegistrationResult {
+            vertices,
+            iterations_run: iters_run,
+            stopped_early,
+            final_losses: last,
+            history,
+            timings,
+            source_frame: self.source_frame,
+            target_frame: self.target_frame,
+        })
+    }
+}
+
+/// Registers `source` onto `target` with the geometry terms only.
+pub fn register(
+    source: &Mesh,
+    target: &Mesh,
+    cfg: &RegisterConfig,
+    device: Device,
+    control: &RunControl,
+) -> Result<RegistrationResult> {
+    Registrar::new(source, target, cfg.clone(), device, ("source", "target"))?.run(control)
+}

@@ -1,0 +1,179 @@
+//! Small parametric test shapes and smooth deformations of them (for tests, benchmarks and
+//! the end-to-end check). Kept local so the crate's tests do not depend on the primitive
+//! generators of other crates.
+
+use std::collections::HashMap;
+
+use glam::DVec3;
+
+/// Unit icosphere: the icosahedron subdivided `subdiv` times, projected to the sphere.
+/// `20 * 4^subdiv` faces, counter-clockwise seen from outside.
+pub fn icosphere(subdiv: u32) -> (Vec<DVec3>, Vec<[u32; 3]>) {
+    let t = (1.0 + 5f64.sqrt()) / 2.0;
+    let mut v: Vec<DVec3> = [
+        (-1.0, t, 0.0),
+        (1.0, t, 0.0),
+        (-1.0, -t, 0.0),
+        (1.0, -t, 0.0),
+        (0.0, -1.0, t),
+        (0.0, 1.0, t),
+        (0.0, -1.0, -t),
+        (0.0, 1.0, -t),
+        (t, 0.0, -1.0),
+        (t, 0.0, 1.0),
+        (-t, 0.0, -1.0),
+        (-t, 0.0, 1.0),
+    ]
+    .iter()
+    .map(|&(x, y, z)| DVec3::new(x, y, z).normalize())
+    .collect();
+    let mut f: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..subdiv {
+        let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+        let mut midpoint = |a: u32, b: u32, v: &mut Vec<DVec3>| -> u32 {
+            let key = (a.min(b), a.max(b));
+            *mid.entry(key).or_insert_with(|| {
+                v.push(((v[a as usize] + v[b as usize]) * 0.5).normalize());
+                (v.len() - 1) as u32
+            })
+        };
+        let mut nf = Vec::with_capacity(f.len() * 4);
+        for &[a, b, c] in &f {
+            let ab = midpoint(a, b, &mut v);
+            let bc = midpoint(b, c, &mut v);
+            let ca = midpoint(c, a, &mut v);
+            nf.extend_from_slice(&[[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
+        }
+        f = nf;
+    }
+    (v, f)
+}
+
+/// Closed cylinder of radius 1 along z in `[-h/2, h/2]`: `seg` segments around, `rings`
+/// rings along the axis, and a fan cap at each end. `2 * seg * (rings - 1) + 2 * seg` faces.
+pub fn closed_cylinder(seg: usize, rings: usize, h: f64) -> (Vec<DVec3>, Vec<[u32; 3]>) {
+    assert!(seg >= 3 && rings >= 2);
+    let mut v = Vec::new();
+    for r in 0..rings {
+        let z = -h / 2.0 + h * r as f64 / (rings - 1) as f64;
+        for s in 0..seg {
+            let a = std::f64::consts::TAU * s as f64 / seg as f64;
+            v.push(DVec3::new(a.cos(), a.sin(), z));
+        }
+    }
+    let id = |r: usize, s: usize| (r * seg + s % seg) as u32;
+    let mut f = Vec::new();
+    for r in 0..rings - 1 {
+        for s in 0..seg {
+            f.push([id(r, s), id(r, s + 1), id(r + 1, s + 1)]);
+            f.push([id(r, s), id(r + 1, s + 1), id(r + 1, s)]);
+        }
+    }
+    let bottom = v.len() as u32;
+    v.push(DVec3::new(0.0, 0.0, -h / 2.0));
+    let top = v.len() as u32;
+    v.push(DVec3::new(0.0, 0.0, h / 2.0));
+    for s in 0..seg {
+        f.push([bottom, id(0, s + 1), id(0, s)]);
+        f.push([top, id(rings - 1, s), id(rings - 1, s + 1)]);
+    }
+    (v, f)
+}
+
+/// A smooth, non-isometric deformation: stretch along z by `stretch`, bend the z axis into
+/// an arc of curvature `bend` (in the x-z plane) and add a gentle bulge. Maps a point of the
+/// undeformed shape to its deformed position.
+pub fn bend_stretch(p: DVec3, stretch: f64, bend: f64) -> DVec3 {
+    let z = p.z * stretch;
+    let bulge = 1.0 + 0.15 * (-(p.z * p.z) * 2.0).exp();
+    let x = p.x * bulge;
+    let y = p.y * bulge;
+    if bend.abs() < 1e-12 {
+        return DVec3::new(x, y, z);
+    }
+    // Bend: the line x = 0 becomes a circle of radius 1/bend centred at (1/bend, 0, 0).
+    let r = 1.0 / bend;
+    let theta = z * bend;
+    let (s, c) = theta.sin_cos();
+    DVec3::new(r - (r - x) * c, y, (r - x) * s)
+}
+
+/// A grid of `(nx+1) x (ny+1)` vertices on `[0,1]^2` at z = 0, two triangles per cell.
+pub fn grid(nx: usize, ny: usize) -> (Vec<DVec3>, Vec<[u32; 3]>) {
+    let mut v = Vec::new();
+    for j in 0..=ny {
+        for i in 0..=nx {
+            v.push(DVec3::new(i as f64 / nx as f64, j as f64 / ny as f64, 0.0));
+        }
+    }
+    let id = |i: usize, j: usize| (j * (nx + 1) + i) as u32;
+    let mut f = Vec::new();
+    for j in 0..ny {
+        for i in 0..nx {
+            f.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+            f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+        }
+    }
+    (v, f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn euler(v: &[DVec3], f: &[[u32; 3]]) -> i64 {
+        let mut edges = std::collections::HashSet::new();
+        for t in f {
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                edges.insert((a.min(b), a.max(b)));
+            }
+        }
+        v.len() as i64 - edges.len() as i64 + f.len() as i64
+    }
+
+    #[test]
+    fn shapes_are_closed_and_outward() {
+        for (v, f) in [icosphere(2), closed_cylinder(12, 5, 2.0)] {
+            assert_eq!(euler(&v, &f), 2);
+            // Signed volume positive <=> counter-clockwise seen from outside.
+            let vol: f64 = f
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = t.map(|i| v[i as usize]);
+                    a.dot(b.cross(c)) / 6.0
+                })
+                .sum();
+            assert!(vol > 0.0, "volume {vol}");
+        }
+        assert_eq!(icosphere(3).1.len(), 1280);
+    }
+
+    #[test]
+    fn bend_stretch_identity_when_trivial_far_from_bulge() {
+        let p = DVec3::new(0.3, -0.2, 3.0);
+        let q = bend_stretch(p, 1.0, 0.0);
+        assert!((q - p).length() < 1e-6);
+    }
+}

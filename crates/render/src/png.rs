@@ -1,0 +1,203 @@
+//! 8-bit images from render outputs, and atomic PNG writes.
+//!
+//! Encodings: normals `n -> round((n + 1) / 2 * 255)`; masks 0/255; depth near
+//! bright (255) to far dark (32), background 0; colour linear -> sRGB.
+
+use std::io::Write;
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use image::{GrayImage, ImageEncoder, RgbImage};
+
+use crate::error::{RenderError, Result};
+use crate::raster::{BACKGROUND, Raster};
+use crate::shade::{linear_to_srgb, normalized_depth};
+
+/// Background colour of normal and colour images.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Background {
+    #[default]
+    Black,
+    White,
+}
+
+impl Background {
+    fn rgb(self) -> [u8; 3] {
+        match self {
+            Background::Black => [0; 3],
+            Background::White => [255; 3],
+        }
+    }
+}
+
+fn check_len(what: &str, got: usize, raster: &Raster) -> Result<()> {
+    if got != raster.len() {
+        return Err(RenderError::SizeMismatch(format!(
+            "{what} has {got} pixels but the raster is {}x{} = {}",
+            raster.width,
+            raster.height,
+            raster.len()
+        )));
+    }
+    Ok(())
+}
+
+fn unit_to_byte(x: f32) -> u8 {
+    (x.clamp(0.0, 1.0) * 255.0).round() as u8
+}
+
+/// Normal image: `round((n + 1) / 2 * 255)` per channel on covered pixels.
+pub fn normal_image(raster: &Raster, normals: &[[f32; 3]], bg: Background) -> Result<RgbImage> {
+    check_len("normal map", normals.len(), raster)?;
+    let mut img = RgbImage::new(raster.width, raster.height);
+    for (i, px) in img.pixels_mut().enumerate() {
+        px.0 = if raster.face[i] == BACKGROUND {
+            bg.rgb()
+        } else {
+            normals[i].map(|c| unit_to_byte(0.5 * (c + 1.0)))
+        };
+    }
+    Ok(img)
+}
+
+/// Colour image: linear RGB encoded to sRGB on covered pixels.
+pub fn rgb_image(raster: &Raster, rgb: &[[f32; 3]], bg: Background) -> Result<RgbImage> {
+    check_len("colour image", rgb.len(), raster)?;
+    let mut img = RgbImage::new(raster.width, raster.height);
+    for (i, px) in img.pixels_mut().enumerate() {
+        px.0 = if raster.face[i] == BACKGROUND {
+            bg.rgb()
+        } else {
+            rgb[i].map(|c| unit_to_byte(linear_to_srgb(c)))
+        };
+    }
+    Ok(img)
+}
+
+/// Mask image: 255 on covered pixels, 0 elsewhere.
+pub fn mask_image(raster: &Raster) -> GrayImage {
+    GrayImage::from_fn(raster.width, raster.height, |x, y| {
+        image::Luma([if raster.face[raster.index(x, y)] == BACKGROUND {
+            0
+        } else {
+            255
+        }])
+    })
+}
+
+/// Depth image: `255 - 223 t` with `t` the [normalized depth](normalized_depth)
+/// (nearest 255, farthest 32), background 0.
+pub fn depth_image_u8(raster: &Raster) -> GrayImage {
+    let t = normalized_depth(raster);
+    GrayImage::from_fn(raster.width, raster.height, |x, y| {
+        let v = t[raster.index(x, y)];
+        image::Luma([if v.is_nan() {
+            0
+        } else {
+            (255.0 - 223.0 * v).round() as u8
+        }])
+    })
+}
+
+/// Save a camera-space normal map (see [`normal_image`]) as PNG, atomically.
+pub fn save_normal_png(
+    path: &Path,
+    raster: &Raster,
+    normals: &[[f32; 3]],
+    bg: Background,
+) -> Result<()> {
+    let img = normal_image(raster, normals, bg)?;
+    write_png_atomic(
+        path,
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::Rgb8,
+    )
+}
+
+/// Save a linear colour image (see [`rgb_image`]) as PNG, atomically.
+pub fn save_rgb_png(path: &Path, raster: &Raster, rgb: &[[f32; 3]], bg: Background) -> Result<()> {
+    let img = rgb_image(raster, rgb, bg)?;
+    write_png_atomic(
+        path,
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::Rgb8,
+    )
+}
+
+/// Save the foreground mask (see [`mask_image`]) as PNG, atomically.
+pub fn save_mask_png(path: &Path, raster: &Raster) -> Result<()> {
+    let img = mask_image(raster);
+    write_png_atomic(
+        path,
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::L8,
+    )
+}
+
+/// Save the normalized depth (see [`depth_image_u8`]) as PNG, atomically.
+pub fn save_depth_png(path: &Path, raster: &Raster) -> Result<()> {
+    let img = depth_image_u8(raster);
+    write_png_atomic(
+        path,
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::L8,
+    )
+}
+
+/// Encode `pixels` as PNG and write them to `path` atomically: the bytes go to a
+/// temporary file in the same directory, which is flushed and then renamed over
+/// `path`, so readers never see a partial file.
+pub fn write_png_atomic(
+    path: &Path,
+    pixels: &[u8],
+    width: u32,
+    height: u32,
+    color: image::ExtendedColorType,
+) -> Result<()> {
+    let werr = |message: String| RenderError::Write {
+        path: path.to_path_buf(),
+        message,
+    };
+    let mut bytes = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut bytes)
+        .write_image(pixels, width, height, color)
+        .map_err(|e| werr(format!("PNG encoding failed: {e}")))?;
+    write_atomic(path, &bytes).map_err(|e| werr(e.to_string()))
+}
+
+/// Write `bytes` to `path` through a temporary sibling file and a rename.
+fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let name = path
+        .file_name()
+        .ok_or_else(|| std::io::Error::other("path has no file name"))?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let tmp = dir.join(format!(
+        ".{}.{}.{}.tmp",
+        name.to_string_lossy(),
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let result = (|| {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}

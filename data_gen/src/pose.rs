@@ -1,0 +1,532 @@
+//! Poses for the MPFB2 default rig: anatomical joint angles with plausible limits, the A-pose and
+//! T-pose presets, MPFB pose files (`poses/*/*.json`, bone-local Blender Euler angles), and a
+//! seeded sampler.
+//!
+//! Axes (model space, rest pose): `+X` is the character's left, `+Y` up, `+Z` forward. Every
+//! angle below is a rotation in these rest axes about the joint (see [`crate::rig`]):
+//!
+//! - spine / neck: `flex` about `+X` (bend forward), `side` about `-Z` (bend to the left),
+//!   `twist` about `+Y` (turn to the left); spread over spine05..spine01 and neck01..head;
+//! - arm: `elevation` is absolute (0 = horizontal, `-pi/4` = A-pose, negative = down), reached
+//!   by abduction about `+Z` (left) / `-Z` (right) at the shoulder; `flexion` then swings the
+//!   arm forwards out of the frontal plane (about `d x Z`, `d` the abducted arm direction);
+//!   `twist` turns it about its own axis; `elbow` is the absolute bend
+//!   (0 = straight) about the elbow's hinge axis (the bone's Blender X axis); `wrist` bends the
+//!   hand;
+//! - leg: `abduction` spreads the thigh outwards, `flexion` raises it forwards (as for arms),
+//!   `twist` about its axis, `knee` absolute bend (heel backwards), `ankle` about the foot's X;
+//! - `finger_curl` bends every finger joint (thumbs half as much).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use glam::{Affine3A, Quat, Vec3};
+use rand::{Rng, RngExt};
+use serde::{Deserialize, Serialize};
+
+use crate::assets::{AssetError, Result};
+use crate::rig::{Rig, Skeleton, blender_euler_xyz};
+
+/// Angles of one arm (radians).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ArmAngles {
+    /// Absolute elevation of the upper arm in the frontal plane (None = keep the rest pose).
+    pub elevation: Option<f32>,
+    pub flexion: f32,
+    pub twist: f32,
+    /// Absolute elbow bend (None = keep the rest bend).
+    pub elbow: Option<f32>,
+    pub wrist: f32,
+}
+
+impl Default for ArmAngles {
+    fn default() -> Self {
+        Self {
+            elevation: None,
+            flexion: 0.0,
+            twist: 0.0,
+            elbow: None,
+            wrist: 0.0,
+        }
+    }
+}
+
+/// Angles of one leg (radians).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LegAngles {
+    pub flexion: f32,
+    pub abduction: f32,
+    pub twist: f32,
+    /// Absolute knee bend (None = keep the rest bend).
+    pub knee: Option<f32>,
+    pub ankle: f32,
+}
+
+/// A pose of the default rig: optional MPFB bone-local rotations, then anatomical angles.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Pose {
+    /// Turn of the whole body about `+Y`.
+    pub root_yaw: f32,
+    pub spine_flex: f32,
+    pub spine_side: f32,
+    pub spine_twist: f32,
+    pub neck_flex: f32,
+    pub neck_side: f32,
+    pub neck_twist: f32,
+    pub arm_l: ArmAngles,
+    pub arm_r: ArmAngles,
+    pub leg_l: LegAngles,
+    pub leg_r: LegAngles,
+    pub finger_curl: f32,
+    /// Bone-local Blender Euler XYZ rotations, as in MPFB pose files (applied first).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub local_euler: BTreeMap<String, [f32; 3]>,
+}
+
+/// Joint limits and how often the sampler uses each preset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PoseLimits {
+    pub root_yaw: (f32, f32),
+    pub spine_flex: (f32, f32),
+    pub spine_side: (f32, f32),
+    pub spine_twist: (f32, f32),
+    pub neck_flex: (f32, f32),
+    pub neck_side: (f32, f32),
+    pub neck_twist: (f32, f32),
+    pub arm_elevation: (f32, f32),
+    pub arm_flexion: (f32, f32),
+    pub arm_twist: (f32, f32),
+    pub elbow: (f32, f32),
+    pub wrist: (f32, f32),
+    pub leg_flexion: (f32, f32),
+    pub leg_abduction: (f32, f32),
+    pub leg_twist: (f32, f32),
+    pub knee: (f32, f32),
+    pub ankle: (f32, f32),
+    pub finger_curl: (f32, f32),
+    /// Probability of returning the exact A-pose, T-pose.
+    pub p_a_pose: f64,
+    pub p_t_pose: f64,
+    /// Probability that a joint group stays near neutral (small noise) instead of using its
+    /// full range; keeps a share of calm poses.
+    pub p_calm: f64,
+}
+
+impl Default for PoseLimits {
+    fn default() -> Self {
+        Self {
+            root_yaw: (0.0, 0.0),
+            spine_flex: (-0.3, 0.6),
+            spine_side: (-0.35, 0.35),
+            spine_twist: (-0.5, 0.5),
+            neck_flex: (-0.4, 0.5),
+            neck_side: (-0.35, 0.35),
+            neck_twist: (-0.7, 0.7),
+            arm_elevation: (-1.25, 1.2),
+            arm_flexion: (-0.5, 1.4),
+            arm_twist: (-0.5, 0.5),
+            elbow: (0.0, 2.0),
+            wrist: (-0.5, 0.5),
+            leg_flexion: (-0.3, 1.35),
+            leg_abduction: (-0.12, 0.6),
+            leg_twist: (-0.4, 0.4),
+            knee: (0.0, 1.9),
+            ankle: (-0.4, 0.4),
+            finger_curl: (0.0, 0.8),
+            p_a_pose: 0.05,
+            p_t_pose: 0.05,
+            p_calm: 0.3,
+        }
+    }
+}
+
+const SPINE: [&str; 5] = ["spine05", "spine04", "spine03", "spine02", "spine01"];
+const NECK: [&str; 4] = ["neck01", "neck02", "neck03", "head"];
+
+fn sided(name: &str, left: bool) -> String {
+    format!("{name}.{}", if left { "L" } else { "R" })
+}
+
+/// Angle between two directions.
+fn angle_between(a: Vec3, b: Vec3) -> f32 {
+    a.normalize_or_zero()
+        .dot(b.normalize_or_zero())
+        .clamp(-1.0, 1.0)
+        .acos()
+}
+
+impl Pose {
+    /// The rest pose of MakeHuman (arms about 45 degrees down, elbows slightly bent).
+    pub fn rest() -> Self {
+        Self::default()
+    }
+
+    /// A-pose: arms 45 degrees below horizontal, elbows and knees straight.
+    pub fn a_pose() -> Self {
+        Self::arms_at(-std::f32::consts::FRAC_PI_4)
+    }
+
+    /// T-pose: arms horizontal, elbows and knees straight.
+    pub fn t_pose() -> Self {
+        Self::arms_at(0.0)
+    }
+
+    fn arms_at(elevation: f32) -> Self {
+        let arm = ArmAngles {
+            elevation: Some(elevation),
+            elbow: Some(0.0),
+            ..Default::default()
+        };
+        let leg = LegAngles {
+            knee: Some(0.0),
+            ..Default::default()
+        };
+        Self {
+            arm_l: arm.clone(),
+            arm_r: arm,
+            leg_l: leg.clone(),
+            leg_r: leg,
+            ..Default::default()
+        }
+    }
+
+    /// Read an MPFB pose file (`{"bone_rotations": {bone: [x, y, z]}}`, Blender Euler XYZ in
+    /// the bone's local frame).
+    pub fn from_mpfb_json(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| AssetError::io(path, e))?;
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| AssetError::parse(path, format!("JSON: {e}")))?;
+        let rot = v
+            .get("bone_rotations")
+            .and_then(|r| r.as_object())
+            .ok_or_else(|| AssetError::parse(path, "no 'bone_rotations' object"))?;
+        let mut local_euler = BTreeMap::new();
+        for (bone, e) in rot {
+            let arr: Option<Vec<f32>> = e
+                .as_array()
+                .and_then(|a| a.iter().map(|x| x.as_f64().map(|x| x as f32)).collect());
+            match arr.as_deref() {
+                Some([x, y, z]) if x.is_finite() && y.is_finite() && z.is_finite() => {
+                    local_euler.insert(bone.clone(), [*x, *y, *z]);
+                }
+                _ => {
+                    return Err(AssetError::parse(
+                        path,
+                        format!("bone '{bone}': expected [x, y, z]"),
+                    ));
+                }
+            }
+        }
+        Ok(Self {
+            local_euler,
+            ..Default::default()
+        })
+    }
+
+    /// The global transform applied to the root (yaw about +Y).
+    pub fn root_transform(&self) -> Affine3A {
+        Affine3A::from_rotation_y(self.root_yaw)
+    }
+
+    /// Rest-axes rotation of every bone of `rig` (identity for bones this pose does not move).
+    pub fn rotations(&self, rig: &Rig, skel: &Skeleton) -> Vec<Quat> {
+        let mut q = vec![Quat::IDENTITY; rig.n_bones()];
+        for (bone, e) in &self.local_euler {
+            if let Some(b) = rig.bone(bone) {
+                let f = Quat::from_mat3(&skel.frames[b]);
+                q[b] = f * blender_euler_xyz(Vec3::from_array(*e)) * f.conjugate();
+            }
+        }
+        // Premultiply a world rotation onto bone `name`.
+        fn apply_to(q: &mut [Quat], rig: &Rig, name: &str, r: Quat) {
+            if let Some(b) = rig.bone(name) {
+                q[b] = r * q[b];
+            }
+        }
+        let n_spine = SPINE.len() as f32;
+        let spine = Quat::from_rotation_x(self.spine_flex / n_spine)
+            * Quat::from_rotation_z(-self.spine_side / n_spine)
+            * Quat::from_rotation_y(self.spine_twist / n_spine);
+        for s in SPINE {
+            apply_to(&mut q, rig, s, spine);
+        }
+        let n_neck = NECK.len() as f32;
+        let neck = Quat::from_rotation_x(self.neck_flex / n_neck)
+            * Quat::from_rotation_z(-self.neck_side / n_neck)
+            * Quat::from_rotation_y(self.neck_twist / n_neck);
+        for s in NECK {
+            apply_to(&mut q, rig, s, neck);
+        }
+        let pos = |name: &str, head: bool| -> Option<Vec3> {
+            rig.bone(name)
+                .map(|b| if head { skel.heads[b] } else { skel.tails[b] })
+        };
+        for left in [true, false] {
+            let side = if left { 1.0 } else { -1.0 };
+            let arm = if left { &self.arm_l } else { &self.arm_r };
+            let (Some(shoulder), Some(elbow), Some(wrist)) = (
+                pos(&sided("upperarm01", left), true),
+                pos(&sided("lowerarm01", left), true),
+                pos(&sided("wrist", left), true),
+            ) else {
+                continue;
+            };
+            let upper = elbow - shoulder;
+            let fore = wrist - elbow;
+            // Elbow: absolute bend about the hinge (bone X axis, oriented so + bends).
+            if let Some(b) = rig.bone(&sided("lowerarm01", left)) {
+                let x = skel.frames[b].x_axis;
+                let bend_rest = angle_between(upper, fore);
+                let axis = hinge_axis(x, upper, fore, Vec3::Z);
+                let target = arm.elbow.unwrap_or(bend_rest);
+                q[b] = Quat::from_axis_angle(axis, target - bend_rest) * q[b];
+            }
+            if let Some(b) = rig.bone(&sided("wrist", left)) {
+                q[b] = Quat::from_axis_angle(skel.frames[b].x_axis, arm.wrist) * q[b];
+            }
+            // Shoulder: twist about the arm, abduction to the target elevation, then flexion.
+            let rest_elev = upper.y.atan2(upper.x.abs().max(1e-6));
+            let abd = arm.elevation.map(|e| e - rest_elev).unwrap_or(0.0);
+            // Above horizontal, the clavicle takes a quarter of the raise.
+            let above = arm.elevation.map(|e| e.max(0.0)).unwrap_or(0.0);
+            let clav = 0.25 * above;
+            let r = swing(upper, side, abd, clav, arm.flexion, arm.twist);
+            apply_to(&mut q, rig, &sided("upperarm01", left), r);
+            apply_to(
+                &mut q,
+                rig,
+                &sided("shoulder01", left),
+                Quat::from_axis_angle(side * Vec3::Z, clav),
+            );
+
+            let leg = if left { &self.leg_l } else { &self.leg_r };
+            let (Some(hip), Some(knee), Some(ankle)) = (
+                pos(&sided("upperleg01", left), true),
+                pos(&sided("lowerleg01", left), true),
+                pos(&sided("foot", left), true),
+            ) else {
+                continue;
+            };
+            let thigh = knee - hip;
+            let shin = ankle - knee;
+            if let Some(b) = rig.bone(&sided("lowerleg01", left)) {
+                let x = skel.frames[b].x_axis;
+                let bend_rest = angle_between(thigh, shin);
+                let axis = hinge_axis(x, thigh, shin, -Vec3::Z);
+                let target = leg.knee.unwrap_or(bend_rest);
+                q[b] = Quat::from_axis_angle(axis, target - bend_rest) * q[b];
+            }
+            if let Some(b) = rig.bone(&sided("foot", left)) {
+                q[b] = Quat::from_axis_angle(skel.frames[b].x_axis, leg.ankle) * q[b];
+            }
+            let r = swing(thigh, side, leg.abduction, 0.0, leg.flexion, leg.twist);
+            apply_to(&mut q, rig, &sided("upperleg01", left), r);
+
+            if self.finger_curl != 0.0 {
+                for f in 1..=5 {
+                    for k in 1..=3 {
+                        let name = sided(&format!("finger{f}-{k}"), left);
+                        if let Some(b) = rig.bone(&name) {
+                            let amount = if f == 1 { 0.5 } else { 1.0 } * self.finger_curl;
+                            let x = skel.frames[b].x_axis;
+                            let d = skel.tails[b] - skel.heads[b];
+                            // Curl towards the palm: the side the rest hand bends to (-Y of the
+                            // palm is unknown here), so use the hinge rule with "down" as the
+                            // fallback direction.
+                            let axis = hinge_axis(x, d, d, -Vec3::Y);
+                            q[b] = Quat::from_axis_angle(axis, amount) * q[b];
+                        }
+                    }
+                }
+            }
+        }
+        q
+    }
+
+    /// Draw a pose within `limits` (deterministic for a seeded `rng`).
+    pub fn sample<R: Rng + ?Sized>(rng: &mut R, limits: &PoseLimits) -> Self {
+        let u = rng.random::<f64>();
+        if u < limits.p_a_pose {
+            return Self::a_pose();
+        }
+        if u < limits.p_a_pose + limits.p_t_pose {
+            return Self::t_pose();
+        }
+        let calm = limits.p_calm;
+        let draw = |rng: &mut R, (lo, hi): (f32, f32), neutral: f32, is_calm: bool| -> f32 {
+            if is_calm {
+                let span = 0.1 * (hi - lo);
+                (neutral + span * (rng.random::<f32>() - 0.5)).clamp(lo.min(hi), hi.max(lo))
+            } else {
+                lo + (hi - lo) * rng.random::<f32>()
+            }
+        };
+        let mut p = Pose::default();
+        let c = rng.random_bool(calm);
+        p.root_yaw = draw(rng, limits.root_yaw, 0.0, false);
+        p.spine_flex = draw(rng, limits.spine_flex, 0.0, c);
+        p.spine_side = draw(rng, limits.spine_side, 0.0, c);
+        p.spine_twist = draw(rng, limits.spine_twist, 0.0, c);
+        let c = rng.random_bool(calm);
+        p.neck_flex = draw(rng, limits.neck_flex, 0.0, c);
+        p.neck_side = draw(rng, limits.neck_side, 0.0, c);
+        p.neck_twist = draw(rng, limits.neck_twist, 0.0, c);
+        for left in [true, false] {
+            let c = rng.random_bool(calm);
+            let arm = ArmAngles {
+                elevation: Some(draw(
+                    rng,
+                    limits.arm_elevation,
+                    -std::f32::consts::FRAC_PI_4,
+                    c,
+                )),
+                flexion: draw(rng, limits.arm_flexion, 0.0, c),
+                twist: draw(rng, limits.arm_twist, 0.0, c),
+                elbow: Some(draw(rng, limits.elbow, 0.3, c)),
+                wrist: draw(rng, limits.wrist, 0.0, c),
+            };
+            let c = rng.random_bool(calm);
+            let leg = LegAngles {
+                flexion: draw(rng, limits.leg_flexion, 0.0, c),
+                abduction: draw(rng, limits.leg_abduction, 0.05, c),
+                twist: draw(rng, limits.leg_twist, 0.0, c),
+                knee: Some(draw(rng, limits.knee, 0.1, c)),
+                ankle: draw(rng, limits.ankle, 0.0, c),
+            };
+            if left {
+                p.arm_l = arm;
+                p.leg_l = leg;
+            } else {
+                p.arm_r = arm;
+                p.leg_r = leg;
+            }
+        }
+        let c = rng.random_bool(calm);
+        p.finger_curl = draw(rng, limits.finger_curl, 0.1, c);
+        p
+    }
+
+    /// Every `.json` pose shipped under `poses/` that parses.
+    pub fn shipped(poses_dir: &Path) -> Vec<(String, Pose)> {
+        let mut out = Vec::new();
+        let Ok(dirs) = std::fs::read_dir(poses_dir) else {
+            return out;
+        };
+        let mut files: Vec<_> = dirs
+            .flatten()
+            .filter_map(|d| std::fs::read_dir(d.path()).ok())
+            .flat_map(|r| r.flatten().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e == "json"))
+            .collect();
+        files.sort();
+        for f in files {
+            if let Ok(p) = Pose::from_mpfb_json(&f) {
+                let name = f
+                    .strip_prefix(poses_dir)
+                    .unwrap_or(&f)
+                    .to_string_lossy()
+                    .into_owned();
+                out.push((name, p));
+            }
+        }
+        out
+    }
+}
+
+/// Ball-joint rotation of a limb with rest direction `d0`: twist about `d0`, abduction about
+/// `side * Z` (`abd - parent_share`, the parent taking the rest), then flexion about
+/// `d1 x Z` (`d1` the abducted direction), which swings the limb forwards from wherever the
+/// abduction put it in the frontal plane.
+fn swing(d0: Vec3, side: f32, abd: f32, parent_share: f32, flexion: f32, twist: f32) -> Quat {
+    let d0 = d0.normalize_or_zero();
+    let r_abd = Quat::from_axis_angle(side * Vec3::Z, abd);
+    let d1 = r_abd * d0;
+    let axis = d1.cross(Vec3::Z).try_normalize().unwrap_or(-Vec3::X);
+    Quat::from_axis_angle(axis, flexion)
+        * Quat::from_axis_angle(side * Vec3::Z, abd - parent_share)
+        * Quat::from_axis_angle(d0, side * twist)
+}
+
+/// The hinge axis `±x` that bends a joint: positive rotation should increase the angle between
+/// `a` (parent segment) and `b` (child segment). When they are nearly parallel, the sign is the
+/// one that moves the child's end towards `fallback`.
+fn hinge_axis(x: Vec3, a: Vec3, b: Vec3, fallback: Vec3) -> Vec3 {
+    let x = x.normalize_or_zero();
+    let c = a.normalize_or_zero().cross(b.normalize_or_zero());
+    let s = if c.length() > 0.15 {
+        x.dot(c)
+    } else {
+        // d(end)/d(theta) = x cross b: make it point towards the fallback direction.
+        x.cross(b).dot(fallback)
+    };
+    if s >= 0.0 { x } else { -x }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand::rngs::StdRng;
+
+    #[test]
+    fn hinge_axis_bends_outward() {
+        // Upper segment along -Y, child bent towards +Z: the axis must increase the bend.
+        let a = -Vec3::Y;
+        let b = Vec3::new(0.0, -1.0, 0.5);
+        let ax = hinge_axis(Vec3::X, a, b, Vec3::Z);
+        let b2 = Quat::from_axis_angle(ax, 0.1) * b;
+        assert!(angle_between(a, b2) > angle_between(a, b));
+        // Straight segments: fall back to moving the end towards +Z.
+        let ax = hinge_axis(-Vec3::X, a, a, Vec3::Z);
+        let e = Quat::from_axis_angle(ax, 0.1) * a;
+        assert!(e.z > 0.0);
+    }
+
+    #[test]
+    fn sampler_is_deterministic_and_within_limits() {
+        let lim = PoseLimits::default();
+        let mut r1 = StdRng::seed_from_u64(3);
+        let mut r2 = StdRng::seed_from_u64(3);
+        for _ in 0..200 {
+            let a = Pose::sample(&mut r1, &lim);
+            let b = Pose::sample(&mut r2, &lim);
+            assert_eq!(a, b);
+            let inr = |x: f32, (lo, hi): (f32, f32)| x >= lo - 1e-6 && x <= hi + 1e-6;
+            assert!(inr(a.spine_flex, lim.spine_flex));
+            assert!(inr(a.neck_twist, lim.neck_twist));
+            for arm in [&a.arm_l, &a.arm_r] {
+                assert!(inr(arm.elevation.unwrap(), lim.arm_elevation));
+                assert!(inr(arm.elbow.unwrap(), lim.elbow));
+            }
+            for leg in [&a.leg_l, &a.leg_r] {
+                assert!(inr(leg.flexion, lim.leg_flexion));
+                assert!(inr(leg.knee.unwrap(), lim.knee));
+            }
+        }
+    }
+
+    #[test]
+    fn pose_json_roundtrip() {
+        let mut p = Pose::t_pose();
+        p.local_euler.insert("foot.L".into(), [0.1, 0.2, 0.3]);
+        let s = serde_json::to_string(&p).unwrap();
+        let q: Pose = serde_json::from_str(&s).unwrap();
+        assert_eq!(p, q);
+    }
+
+    #[test]
+    fn mpfb_pose_file_errors_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("bad.json");
+        std::fs::write(&f, r#"{"bone_rotations": {"foot.L": [1, 2]}}"#).unwrap();
+        let e = Pose::from_mpfb_json(&f).unwrap_err().to_string();
+        assert!(e.contains("bad.json") && e.contains("foot.L"), "{e}");
+        std::fs::write(&f, r#"{"bone_rotations": {"foot.L": [1, 2, 3]}}"#).unwrap();
+        let p = Pose::from_mpfb_json(&f).unwrap();
+        assert_eq!(p.local_euler["foot.L"], [1.0, 2.0, 3.0]);
+    }
+}
