@@ -60,7 +60,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             stablescore_mesh::io::atomic_write(&dir.join("preview.png"), &bytes)?;
         }
         let k = done.fetch_add(1, Ordering::Relaxed) + 1;
-        if k % 10 == 0 || k == n {
+        if k.is_multiple_of(10) || k == n {
             eprintln!("{k}/{n} pairs");
         }
         Ok(())

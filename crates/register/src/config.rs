@@ -97,6 +97,12 @@ pub struct RegisterConfig {
     pub lambda_identity_end: f64,
     /// Shear weight (paper: 0.1).
     pub lambda_shear: f64,
+    /// Stiffness annealing: identity and shear weights are multiplied by a factor that
+    /// decays geometrically from `stiffness_start` to 1 over the first `stiffness_fraction`
+    /// of the iterations (1.0: off, the paper's constant weights). Early stiffness keeps
+    /// the deformation smooth while the coarse alignment is found.
+    pub stiffness_start: f64,
+    pub stiffness_fraction: f64,
     /// Norm of the identity and shear residuals.
     pub regularizer_norm: RegularizerNorm,
     /// Also optimise one translation per connected component of the source (NJF leaves
@@ -120,6 +126,8 @@ impl Default for RegisterConfig {
             lambda_identity_end: 0.0001,
             lambda_shear: 0.1,
             regularizer_norm: RegularizerNorm::Frobenius,
+            stiffness_start: 1.0,
+            stiffness_fraction: 0.5,
             optimize_translation: true,
             chamfer: ChamferConfig::default(),
             normal: NormalConfig::default(),
@@ -206,6 +214,15 @@ impl RegisterConfig {
             iter as f64 / (n_iter - 1) as f64
         };
         self.lambda_identity_start + (self.lambda_identity_end - self.lambda_identity_start) * t
+    }
+
+    /// Stiffness multiplier of the regularizers at iteration `iter` of `n_iter`.
+    pub fn stiffness(&self, iter: usize, n_iter: usize) -> f64 {
+        let end = self.stiffness_fraction * n_iter as f64;
+        if self.stiffness_start == 1.0 || end <= 0.0 || iter as f64 >= end {
+            return 1.0;
+        }
+        self.stiffness_start.powf(1.0 - iter as f64 / end)
     }
 
     /// Learning rate at iteration `iter` of `n_iter`: linear decay to the final fraction.

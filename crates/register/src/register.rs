@@ -385,6 +385,7 @@ impl Registrar {
             }
 
             let tr = Instant::now();
+            let stiff = cfg.stiffness(it, n_iter);
             let lam_id = cfg.lambda_identity(it, n_iter);
             let per_face_norm = |d: Tensor<3>| -> Tensor<1> {
                 let sq = d.powi_scalar(2).sum_dim(2).sum_dim(1).reshape([nf]);
@@ -416,7 +417,7 @@ impl Registrar {
                 let rot = Tensor::<3>::from_data(TensorData::new(rot, [nf, 3, 3]), device);
                 let l = (per_face_norm(jac.clone() - rot) * area_w.clone()).sum();
                 values.insert("shear".into(), l.clone().into_scalar::<f64>());
-                add(l.mul_scalar(cfg.lambda_shear));
+                add(l.mul_scalar(cfg.lambda_shear * stiff));
             }
             let tb = Instant::now();
             timings.regularizers_ms += (tb - tr).as_secs_f64();

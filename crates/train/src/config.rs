@@ -1,0 +1,305 @@
+//! Training configuration (TOML, every field optional with a default).
+
+use std::path::Path;
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use stablescore_infer::loss::{NegativeMining, NegativePenalty};
+use stablescore_infer::{AdapterConfig, ImageKind, ModelConfig, UNetConfig};
+
+/// Model architecture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelSection {
+    pub input_size: usize,
+    pub embed_dim: usize,
+    pub encoder_channels: Vec<usize>,
+    pub decoder_channels: Vec<usize>,
+    pub bottleneck_dilations: Vec<usize>,
+    pub global_context: bool,
+    pub init_temperature: f64,
+}
+
+impl Default for ModelSection {
+    fn default() -> Self {
+        let m = ModelConfig::new();
+        Self {
+            input_size: m.input_size,
+            embed_dim: m.adapter.embed_dim,
+            encoder_channels: m.unet.encoder_channels,
+            decoder_channels: m.unet.decoder_channels,
+            bottleneck_dilations: m.unet.bottleneck_dilations,
+            global_context: m.unet.global_context,
+            init_temperature: m.adapter.init_temperature,
+        }
+    }
+}
+
+impl ModelSection {
+    pub fn model_config(&self) -> ModelConfig {
+        ModelConfig::new()
+            .with_input_size(self.input_size)
+            .with_image_kind(ImageKind::Normal)
+            .with_unet(
+                UNetConfig::new()
+                    .with_encoder_channels(self.encoder_channels.clone())
+                    .with_decoder_channels(self.decoder_channels.clone())
+                    .with_bottleneck_dilations(self.bottleneck_dilations.clone())
+                    .with_global_context(self.global_context),
+            )
+            .with_adapter(
+                AdapterConfig::new()
+                    .with_embed_dim(self.embed_dim)
+                    .with_init_temperature(self.init_temperature),
+            )
+    }
+}
+
+/// Penalty names in the TOML file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PenaltyName {
+    Abs,
+    ReluSquared,
+}
+
+/// Mining names in the TOML file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MiningName {
+    All,
+    Hardest,
+}
+
+/// Optimisation and loss.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimSection {
+    pub steps: usize,
+    /// Image pairs per step.
+    pub batch_pairs: usize,
+    /// Matched points sampled per pair.
+    pub points_per_pair: usize,
+    /// Peak learning rate (AdamW), after a linear warm-up, then cosine decay to `lr_min`.
+    pub lr: f64,
+    pub lr_min: f64,
+    pub warmup_steps: usize,
+    pub weight_decay: f32,
+    /// Gradient norm clip (0 = off).
+    pub grad_clip: f32,
+    /// `lambda_neg` of `L = L_con + lambda_neg L_neg` (paper: 5.0).
+    pub lambda_neg: f64,
+    /// Template geodesic distance (metres) above which a pair is a negative for `L_neg`.
+    pub neg_threshold: f32,
+    pub neg_penalty: PenaltyName,
+    pub neg_mining: MiningName,
+    pub seed: u64,
+}
+
+impl Default for OptimSection {
+    fn default() -> Self {
+        Self {
+            steps: 3000,
+            batch_pairs: 8,
+            points_per_pair: 256,
+            lr: 1e-3,
+            lr_min: 2e-5,
+            warmup_steps: 100,
+            weight_decay: 1e-4,
+            grad_clip: 1.0,
+            lambda_neg: 5.0,
+            neg_threshold: 0.25,
+            neg_penalty: PenaltyName::Abs,
+            neg_mining: MiningName::All,
+            seed: 0,
+        }
+    }
+}
+
+impl OptimSection {
+    pub fn penalty(&self) -> NegativePenalty {
+        match self.neg_penalty {
+            PenaltyName::Abs => NegativePenalty::Abs,
+            PenaltyName::ReluSquared => NegativePenalty::ReluSquared,
+        }
+    }
+
+    pub fn mining(&self) -> NegativeMining {
+        match self.neg_mining {
+            MiningName::All => NegativeMining::All,
+            MiningName::Hardest => NegativeMining::Hardest,
+        }
+    }
+
+    /// Learning rate at `step` (0-based): linear warm-up to `lr`, then cosine to `lr_min`:
+    /// `lr(s) = lr_min + (lr - lr_min) (1 + cos(pi (s - w) / (S - w))) / 2`.
+    pub fn lr_at(&self, step: usize) -> f64 {
+        let w = self.warmup_steps;
+        if step < w {
+            return self.lr * (step + 1) as f64 / w as f64;
+        }
+        let span = self.steps.saturating_sub(w).max(1) as f64;
+        let t = ((step - w) as f64 / span).min(1.0);
+        self.lr_min + (self.lr - self.lr_min) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+    }
+}
+
+/// Where pairs come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceName {
+    /// The parametric template (data_gen), rendered on the fly.
+    Template,
+    /// Procedural stick figures (tests, smoke runs).
+    Synthetic,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DataSection {
+    pub source: SourceName,
+    /// Probability that both views share the camera (paper: 0.5).
+    pub p_same_camera: f64,
+    pub p_same_shape: f64,
+    pub p_extreme: f64,
+    /// Farthest-point samples of the template geodesic table.
+    pub geodesic_samples: usize,
+    /// Batches rendered ahead by the loader thread.
+    pub prefetch: usize,
+}
+
+impl Default for DataSection {
+    fn default() -> Self {
+        Self {
+            source: SourceName::Template,
+            p_same_camera: 0.5,
+            p_same_shape: 0.3,
+            p_extreme: 0.3,
+            geodesic_samples: 3000,
+            prefetch: 2,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ValSection {
+    /// Validate every this many steps (0 = only at the end).
+    pub every: usize,
+    /// Held-out pairs (seeds disjoint from training).
+    pub pairs: usize,
+    /// Base seed of the held-out pairs.
+    pub seed: u64,
+    /// Matches scored per pair.
+    pub max_points: usize,
+}
+
+impl Default for ValSection {
+    fn default() -> Self {
+        Self {
+            every: 250,
+            pairs: 24,
+            seed: 1 << 40,
+            max_points: 400,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CheckpointSection {
+    /// Save a checkpoint every this many steps (0 = only at the end / on Ctrl-C).
+    pub every: usize,
+}
+
+impl Default for CheckpointSection {
+    fn default() -> Self {
+        Self { every: 250 }
+    }
+}
+
+/// The whole training configuration.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    pub model: ModelSection,
+    pub train: OptimSection,
+    pub data: DataSection,
+    pub val: ValSection,
+    pub checkpoint: CheckpointSection,
+}
+
+impl TrainConfig {
+    /// Parses and validates a TOML file.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let cfg: Self = toml::from_str(&text).with_context(|| format!("{}: bad training config", path.display()))?;
+        cfg.validate().with_context(|| format!("{}: invalid training config", path.display()))?;
+        Ok(cfg)
+    }
+
+    pub fn to_toml(&self) -> anyhow::Result<String> {
+        Ok(toml::to_string_pretty(self)?)
+    }
+
+    pub fn validate(&self) -> anyhow::Result<()> {
+        self.model.model_config().validate().map_err(anyhow::Error::msg)?;
+        let t = &self.train;
+        anyhow::ensure!(t.batch_pairs > 0, "train.batch_pairs must be positive");
+        anyhow::ensure!(t.points_per_pair >= 2, "train.points_per_pair must be at least 2");
+        anyhow::ensure!(t.lr > 0.0 && t.lr_min >= 0.0, "train.lr must be positive, lr_min >= 0");
+        anyhow::ensure!(t.lambda_neg >= 0.0, "train.lambda_neg must be >= 0");
+        anyhow::ensure!(t.neg_threshold >= 0.0, "train.neg_threshold must be >= 0");
+        anyhow::ensure!(
+            (0.0..=1.0).contains(&self.data.p_same_camera),
+            "data.p_same_camera must be in [0, 1]"
+        );
+        anyhow::ensure!(self.val.pairs > 0, "val.pairs must be positive");
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_toml_gives_defaults_and_partial_overrides() {
+        let cfg: TrainConfig = toml::from_str("").unwrap();
+        assert_eq!(cfg, TrainConfig::default());
+        let cfg: TrainConfig = toml::from_str("[train]\nsteps = 7\nneg_mining = \"hardest\"\n").unwrap();
+        assert_eq!(cfg.train.steps, 7);
+        assert_eq!(cfg.train.mining(), NegativeMining::Hardest);
+        assert_eq!(cfg.train.batch_pairs, 8);
+        // Round trip.
+        let back: TrainConfig = toml::from_str(&cfg.to_toml().unwrap()).unwrap();
+        assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_errors() {
+        assert!(toml::from_str::<TrainConfig>("[train]\nstpes = 7\n").is_err());
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, "[model]\ninput_size = 100\n").unwrap();
+        let err = format!("{:#}", TrainConfig::load(&p).unwrap_err());
+        assert!(err.contains("c.toml") && err.contains("input_size"), "{err}");
+    }
+
+    #[test]
+    fn lr_schedule_warms_up_and_decays() {
+        let t = OptimSection {
+            steps: 110,
+            warmup_steps: 10,
+            lr: 1.0,
+            lr_min: 0.0,
+            ..Default::default()
+        };
+        assert!((t.lr_at(0) - 0.1).abs() < 1e-12);
+        assert!((t.lr_at(9) - 1.0).abs() < 1e-12);
+        assert!((t.lr_at(10) - 1.0).abs() < 1e-12);
+        // Half way through the cosine: (1 + cos(pi/2)) / 2 = 0.5.
+        assert!((t.lr_at(60) - 0.5).abs() < 1e-12);
+        assert!(t.lr_at(110).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,126 @@
+//! End-to-end training on the synthetic stick-figure source: the loss falls, matching
+//! improves over the untrained model, checkpoints resume, and the stop flag stops cleanly.
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use burn::prelude::*;
+use stablescore_train::config::SourceName;
+use stablescore_train::{TrainConfig, TrainOptions, build_source, train};
+
+fn tiny_config(steps: usize) -> TrainConfig {
+    let mut c = TrainConfig::default();
+    c.data.source = SourceName::Synthetic;
+    c.model.input_size = 64;
+    c.model.embed_dim = 32;
+    c.model.encoder_channels = vec![16, 24, 32, 48];
+    c.model.decoder_channels = vec![32, 24, 16];
+    c.train.steps = steps;
+    c.train.batch_pairs = 4;
+    c.train.points_per_pair = 128;
+    c.train.lr = 3e-3;
+    c.train.warmup_steps = 10;
+    c.train.neg_threshold = 0.3;
+    c.val.every = 0;
+    c.val.pairs = 6;
+    c.checkpoint.every = 0;
+    c
+}
+
+fn options(cfg: TrainConfig, out: &std::path::Path) -> TrainOptions {
+    TrainOptions {
+        config: cfg,
+        out: out.to_path_buf(),
+        resume: None,
+        device: Device::flex(),
+        stop: Arc::new(AtomicBool::new(false)),
+        progress: false,
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+fn losses(out: &std::path::Path) -> Vec<f64> {
+    std::fs::read_to_string(out.join("log.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn training_reduces_loss_and_improves_matching() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(150);
+    let source = build_source(&cfg).unwrap();
+    let report = train(&options(cfg, dir.path()), source).unwrap();
+    assert_eq!(report.steps, 150);
+    let l = losses(dir.path());
+    assert_eq!(l.len(), 150);
+    let (first, last) = (mean(&l[..15]), mean(&l[l.len() - 15..]));
+    assert!(last < 0.8 * first, "loss {first:.3} -> {last:.3}");
+    let (s0, before) = report.val[0];
+    let (s1, after) = *report.val.last().unwrap();
+    assert_eq!((s0, s1), (0, 150));
+    assert!(
+        after.pck10 > before.pck10 + 0.1,
+        "PCK@10% untrained {:.3} -> trained {:.3} (raw baseline {:.3})",
+        before.pck10,
+        after.pck10,
+        report.baseline.pck10
+    );
+    for f in ["model.ssc", "loss.png", "val.csv", "config.toml", "report.json", "checkpoint/state.json"] {
+        assert!(dir.path().join(f).exists(), "{f} written");
+    }
+    // The shipped half-precision file loads as a model.
+    let m = stablescore_infer::model::load_model(&dir.path().join("model.ssc"), &Device::flex()).unwrap();
+    assert_eq!(m.config.input_size, 64);
+}
+
+#[test]
+fn resume_continues_from_the_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(6);
+    let source = build_source(&cfg).unwrap();
+    train(&options(cfg.clone(), dir.path()), source.clone()).unwrap();
+    let mut more = cfg.clone();
+    more.train.steps = 10;
+    let mut opts = options(more, dir.path());
+    opts.resume = Some(dir.path().join("checkpoint"));
+    let report = train(&opts, source.clone()).unwrap();
+    assert_eq!(report.start_step, 6);
+    assert_eq!(report.steps, 10);
+    let l = losses(dir.path());
+    assert_eq!(l.len(), 10, "log continues");
+    let steps: Vec<usize> = std::fs::read_to_string(dir.path().join("log.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|x| x.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(steps, (1..=10).collect::<Vec<_>>());
+    // A different architecture is refused with the checkpoint named.
+    let mut other = cfg;
+    other.model.embed_dim = 16;
+    let mut opts = options(other, dir.path());
+    opts.resume = Some(dir.path().join("checkpoint"));
+    let err = format!("{:#}", train(&opts, source).unwrap_err());
+    assert!(err.contains("state.json") && err.contains("architecture"), "{err}");
+}
+
+#[test]
+fn stop_flag_saves_a_checkpoint_and_stops() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(50);
+    let source = build_source(&cfg).unwrap();
+    let opts = options(cfg, dir.path());
+    opts.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    let report = train(&opts, source).unwrap();
+    assert!(report.interrupted);
+    assert_eq!(report.steps, 1);
+    let state = std::fs::read_to_string(dir.path().join("checkpoint/state.json")).unwrap();
+    assert!(state.contains("\"step\": 1"), "{state}");
+}
