@@ -10,8 +10,10 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use stablescore_infer::loss::{NegativeMining, NegativePenalty, gather_points, total_loss};
-use stablescore_infer::model::ModelConfig;
+use stablescore_infer::ViewImage;
+use stablescore_infer::flow::{FlowConfig, semantic_flows};
+use stablescore_infer::loss::{LossConfig, gather_points, total_loss};
+use stablescore_infer::model::{LoadedModel, ModelConfig};
 
 fn env_usize(name: &str, default: usize) -> usize {
     std::env::var(name)
@@ -77,9 +79,7 @@ fn main() {
             valid,
             far,
             model.adapter.log_temperature.val(),
-            5.0,
-            NegativePenalty::Abs,
-            NegativeMining::All,
+            &LossConfig::default(),
         );
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         optim.step(1e-3, model, grads)
@@ -93,6 +93,44 @@ fn main() {
     let _ = stablescore_infer::host_f32(model.adapter.mixing.val());
     let step_s = t.elapsed().as_secs_f64() / steps as f64;
 
+    // Semantic flow: 8 view pairs rendered at 512x512 (synthetic elliptic silhouettes with
+    // smooth normals), matched on a 128 grid, flow upsampled to 512.
+    let view = |cx: f32, sx: f32| {
+        let n = 512usize;
+        let mut v = ViewImage {
+            width: n,
+            height: n,
+            pixels: vec![[0.0; 3]; n * n],
+            mask: vec![false; n * n],
+        };
+        for y in 0..n {
+            for x in 0..n {
+                let (u, w) = ((x as f32 - cx) / sx, (y as f32 - 256.0) / 230.0);
+                let r2 = u * u + w * w;
+                if r2 < 1.0 {
+                    v.pixels[y * n + x] = [u, -w, (1.0 - r2).sqrt()];
+                    v.mask[y * n + x] = true;
+                }
+            }
+        }
+        v
+    };
+    let loaded = LoadedModel {
+        config: cfg.clone(),
+        model: cfg.init(&base).expect("valid"),
+    };
+    let views: Vec<(ViewImage, ViewImage)> = (0..8)
+        .map(|k| (view(256.0, 60.0 + 5.0 * k as f32), view(250.0, 70.0)))
+        .collect();
+    let pairs: Vec<(&ViewImage, &ViewImage)> = views.iter().map(|(a, b)| (a, b)).collect();
+    let fcfg = FlowConfig::default();
+    let _ = semantic_flows(&loaded, &pairs[..1], &fcfg, &base).expect("flow");
+    let t = Instant::now();
+    let flows = semantic_flows(&loaded, &pairs, &fcfg, &base).expect("flow");
+    let flow_s = t.elapsed().as_secs_f64();
+    let fg: usize = views.iter().map(|(a, _)| a.foreground()).sum();
+    assert_eq!(flows.len(), 8);
+
     let backend = std::env::var("BENCH_BACKEND").unwrap_or_else(|_| "flex".into());
     println!();
     println!("| backend | input | measurement | seconds |");
@@ -101,6 +139,10 @@ fn main() {
     println!(
         "| {backend} | {size}x{size} | train step, {batch} pairs ({} images), {n_points} pts/pair | {step_s:.3} |",
         2 * batch
+    );
+    println!(
+        "| {backend} | 512x512 renders | semantic flow, 8 view pairs ({} fg px/view), 128 match grid | {flow_s:.3} |",
+        fg / 8
     );
 }
 

@@ -27,7 +27,11 @@ pub struct AdapterConfig {
 }
 
 /// ResNet bottleneck block (detectron2 style, GN): `1x1 -> 3x3 -> 1x1` with a projected
-/// shortcut: `y = relu(gn3(c3(relu(gn2(c2(relu(gn1(c1 x))))))) + gn_s(c_s x))`.
+/// shortcut: `y = gn3(c3(relu(gn2(c2(relu(gn1(c1 x))))))) + gn_s(c_s x)`.
+///
+/// Unlike detectron2 (and GeoAware-SC) there is no ReLU after the sum: the block output is
+/// the embedding itself, and a final ReLU would confine all embeddings to the positive
+/// orthant (cosines >= 0, all-zero pixels whose normalisation has no gradient).
 #[derive(Module, Debug)]
 pub struct BottleneckBlock {
     pub conv1: Conv2d,
@@ -70,8 +74,7 @@ impl BottleneckBlock {
         let s = self.norm_shortcut.forward(self.shortcut.forward(x.clone()));
         let h = relu(self.norm1.forward(self.conv1.forward(x)));
         let h = relu(self.norm2.forward(self.conv2.forward(h)));
-        let h = self.norm3.forward(self.conv3.forward(h));
-        relu(h + s)
+        self.norm3.forward(self.conv3.forward(h)) + s
     }
 }
 
@@ -108,9 +111,10 @@ impl AdapterConfig {
     }
 }
 
-/// `x / max(|x|_2, eps)` along dim 1 of `[B, D, H, W]`.
+/// `x / sqrt(|x|^2 + eps^2)` along dim 1 of `[B, D, H, W]` (`eps = 1e-6`; the epsilon
+/// inside the root keeps the gradient finite at `x = 0`).
 pub fn l2_normalize_channels(x: Tensor<4>) -> Tensor<4> {
-    let norm = x.clone().square().sum_dim(1).sqrt().clamp_min(1e-6);
+    let norm = (x.clone().square().sum_dim(1) + 1e-12).sqrt();
     x / norm
 }
 
@@ -138,7 +142,7 @@ impl Adapter {
         let mut out: Option<Tensor<4>> = None;
         for (l, (block, f)) in self.blocks.iter().zip(levels).enumerate() {
             let y = resize_bilinear(block.forward(f), [h, w]);
-            let wl = weights.clone().slice([l..l + 1]).reshape([1, 1, 1, 1]);
+            let wl = weights.clone().narrow(0, l, 1).reshape([1, 1, 1, 1]);
             let y = y * wl;
             out = Some(match out {
                 None => y,
@@ -146,5 +150,45 @@ impl Adapter {
             });
         }
         l2_normalize_channels(out.expect("at least one level"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normalisation_is_unit_and_has_finite_gradient_at_zero() {
+        let device = Device::flex().autodiff();
+        // Two pixels: (3, 4) and (0, 0).
+        let x: Tensor<4> = Tensor::from_data(
+            TensorData::new(vec![3.0f32, 0.0, 4.0, 0.0], [1, 2, 1, 2]),
+            &device,
+        )
+        .require_grad();
+        let y = l2_normalize_channels(x.clone());
+        let v = crate::host_f32(y.clone());
+        assert!((v[0] - 0.6).abs() < 1e-6 && (v[2] - 0.8).abs() < 1e-6);
+        assert_eq!((v[1], v[3]), (0.0, 0.0));
+        let g = crate::host_f32(x.grad(&y.sum().backward()).unwrap());
+        assert!(g.iter().all(|g| g.is_finite()), "{g:?}");
+        // d/dx of (x + y)/|v| at (3, 4): (|v|^2 - x(x + y)) / |v|^3 = (25 - 21) / 125.
+        assert!((g[0] - 4.0 / 125.0).abs() < 1e-5, "{}", g[0]);
+    }
+
+    #[test]
+    fn mixing_weights_start_uniform() {
+        let device = Device::flex();
+        let a = AdapterConfig::new()
+            .with_embed_dim(8)
+            .init(&[4, 6], &device);
+        assert_eq!(a.blocks.len(), 2);
+        let w = crate::host_f32(softmax(a.mixing.val(), 0));
+        assert!((w[0] - 0.5).abs() < 1e-6 && (w[1] - 0.5).abs() < 1e-6);
+        let f = vec![
+            Tensor::<4>::ones([1, 4, 2, 2], &device),
+            Tensor::<4>::ones([1, 6, 4, 4], &device),
+        ];
+        assert_eq!(a.forward(f).dims(), [1, 8, 4, 4]);
     }
 }

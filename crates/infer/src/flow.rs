@@ -12,8 +12,8 @@ use burn::prelude::*;
 use crate::adapter::l2_normalize_channels;
 use crate::backbone::resize_bilinear;
 use crate::input::{ViewImage, encode_view, encoded_mask};
-use crate::matcher::{GridMatches, MatchFilter, match_grids};
-use crate::model::{EmbeddingMap, LoadedModel, input_tensor};
+use crate::matcher::{GridMatches, MatchFilter, match_grids_on};
+use crate::model::{EmbeddingMap, LoadedModel};
 
 /// Semantic flow settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -160,7 +160,15 @@ pub fn embedding_grids(
     let size = if match_size == 0 { native } else { match_size };
     let mut out = Vec::with_capacity(views.len());
     for chunk in views.chunks(batch.max(1)) {
-        let x = input_tensor(chunk, cfg.image_kind, cfg.input_size, device);
+        let enc: Vec<Vec<f32>> = chunk
+            .iter()
+            .map(|v| encode_view(v, cfg.image_kind, cfg.input_size))
+            .collect();
+        let s = cfg.input_size;
+        let x = Tensor::from_data(
+            TensorData::new(enc.concat(), [chunk.len(), 4, s, s]),
+            device,
+        );
         let mut e = net.embed(x);
         let [n, d, h, w] = e.dims();
         if [h, w] != [size, size] {
@@ -169,7 +177,11 @@ pub fn embedding_grids(
         let data = crate::host_f32(e.permute([0, 2, 3, 1]));
         let per = size * size * d;
         for (b, v) in chunk.iter().enumerate().take(n) {
-            let mask = encoded_mask(&encode_view(v, cfg.image_kind, size), size);
+            let mask = if size == s {
+                encoded_mask(&enc[b], s)
+            } else {
+                encoded_mask(&encode_view(v, cfg.image_kind, size), size)
+            };
             out.push(EmbeddingMap {
                 width: size,
                 height: size,
@@ -196,7 +208,7 @@ pub fn semantic_flows(
         .enumerate()
         .map(|(k, (s, t))| {
             let (gs, gt) = (&grids[2 * k], &grids[2 * k + 1]);
-            let m = match_grids(gs, gt, &cfg.filter);
+            let m = match_grids_on(device, gs, gt, &cfg.filter);
             flow_from_matches(
                 &m,
                 (gt.width, gt.height),
@@ -249,6 +261,71 @@ mod tests {
             );
             assert!((f.confidence[p] - 0.9).abs() < 1e-6);
         }
+    }
+
+    fn disc(n: usize, cx: f32, r: f32) -> ViewImage {
+        let mut v = ViewImage {
+            width: n,
+            height: n,
+            pixels: vec![[0.0; 3]; n * n],
+            mask: vec![false; n * n],
+        };
+        for y in 0..n {
+            for x in 0..n {
+                let (u, w) = (
+                    (x as f32 + 0.5 - cx) / r,
+                    (y as f32 + 0.5 - n as f32 / 2.0) / r,
+                );
+                if u * u + w * w < 1.0 {
+                    v.pixels[y * n + x] = [u, -w, (1.0 - u * u - w * w).sqrt()];
+                    v.mask[y * n + x] = true;
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn end_to_end_flow_is_inside_the_mask_and_finite() {
+        use crate::model::ModelConfig;
+        use crate::{AdapterConfig, UNetConfig};
+        let device = Device::flex();
+        let config = ModelConfig::new()
+            .with_input_size(32)
+            .with_unet(
+                UNetConfig::new()
+                    .with_encoder_channels(vec![8, 8, 16])
+                    .with_decoder_channels(vec![8, 8]),
+            )
+            .with_adapter(AdapterConfig::new().with_embed_dim(8));
+        let model = LoadedModel {
+            model: config.init(&device).unwrap(),
+            config,
+        };
+        let (s, t) = (disc(96, 40.0, 20.0), disc(96, 56.0, 20.0));
+        let cfg = FlowConfig {
+            match_size: 32,
+            ..Default::default()
+        };
+        let f = semantic_flow(&model, &s, &t, &cfg, &device).unwrap();
+        assert_eq!((f.width, f.height), (96, 96));
+        assert!(f.n_valid() > 0, "some pixels survive the cycle check");
+        for i in 0..96 * 96 {
+            if f.valid[i] {
+                assert!(s.mask[i], "valid only on the source mask");
+                let (x, y) = (
+                    (i % 96) as f32 + 0.5 + f.flow[i][0],
+                    (i / 96) as f32 + 0.5 + f.flow[i][1],
+                );
+                assert!(x > 0.0 && x < 96.0 && y > 0.0 && y < 96.0);
+            } else {
+                assert_eq!(f.flow[i], [0.0, 0.0]);
+            }
+        }
+        // A view with a wrong buffer size is an error, not a panic.
+        let mut bad = t.clone();
+        bad.mask.pop();
+        assert!(semantic_flow(&model, &s, &bad, &cfg, &device).is_err());
     }
 
     #[test]

@@ -77,8 +77,8 @@ pub fn encode_view(view: &ViewImage, kind: ImageKind, size: usize) -> Vec<f32> {
                     let i = y * w + x;
                     if view.mask[i] {
                         fg += 1;
-                        for c in 0..3 {
-                            acc[c] += view.pixels[i][c] as f64;
+                        for (a, &p) in acc.iter_mut().zip(&view.pixels[i]) {
+                            *a += p as f64;
                         }
                     }
                 }
@@ -88,8 +88,8 @@ pub fn encode_view(view: &ViewImage, kind: ImageKind, size: usize) -> Vec<f32> {
                 continue;
             }
             let o = oy * size + ox;
-            for c in 0..3 {
-                let mean = acc[c] / fg as f64;
+            for (c, a) in acc.iter().enumerate() {
+                let mean = a / fg as f64;
                 out[c * plane + o] = match kind {
                     ImageKind::Normal => mean as f32,
                     ImageKind::Rgb => (2.0 * mean - 1.0) as f32,

@@ -108,6 +108,25 @@ pub fn geodesic_negative_loss(
     }
 }
 
+/// Settings of the total loss.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LossConfig {
+    /// `lambda_neg` (paper: 5.0).
+    pub lambda_neg: f64,
+    pub penalty: NegativePenalty,
+    pub mining: NegativeMining,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        Self {
+            lambda_neg: 5.0,
+            penalty: NegativePenalty::Abs,
+            mining: NegativeMining::All,
+        }
+    }
+}
+
 /// Total 2D loss `L = L_con + lambda_neg * L_neg`, returning `(total, l_con, l_neg)`.
 pub fn total_loss(
     src: Tensor<3>,
@@ -115,13 +134,11 @@ pub fn total_loss(
     valid: Tensor<2>,
     far: Tensor<3>,
     log_temperature: Tensor<1>,
-    lambda_neg: f64,
-    penalty: NegativePenalty,
-    mining: NegativeMining,
+    cfg: &LossConfig,
 ) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
     let l_con = info_nce(src.clone(), tgt.clone(), valid, log_temperature);
-    let l_neg = geodesic_negative_loss(src, tgt, far, penalty, mining);
-    (l_con.clone() + l_neg.clone() * lambda_neg, l_con, l_neg)
+    let l_neg = geodesic_negative_loss(src, tgt, far, cfg.penalty, cfg.mining);
+    (l_con.clone() + l_neg.clone() * cfg.lambda_neg, l_con, l_neg)
 }
 
 /// Samples rows of a `[B, D, H, W]` embedding map at flat cell indices `[B, N]`

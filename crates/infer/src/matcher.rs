@@ -7,6 +7,9 @@ use rayon::prelude::*;
 
 use crate::model::EmbeddingMap;
 
+/// `(index, similarity)` of a best match.
+pub type Best = (u32, f32);
+
 /// Forward and backward nearest neighbours of two point sets.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NearestNeighbours {
@@ -48,7 +51,7 @@ pub fn nearest_neighbours(src: &[f32], tgt: &[f32], dim: usize) -> NearestNeighb
         };
     }
     const BLOCK: usize = 256;
-    let blocks: Vec<(Vec<(u32, f32)>, Vec<(u32, f32)>)> = (0..n.div_ceil(BLOCK))
+    let blocks: Vec<(Vec<Best>, Vec<Best>)> = (0..n.div_ceil(BLOCK))
         .into_par_iter()
         .map(|b| {
             let rows = b * BLOCK..((b + 1) * BLOCK).min(n);
@@ -79,6 +82,51 @@ pub fn nearest_neighbours(src: &[f32], tgt: &[f32], dim: usize) -> NearestNeighb
         for (b, c) in backward.iter_mut().zip(col) {
             if c.1 > b.1 {
                 *b = c;
+            }
+        }
+    }
+    NearestNeighbours { forward, backward }
+}
+
+/// [`nearest_neighbours`] with the similarity blocks computed as matrix products on a Burn
+/// `device` (GEMM; several times faster than the scalar loop for thousands of points), in
+/// row chunks of at most `chunk` rows to bound memory (`chunk x m` floats per block).
+/// Ties may resolve to either index.
+pub fn nearest_neighbours_on(
+    device: &burn::prelude::Device,
+    src: &[f32],
+    tgt: &[f32],
+    dim: usize,
+    chunk: usize,
+) -> NearestNeighbours {
+    use burn::prelude::*;
+    assert!(dim > 0 && src.len().is_multiple_of(dim) && tgt.len().is_multiple_of(dim));
+    let (n, m) = (src.len() / dim, tgt.len() / dim);
+    if n == 0 || m == 0 {
+        return nearest_neighbours(src, tgt, dim);
+    }
+    let t: Tensor<2> =
+        Tensor::from_data(TensorData::new(tgt.to_vec(), [m, dim]), device).transpose();
+    let mut forward = Vec::with_capacity(n);
+    let mut backward = vec![(u32::MAX, f32::NEG_INFINITY); m];
+    let chunk = chunk.max(1);
+    for r0 in (0..n).step_by(chunk) {
+        let rows = chunk.min(n - r0);
+        let s: Tensor<2> = Tensor::from_data(
+            TensorData::new(src[r0 * dim..(r0 + rows) * dim].to_vec(), [rows, dim]),
+            device,
+        );
+        let sim = s.matmul(t.clone()); // [rows, m]
+        let (fv, fi) = sim.clone().max_dim_with_indices(1);
+        let (bv, bi) = sim.max_dim_with_indices(0);
+        let fv = crate::host_f32(fv);
+        let fi = crate::host_i64(fi);
+        forward.extend(fi.iter().zip(&fv).map(|(&j, &v)| (j as u32, v)));
+        let bv = crate::host_f32(bv);
+        let bi = crate::host_i64(bi);
+        for (b, (&i, &v)) in backward.iter_mut().zip(bi.iter().zip(&bv)) {
+            if v > b.1 {
+                *b = ((r0 as i64 + i) as u32, v);
             }
         }
     }
@@ -120,6 +168,27 @@ pub struct GridMatches {
 /// Matches every foreground cell of `src` to its nearest foreground cell of `tgt` and
 /// filters them with `filter` (cycle distance measured on the source grid).
 pub fn match_grids(src: &EmbeddingMap, tgt: &EmbeddingMap, filter: &MatchFilter) -> GridMatches {
+    match_grids_with(src, tgt, filter, |s, t, d| nearest_neighbours(s, t, d))
+}
+
+/// [`match_grids`] with the nearest-neighbour search on a Burn device (GEMM).
+pub fn match_grids_on(
+    device: &burn::prelude::Device,
+    src: &EmbeddingMap,
+    tgt: &EmbeddingMap,
+    filter: &MatchFilter,
+) -> GridMatches {
+    match_grids_with(src, tgt, filter, |s, t, d| {
+        nearest_neighbours_on(device, s, t, d, 2048)
+    })
+}
+
+fn match_grids_with(
+    src: &EmbeddingMap,
+    tgt: &EmbeddingMap,
+    filter: &MatchFilter,
+    search: impl Fn(&[f32], &[f32], usize) -> NearestNeighbours,
+) -> GridMatches {
     assert_eq!(src.dim, tgt.dim, "embedding dimensions differ");
     let gather = |e: &EmbeddingMap| -> (Vec<u32>, Vec<f32>) {
         let cells: Vec<u32> = (0..e.width * e.height)
@@ -134,7 +203,7 @@ pub fn match_grids(src: &EmbeddingMap, tgt: &EmbeddingMap, filter: &MatchFilter)
     };
     let (sc, sd) = gather(src);
     let (tc, td) = gather(tgt);
-    let nn = nearest_neighbours(&sd, &td, src.dim);
+    let nn = search(&sd, &td, src.dim);
     let n = src.width * src.height;
     let mut out = GridMatches {
         width: src.width,
@@ -218,6 +287,31 @@ mod tests {
                 .max_by(|&a, &b| sim(a, j).total_cmp(&sim(b, j)))
                 .unwrap();
             assert_eq!(nn.backward[j].0 as usize, best);
+        }
+    }
+
+    #[test]
+    fn gemm_path_agrees_with_the_scalar_loop() {
+        let dim = 7;
+        let mut x = 99u64;
+        let mut rnd = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((x >> 33) as f32 / (1u64 << 31) as f32) - 0.5
+        };
+        let src: Vec<f32> = (0..333 * dim).map(|_| rnd()).collect();
+        let tgt: Vec<f32> = (0..211 * dim).map(|_| rnd()).collect();
+        let a = nearest_neighbours(&src, &tgt, dim);
+        let b = nearest_neighbours_on(&burn::prelude::Device::flex(), &src, &tgt, dim, 100);
+        for (p, q) in a
+            .forward
+            .iter()
+            .zip(&b.forward)
+            .chain(a.backward.iter().zip(&b.backward))
+        {
+            assert_eq!(p.0, q.0);
+            assert!((p.1 - q.1).abs() < 1e-5);
         }
     }
 

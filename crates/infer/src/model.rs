@@ -407,6 +407,20 @@ mod tests {
     }
 
     #[test]
+    fn default_model_loads_when_shipped() {
+        match default_model_bytes() {
+            Some(_) => {
+                let m = load_default_model(&Device::flex()).unwrap();
+                assert!(m.config.validate().is_ok());
+            }
+            None => {
+                let err = format!("{:#}", load_default_model(&Device::flex()).unwrap_err());
+                assert!(err.contains("models/corr2d.ssc"), "{err}");
+            }
+        }
+    }
+
+    #[test]
     fn save_model_writes_atomically_and_loads() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("sub/m.ssc");

@@ -87,7 +87,9 @@ fn main() {
         100.0 * mean,
         100.0 * max
     );
-    let (zlo, zhi) = v.iter().fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.z), a.1.max(p.z)));
+    let (zlo, zhi) = v
+        .iter()
+        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.z), a.1.max(p.z)));
     let mut bins = vec![(0.0, 0usize); 10];
     for (p, e) in v.iter().zip(&err) {
         let b = (((p.z - zlo) / (zhi - zlo + 1e-9)) * 10.0) as usize;
@@ -97,10 +99,18 @@ fn main() {
     if shape == "cylinder" && !remesh {
         let n = v.len();
         for i in [n - 2, n - 1, 0, 24, (n - 2) / 2] {
-            println!("v{i} src {:.3} got {:.3} gt {:.3}", v[i], res.vertices[i], gt[i]);
+            println!(
+                "v{i} src {:.3} got {:.3} gt {:.3}",
+                v[i], res.vertices[i], gt[i]
+            );
         }
     }
-    println!("err by z bin: {:?}", bins.iter().map(|(s, n)| format!("{:.2}", 100.0 * s / *n as f64)).collect::<Vec<_>>());
+    println!(
+        "err by z bin: {:?}",
+        bins.iter()
+            .map(|(s, n)| format!("{:.2}", 100.0 * s / *n as f64))
+            .collect::<Vec<_>>()
+    );
     for (it, h) in res.history.iter().step_by(5) {
         println!("{it:5} {:?}", h);
     }

@@ -27,6 +27,16 @@ pub enum RegularizerNorm {
     Squared,
 }
 
+/// What a target sample is matched to in the target -> source direction.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceMatchKind {
+    /// The nearest deformed source vertex (vertex-to-vertex Chamfer, as in the paper).
+    Vertex,
+    /// The closest point on the deformed source surface (around the nearest vertex).
+    Surface,
+}
+
 /// Chamfer term settings.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
@@ -39,6 +49,10 @@ pub struct ChamferConfig {
     pub target_samples: usize,
     /// Seed of the target sampling.
     pub seed: u64,
+    /// Recompute closest points / nearest neighbours every this many iterations.
+    pub refresh_every: usize,
+    /// Target -> source matching: "vertex" or "surface".
+    pub target_to_source: SourceMatchKind,
 }
 
 impl Default for ChamferConfig {
@@ -48,6 +62,8 @@ impl Default for ChamferConfig {
             eps: 1e-3,
             target_samples: 20_000,
             seed: 7,
+            refresh_every: 4,
+            target_to_source: SourceMatchKind::Vertex,
         }
     }
 }
@@ -97,12 +113,6 @@ pub struct RegisterConfig {
     pub lambda_identity_end: f64,
     /// Shear weight (paper: 0.1).
     pub lambda_shear: f64,
-    /// Stiffness annealing: identity and shear weights are multiplied by a factor that
-    /// decays geometrically from `stiffness_start` to 1 over the first `stiffness_fraction`
-    /// of the iterations (1.0: off, the paper's constant weights). Early stiffness keeps
-    /// the deformation smooth while the coarse alignment is found.
-    pub stiffness_start: f64,
-    pub stiffness_fraction: f64,
     /// Norm of the identity and shear residuals.
     pub regularizer_norm: RegularizerNorm,
     /// Also optimise one translation per connected component of the source (NJF leaves
@@ -125,9 +135,7 @@ impl Default for RegisterConfig {
             lambda_identity_start: 0.01,
             lambda_identity_end: 0.0001,
             lambda_shear: 0.1,
-            regularizer_norm: RegularizerNorm::Frobenius,
-            stiffness_start: 1.0,
-            stiffness_fraction: 0.5,
+            regularizer_norm: RegularizerNorm::Squared,
             optimize_translation: true,
             chamfer: ChamferConfig::default(),
             normal: NormalConfig::default(),
@@ -194,8 +202,8 @@ impl RegisterConfig {
                 self.normal.resolution
             ));
         }
-        if self.normal.refresh_every == 0 {
-            return bad("normal.refresh_every must be >= 1".into());
+        if self.normal.refresh_every == 0 || self.chamfer.refresh_every == 0 {
+            return bad("normal.refresh_every and chamfer.refresh_every must be >= 1".into());
         }
         if !(self.chamfer.eps >= 0.0) {
             return bad(format!(
@@ -214,15 +222,6 @@ impl RegisterConfig {
             iter as f64 / (n_iter - 1) as f64
         };
         self.lambda_identity_start + (self.lambda_identity_end - self.lambda_identity_start) * t
-    }
-
-    /// Stiffness multiplier of the regularizers at iteration `iter` of `n_iter`.
-    pub fn stiffness(&self, iter: usize, n_iter: usize) -> f64 {
-        let end = self.stiffness_fraction * n_iter as f64;
-        if self.stiffness_start == 1.0 || end <= 0.0 || iter as f64 >= end {
-            return 1.0;
-        }
-        self.stiffness_start.powf(1.0 - iter as f64 / end)
     }
 
     /// Learning rate at iteration `iter` of `n_iter`: linear decay to the final fraction.

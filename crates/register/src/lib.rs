@@ -7,11 +7,14 @@
 //! through the [`loss::Loss`] trait.
 
 pub mod config;
+pub mod correspond;
 pub mod error;
+pub mod eval;
 pub mod frame;
 pub mod loss;
 pub mod op;
 pub mod poisson;
+pub mod preview;
 pub mod register;
 pub mod shapes;
 

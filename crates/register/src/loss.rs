@@ -11,7 +11,8 @@ use std::sync::Mutex;
 
 use burn::tensor::{Int, Tensor, TensorData};
 use glam::DVec3;
-use stablescore_mesh::bvh::Bvh;
+use rayon::prelude::*;
+use stablescore_mesh::bvh::{Bvh, closest_point_triangle};
 use stablescore_mesh::knn::PointKnn;
 use stablescore_render::{BACKGROUND, Camera, rasterize};
 
@@ -67,38 +68,83 @@ fn mean_distance(diff: Tensor<2>, metric: ChamferMetric, eps: f64) -> Tensor<1> 
 ///
 /// where `pi_T` is the closest point on the target *surface* (BVH), `q_j` are area-uniform
 /// target samples (or the target vertices), `nn(j)` the nearest deformed source vertex
-/// (kd-tree rebuilt from the current `phi` every call), and `rho` the metric
-/// (`sqrt(d^2+eps^2)-eps` or `d^2`). Closest points and neighbours are constants.
+/// (kd-tree rebuilt from the current `phi`), and `rho` the metric (`sqrt(d^2+eps^2)-eps`
+/// or `d^2`). Closest points and neighbours are constants, recomputed every
+/// `refresh_every` iterations (between refreshes the distances still use the current
+/// `phi`, so only the matching lags, by a few small Adam steps).
 pub struct ChamferLoss {
     target_bvh: Bvh,
     target_points: Vec<DVec3>,
     metric: ChamferMetric,
     eps: f64,
+    refresh_every: usize,
+    /// For the surface variant of the target -> source direction: the faces of the source
+    /// and the faces around each source vertex.
+    source_faces: Option<(Vec<[u32; 3]>, Vec<Vec<u32>>)>,
     /// Cached constant tensor of the target points (device-specific, built lazily).
     target_tensor: Mutex<Option<Tensor<2>>>,
+    /// Closest target points and nearest source vertices of the last refresh.
+    matches: Mutex<Option<ChamferMatches>>,
+}
+
+/// Host-side matches of one refresh (constants of the graph).
+struct ChamferMatches {
+    built_at: usize,
+    /// Closest target surface point of each deformed source vertex, `[n, 3]`.
+    closest: Tensor<2>,
+    /// Nearest deformed source vertex of each target point, `[m]` (vertex variant), or the
+    /// corners `[m]` x 3 and barycentrics `[m, 3]` of its closest point on the deformed
+    /// source surface (surface variant).
+    nearest: SourceMatch,
+}
+
+#[derive(Clone)]
+enum SourceMatch {
+    Vertex(Tensor<1, Int>),
+    Surface([Tensor<1, Int>; 3], [Tensor<2>; 3]),
 }
 
 impl ChamferLoss {
     /// `target_v`, `target_f`: the target in the unit frame; `target_points`: the samples
-    /// for the target -> source direction.
+    /// for the target -> source direction; matches are recomputed every `refresh_every`
+    /// iterations (1: every call).
     pub fn new(
         target_v: &[DVec3],
         target_f: &[[u32; 3]],
         target_points: Vec<DVec3>,
         metric: ChamferMetric,
         eps: f64,
+        refresh_every: usize,
     ) -> crate::Result<Self> {
         Ok(Self {
             target_bvh: Bvh::new(target_v, target_f)?,
             target_points,
             metric,
             eps,
+            refresh_every: refresh_every.max(1),
+            source_faces: None,
             target_tensor: Mutex::new(None),
+            matches: Mutex::new(None),
         })
     }
 
-    /// Both directions separately (for tests and diagnostics).
-    pub fn directions(&self, phi: &Tensor<2>) -> (Tensor<1>, Tensor<1>) {
+    /// Measures the target -> source direction to the closest point on the deformed source
+    /// *surface* instead of the nearest vertex: the nearest vertex (kd-tree) is refined to
+    /// the closest point on the faces around it, and the distance is taken to
+    /// `b0 phi_c0 + b1 phi_c1 + b2 phi_c2` (barycentrics constant). Unlike the vertex
+    /// variant this exerts no tangential pull towards the target samples' Voronoi centroids.
+    pub fn with_source_surface(mut self, n_vertices: usize, faces: &[[u32; 3]]) -> Self {
+        let mut around = vec![Vec::new(); n_vertices];
+        for (i, t) in faces.iter().enumerate() {
+            for &c in t {
+                around[c as usize].push(i as u32);
+            }
+        }
+        self.source_faces = Some((faces.to_vec(), around));
+        self
+    }
+
+    fn compute_matches(&self, phi: &Tensor<2>, iter: usize) -> ChamferMatches {
         let host = to_points(phi);
         let closest: Vec<DVec3> = self
             .target_bvh
@@ -106,24 +152,86 @@ impl ChamferLoss {
             .iter()
             .map(|h| h.point)
             .collect();
-        let to_target = mean_distance(
-            phi.clone() - points_tensor(&closest, phi),
-            self.metric,
-            self.eps,
-        );
         let knn = PointKnn::new(&host).expect("deformed vertices are finite and non-empty");
         let nn: Vec<u32> = knn
             .nearest_many(&self.target_points)
             .iter()
             .map(|&(i, _)| i as u32)
             .collect();
+        let nearest = match &self.source_faces {
+            None => SourceMatch::Vertex(index_tensor(&nn, phi)),
+            Some((faces, around)) => {
+                let hits: Vec<([u32; 3], [f64; 3])> = nn
+                    .par_iter()
+                    .zip(self.target_points.par_iter())
+                    .map(|(&i, &q)| {
+                        let mut best = ([i, i, i], [1.0, 0.0, 0.0]);
+                        let mut best_d = (host[i as usize] - q).length_squared();
+                        for &fi in &around[i as usize] {
+                            let t = faces[fi as usize];
+                            let [a, b, c] = t.map(|k| host[k as usize]);
+                            let (p, bary) = closest_point_triangle(q, a, b, c);
+                            let d = (p - q).length_squared();
+                            if d < best_d {
+                                best_d = d;
+                                best = (t, bary);
+                            }
+                        }
+                        best
+                    })
+                    .collect();
+                let corner = |k: usize| -> Vec<u32> { hits.iter().map(|h| h.0[k]).collect() };
+                let weight = |k: usize| -> Tensor<2> {
+                    let w: Vec<f32> = hits.iter().map(|h| h.1[k] as f32).collect();
+                    Tensor::<2>::from_data(TensorData::new(w, [hits.len(), 1]), &phi.device())
+                };
+                SourceMatch::Surface(
+                    [
+                        index_tensor(&corner(0), phi),
+                        index_tensor(&corner(1), phi),
+                        index_tensor(&corner(2), phi),
+                    ],
+                    [weight(0), weight(1), weight(2)],
+                )
+            }
+        };
+        ChamferMatches {
+            built_at: iter,
+            closest: points_tensor(&closest, phi),
+            nearest,
+        }
+    }
+
+    /// Both directions separately, `(source -> target, target -> source)`, at iteration
+    /// `iter` (matches are refreshed when stale).
+    pub fn directions(&self, phi: &Tensor<2>, iter: usize) -> (Tensor<1>, Tensor<1>) {
+        let (closest, nearest) = {
+            let mut m = self.matches.lock().expect("chamfer cache poisoned");
+            let stale = match m.as_ref() {
+                None => true,
+                Some(c) => iter < c.built_at || iter - c.built_at >= self.refresh_every,
+            };
+            if stale {
+                *m = Some(self.compute_matches(phi, iter));
+            }
+            let c = m.as_ref().expect("just refreshed");
+            (c.closest.clone(), c.nearest.clone())
+        };
+        let to_target = mean_distance(phi.clone() - closest, self.metric, self.eps);
         let q = {
             let mut cache = self.target_tensor.lock().expect("chamfer cache poisoned");
             cache
                 .get_or_insert_with(|| points_tensor(&self.target_points, phi))
                 .clone()
         };
-        let gathered = phi.clone().select(0, index_tensor(&nn, phi));
+        let gathered = match nearest {
+            SourceMatch::Vertex(idx) => phi.clone().select(0, idx),
+            SourceMatch::Surface([c0, c1, c2], [w0, w1, w2]) => {
+                phi.clone().select(0, c0) * w0
+                    + phi.clone().select(0, c1) * w1
+                    + phi.clone().select(0, c2) * w2
+            }
+        };
         let to_source = mean_distance(gathered - q, self.metric, self.eps);
         (to_target, to_source)
     }
@@ -134,8 +242,8 @@ impl Loss for ChamferLoss {
         "chamfer"
     }
 
-    fn loss(&self, phi: &Tensor<2>, _iter: usize) -> Tensor<1> {
-        let (a, b) = self.directions(phi);
+    fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1> {
+        let (a, b) = self.directions(phi, iter);
         a + b
     }
 }

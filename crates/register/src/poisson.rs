@@ -33,10 +33,10 @@
 
 use std::sync::Arc;
 
-use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::Llt;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{LltRef, SymbolicCholesky, factorize_symbolic_cholesky};
 use faer::sparse::{SparseColMat, Triplet};
-use faer::{Mat, Side};
+use faer::{Conj, Mat, Par, Side};
 use glam::DVec3;
 
 use crate::error::{RegisterError, Result};
@@ -60,7 +60,8 @@ pub struct PoissonSolver {
     /// Row of each vertex in the reduced (pinned) system, or `PINNED`.
     reduced_index: Vec<u32>,
     n_reduced: usize,
-    factor: Option<Llt<usize, f64>>,
+    /// Sparse Cholesky factor `L_red = P^T L L^T P` (AMD ordering): symbolic part and values.
+    factor: Option<(SymbolicCholesky<usize>, Vec<f64>)>,
 }
 
 impl std::fmt::Debug for PoissonSolver {
@@ -221,13 +222,35 @@ impl PoissonSolver {
                     what: what.to_string(),
                     msg: format!("{e:?}"),
                 })?;
-            Some(
-                l.sp_cholesky(Side::Lower)
-                    .map_err(|e| RegisterError::Factorization {
-                        what: what.to_string(),
-                        msg: format!("{e} (is the mesh non-manifold or badly shaped?)"),
-                    })?,
+            let fail = |msg: String| RegisterError::Factorization {
+                what: what.to_string(),
+                msg,
+            };
+            let symbolic = factorize_symbolic_cholesky(
+                l.symbolic(),
+                Side::Lower,
+                Default::default(),
+                Default::default(),
             )
+            .map_err(|e| fail(format!("{e:?}")))?;
+            let mut values = vec![0.0f64; symbolic.len_val()];
+            let par = Par::Seq;
+            let mut mem = MemBuffer::try_new(
+                symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+            )
+            .map_err(|e| fail(format!("{e:?}")))?;
+            symbolic
+                .factorize_numeric_llt::<f64>(
+                    &mut values,
+                    l.as_ref(),
+                    Side::Lower,
+                    Default::default(),
+                    par,
+                    MemStack::new(&mut mem),
+                    Default::default(),
+                )
+                .map_err(|e| fail(format!("{e:?} (is the mesh badly shaped?)")))?;
+            Some((symbolic, values))
         };
 
         Ok(Self {
@@ -312,7 +335,7 @@ impl PoissonSolver {
     /// rows of the result are zero.
     fn solve_pinned(&self, b: &[f64]) -> Vec<f64> {
         let mut x = vec![0.0; 3 * self.n_vertices];
-        let Some(factor) = &self.factor else {
+        let Some((symbolic, values)) = &self.factor else {
             return x;
         };
         let mut m = Mat::<f64>::zeros(self.n_reduced, 3);
@@ -324,7 +347,16 @@ impl PoissonSolver {
                 }
             }
         }
-        factor.solve_in_place(m.as_mut());
+        // Sequential on purpose: faer's parallel supernodal solve is ~10x slower than the
+        // sequential one for 3 right-hand sides on the 2-core reference machine.
+        let par = Par::Seq;
+        let mut mem = MemBuffer::new(symbolic.solve_in_place_scratch::<f64>(3, par));
+        LltRef::new(symbolic, values).solve_in_place_with_conj(
+            Conj::No,
+            m.as_mut(),
+            par,
+            MemStack::new(&mut mem),
+        );
         for v in 0..self.n_vertices {
             let r = self.reduced_index[v];
             if r != PINNED {
@@ -434,6 +466,7 @@ impl PoissonSolver {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use faer::linalg::solvers::Solve;
 
     /// An (nx+1) x (ny+1) grid in the z = 0 plane, two triangles per cell.
     pub(crate) fn grid(nx: usize, ny: usize) -> (Vec<DVec3>, Vec<[u32; 3]>) {

@@ -16,7 +16,7 @@ use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::{CleanOptions, clean};
 use stablescore_render::{RigConfig, ViewRig, default_views, parse_views};
 
-use crate::config::{RegisterConfig, RegularizerNorm};
+use crate::config::{RegisterConfig, RegularizerNorm, SourceMatchKind};
 use crate::error::{RegisterError, Result};
 use crate::frame::{Similarity, closest_rotation};
 use crate::loss::{ChamferLoss, Loss, NormalLoss, to_points};
@@ -168,15 +168,20 @@ impl Registrar {
                 );
                 stablescore_mesh::sample::eval_points(&target_v, &target_f, &s)
             };
+            let mut chamfer = ChamferLoss::new(
+                &target_v,
+                &target_f,
+                points,
+                cfg.chamfer.metric,
+                cfg.chamfer.eps,
+                cfg.chamfer.refresh_every,
+            )?;
+            if cfg.chamfer.target_to_source == SourceMatchKind::Surface {
+                chamfer = chamfer.with_source_surface(source_v.len(), &source_f);
+            }
             losses.push(WeightedLoss {
                 weight: cfg.lambda_cd,
-                loss: Box::new(ChamferLoss::new(
-                    &target_v,
-                    &target_f,
-                    points,
-                    cfg.chamfer.metric,
-                    cfg.chamfer.eps,
-                )?),
+                loss: Box::new(chamfer),
             });
         }
         let views = if cfg.normal.views.trim().is_empty() {
@@ -385,7 +390,6 @@ impl Registrar {
             }
 
             let tr = Instant::now();
-            let stiff = cfg.stiffness(it, n_iter);
             let lam_id = cfg.lambda_identity(it, n_iter);
             let per_face_norm = |d: Tensor<3>| -> Tensor<1> {
                 let sq = d.powi_scalar(2).sum_dim(2).sum_dim(1).reshape([nf]);
@@ -417,7 +421,7 @@ impl Registrar {
                 let rot = Tensor::<3>::from_data(TensorData::new(rot, [nf, 3, 3]), device);
                 let l = (per_face_norm(jac.clone() - rot) * area_w.clone()).sum();
                 values.insert("shear".into(), l.clone().into_scalar::<f64>());
-                add(l.mul_scalar(cfg.lambda_shear * stiff));
+                add(l.mul_scalar(cfg.lambda_shear));
             }
             let tb = Instant::now();
             timings.regularizers_ms += (tb - tr).as_secs_f64();

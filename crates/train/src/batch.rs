@@ -96,7 +96,7 @@ pub fn point_batch(
 fn shuffle<T>(v: &mut [T], seed: u64) {
     let mut rng = crate::data::Lcg::new(seed);
     for i in (1..v.len()).rev() {
-        let j = ((rng.next() as f64) * (i + 1) as f64) as usize;
+        let j = ((rng.uniform() as f64) * (i + 1) as f64) as usize;
         v.swap(i, j.min(i));
     }
 }
@@ -110,7 +110,11 @@ pub fn step_tensors(
     size: usize,
     device: &Device,
 ) -> (Tensor<4>, Tensor<2>, Tensor<3>) {
-    let views: Vec<_> = pairs.iter().map(|p| &p.src).chain(pairs.iter().map(|p| &p.tgt)).collect();
+    let views: Vec<_> = pairs
+        .iter()
+        .map(|p| &p.src)
+        .chain(pairs.iter().map(|p| &p.tgt))
+        .collect();
     let images = input_tensor(&views, kind, size, device);
     let (b, n) = (points.pairs, points.points);
     let valid = Tensor::from_data(TensorData::new(points.valid.clone(), [b, n]), device);
@@ -139,8 +143,13 @@ mod tests {
         let b = point_batch(&pairs, &src, grid, 4000, 0.3, 9);
         assert_eq!(b.src_cells.len(), 2);
         for k in 0..2 {
-            let real = (0..b.points).filter(|&i| b.valid[k * b.points + i] > 0.0).count();
-            assert!(real > 20 && real < b.points, "pair {k}: {real} real points, padded");
+            let real = (0..b.points)
+                .filter(|&i| b.valid[k * b.points + i] > 0.0)
+                .count();
+            assert!(
+                real > 20 && real < b.points,
+                "pair {k}: {real} real points, padded"
+            );
             let mut cells = b.src_cells[k][..real].to_vec();
             cells.sort_unstable();
             cells.dedup();
@@ -155,8 +164,14 @@ mod tests {
                 }
                 assert_eq!(f(i, real), 0.0);
             }
-            let n_far: f32 = (0..real).flat_map(|i| (0..real).map(move |j| (i, j))).map(|(i, j)| f(i, j)).sum();
-            assert!(n_far > 0.2 * (real * real) as f32, "most pairs are far: {n_far}");
+            let n_far: f32 = (0..real)
+                .flat_map(|i| (0..real).map(move |j| (i, j)))
+                .map(|(i, j)| f(i, j))
+                .sum();
+            assert!(
+                n_far > 0.2 * (real * real) as f32,
+                "most pairs are far: {n_far}"
+            );
         }
         // Same seed, same batch.
         let c = point_batch(&pairs, &src, grid, 4000, 0.3, 9);

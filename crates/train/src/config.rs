@@ -131,6 +131,15 @@ impl OptimSection {
         }
     }
 
+    /// The loss settings.
+    pub fn loss_config(&self) -> stablescore_infer::loss::LossConfig {
+        stablescore_infer::loss::LossConfig {
+            lambda_neg: self.lambda_neg,
+            penalty: self.penalty(),
+            mining: self.mining(),
+        }
+    }
+
     /// Learning rate at `step` (0-based): linear warm-up to `lr`, then cosine to `lr_min`:
     /// `lr(s) = lr_min + (lr - lr_min) (1 + cos(pi (s - w) / (S - w))) / 2`.
     pub fn lr_at(&self, step: usize) -> f64 {
@@ -232,9 +241,12 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// Parses and validates a TOML file.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let cfg: Self = toml::from_str(&text).with_context(|| format!("{}: bad training config", path.display()))?;
-        cfg.validate().with_context(|| format!("{}: invalid training config", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let cfg: Self = toml::from_str(&text)
+            .with_context(|| format!("{}: bad training config", path.display()))?;
+        cfg.validate()
+            .with_context(|| format!("{}: invalid training config", path.display()))?;
         Ok(cfg)
     }
 
@@ -243,11 +255,20 @@ impl TrainConfig {
     }
 
     pub fn validate(&self) -> anyhow::Result<()> {
-        self.model.model_config().validate().map_err(anyhow::Error::msg)?;
+        self.model
+            .model_config()
+            .validate()
+            .map_err(anyhow::Error::msg)?;
         let t = &self.train;
         anyhow::ensure!(t.batch_pairs > 0, "train.batch_pairs must be positive");
-        anyhow::ensure!(t.points_per_pair >= 2, "train.points_per_pair must be at least 2");
-        anyhow::ensure!(t.lr > 0.0 && t.lr_min >= 0.0, "train.lr must be positive, lr_min >= 0");
+        anyhow::ensure!(
+            t.points_per_pair >= 2,
+            "train.points_per_pair must be at least 2"
+        );
+        anyhow::ensure!(
+            t.lr > 0.0 && t.lr_min >= 0.0,
+            "train.lr must be positive, lr_min >= 0"
+        );
         anyhow::ensure!(t.lambda_neg >= 0.0, "train.lambda_neg must be >= 0");
         anyhow::ensure!(t.neg_threshold >= 0.0, "train.neg_threshold must be >= 0");
         anyhow::ensure!(
@@ -267,7 +288,8 @@ mod tests {
     fn empty_toml_gives_defaults_and_partial_overrides() {
         let cfg: TrainConfig = toml::from_str("").unwrap();
         assert_eq!(cfg, TrainConfig::default());
-        let cfg: TrainConfig = toml::from_str("[train]\nsteps = 7\nneg_mining = \"hardest\"\n").unwrap();
+        let cfg: TrainConfig =
+            toml::from_str("[train]\nsteps = 7\nneg_mining = \"hardest\"\n").unwrap();
         assert_eq!(cfg.train.steps, 7);
         assert_eq!(cfg.train.mining(), NegativeMining::Hardest);
         assert_eq!(cfg.train.batch_pairs, 8);
@@ -283,7 +305,10 @@ mod tests {
         let p = dir.path().join("c.toml");
         std::fs::write(&p, "[model]\ninput_size = 100\n").unwrap();
         let err = format!("{:#}", TrainConfig::load(&p).unwrap_err());
-        assert!(err.contains("c.toml") && err.contains("input_size"), "{err}");
+        assert!(
+            err.contains("c.toml") && err.contains("input_size"),
+            "{err}"
+        );
     }
 
     #[test]

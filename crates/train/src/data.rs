@@ -60,7 +60,10 @@ pub struct TemplatePairs {
 
 impl TemplatePairs {
     /// Loads the template and its cached geodesic table (`k` farthest-point samples).
-    pub fn load(config: stablescore_data_gen::sampler2d::SamplerConfig, k: usize) -> anyhow::Result<Self> {
+    pub fn load(
+        config: stablescore_data_gen::sampler2d::SamplerConfig,
+        k: usize,
+    ) -> anyhow::Result<Self> {
         let model = stablescore_data_gen::TemplateModel::load()?;
         let geodesics = model.geodesic_table(k)?;
         let rest = model.body_of(&model.shaped_base(&stablescore_data_gen::ShapeParams::default()));
@@ -76,7 +79,8 @@ impl TemplatePairs {
 
 impl PairSource for TemplatePairs {
     fn sample(&self, seed: u64) -> anyhow::Result<TrainPair> {
-        let sampler = stablescore_data_gen::sampler2d::TrainingSampler::new(&self.model, self.config.clone());
+        let sampler =
+            stablescore_data_gen::sampler2d::TrainingSampler::new(&self.model, self.config.clone());
         let s = sampler.sample(seed);
         let view = |v: &stablescore_data_gen::sampler2d::View| ViewImage {
             width: v.raster.width as usize,
@@ -85,20 +89,19 @@ impl PairSource for TemplatePairs {
             mask: v.mask.clone(),
         };
         let faces = &self.model.faces;
-        let tgt_vertex = s
-            .b
-            .raster
-            .face
-            .iter()
-            .zip(&s.b.raster.bary)
-            .map(|(&f, &b)| {
-                if f == stablescore_render::BACKGROUND {
-                    u32::MAX
-                } else {
-                    nearest_corner(faces[f as usize], b)
-                }
-            })
-            .collect();
+        let tgt_vertex =
+            s.b.raster
+                .face
+                .iter()
+                .zip(&s.b.raster.bary)
+                .map(|(&f, &b)| {
+                    if f == stablescore_render::BACKGROUND {
+                        u32::MAX
+                    } else {
+                        nearest_corner(faces[f as usize], b)
+                    }
+                })
+                .collect();
         Ok(TrainPair {
             src: view(&s.a),
             tgt: view(&s.b),
@@ -181,7 +184,12 @@ impl SyntheticPairs {
             [-0.12, -0.42],
             [-0.13, -0.82],
         ];
-        let seg = |a, b, radius, layer| Segment { a, b, radius, layer };
+        let seg = |a, b, radius, layer| Segment {
+            a,
+            b,
+            radius,
+            layer,
+        };
         let segments = vec![
             seg(0, 1, 0.13, 1),
             seg(1, 2, 0.08, 1),
@@ -237,12 +245,16 @@ impl SyntheticPairs {
     /// relative to its parent (tree order of `segments`), plus a random global scale.
     fn pose(&self, rng: &mut Lcg) -> Vec<[f32; 2]> {
         let mut p = self.joints.clone();
-        let scale_x = 0.85 + 0.3 * rng.next();
-        let scale_y = 0.85 + 0.3 * rng.next();
+        let scale_x = 0.85 + 0.3 * rng.uniform();
+        let scale_y = 0.85 + 0.3 * rng.uniform();
         for s in &self.segments {
             let rest = sub(self.joints[s.b], self.joints[s.a]);
             let limb = s.layer != 1;
-            let angle = if limb { (rng.next() - 0.5) * 1.6 } else { (rng.next() - 0.5) * 0.3 };
+            let angle = if limb {
+                (rng.uniform() - 0.5) * 1.6
+            } else {
+                (rng.uniform() - 0.5) * 0.3
+            };
             let (c, si) = (angle.cos(), angle.sin());
             let r = [rest[0] * c - rest[1] * si, rest[0] * si + rest[1] * c];
             p[s.b] = [p[s.a][0] + r[0] * scale_x, p[s.a][1] + r[1] * scale_y];
@@ -316,11 +328,17 @@ pub struct Lcg(u64);
 
 impl Lcg {
     pub fn new(seed: u64) -> Self {
-        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0x2545_F491_4F6C_DD1D))
+        Self(
+            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(0x2545_F491_4F6C_DD1D),
+        )
     }
     /// Uniform in `[0, 1)`.
-    pub fn next(&mut self) -> f32 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    pub fn uniform(&mut self) -> f32 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((self.0 >> 40) as f32) / (1u64 << 24) as f32
     }
 }
@@ -330,7 +348,12 @@ impl PairSource for SyntheticPairs {
         let mut rng = Lcg::new(seed);
         let ja = self.pose(&mut rng);
         let jb = self.pose(&mut rng);
-        let mut jitter = || [(rng.next() - 0.5) * 0.2, 0.08 + (rng.next() - 0.5) * 0.2];
+        let mut jitter = || {
+            [
+                (rng.uniform() - 0.5) * 0.2,
+                0.08 + (rng.uniform() - 0.5) * 0.2,
+            ]
+        };
         let (oa, ob) = (jitter(), jitter());
         let (src, va) = self.render(&ja, oa, 1.0);
         let (tgt, vb) = self.render(&jb, ob, 1.0);
@@ -411,7 +434,11 @@ mod tests {
         let b = src.sample(3).unwrap();
         assert_eq!(a.src.mask, b.src.mask);
         assert_eq!(a.matches, b.matches);
-        assert!(a.src.foreground() > 300, "figure covers {} px", a.src.foreground());
+        assert!(
+            a.src.foreground() > 300,
+            "figure covers {} px",
+            a.src.foreground()
+        );
         assert!(a.matches.len() > 100, "{} matches", a.matches.len());
         // Matched pixels show the same vertex in the target's vertex map.
         for m in &a.matches {
@@ -431,9 +458,15 @@ mod tests {
         // Left hand tip (seg 4, last bin) to right hand tip (seg 7): path through the
         // shoulders and neck, close to 2 * (0.17+0.03 shoulder + 0.25 + 0.23) arm lengths.
         let d = s.geodesic(v(4, T_BINS - 1), v(7, T_BINS - 1));
-        let arm = dist([0.0, 0.5], [0.17, 0.47]) + dist([0.17, 0.47], [0.42, 0.45]) + dist([0.42, 0.45], [0.65, 0.45]);
+        let arm = dist([0.0, 0.5], [0.17, 0.47])
+            + dist([0.17, 0.47], [0.42, 0.45])
+            + dist([0.42, 0.45], [0.65, 0.45]);
         let bin = dist([0.42, 0.45], [0.65, 0.45]) / T_BINS as f32 * 0.5;
-        assert!((d - 2.0 * (arm - bin)).abs() < 1e-4, "{d} vs {}", 2.0 * (arm - bin));
+        assert!(
+            (d - 2.0 * (arm - bin)).abs() < 1e-4,
+            "{d} vs {}",
+            2.0 * (arm - bin)
+        );
         assert_eq!(s.geodesic(v(3, 2), v(3, 2)), 0.0);
         assert!((s.geodesic(v(3, 2), v(4, 2)) - s.geodesic(v(4, 2), v(3, 2))).abs() < 1e-6);
         // Side: left arm positive, right arm negative, torso middle ~0.

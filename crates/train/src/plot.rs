@@ -37,7 +37,12 @@ pub fn draw_text(img: &mut RgbImage, x: i64, y: i64, text: &str, s: i64, color: 
                 if bits & (4 >> col) != 0 {
                     for dy in 0..s {
                         for dx in 0..s {
-                            put(img, x + (k as i64 * 4 + col) * s + dx, y + row as i64 * s + dy, color);
+                            put(
+                                img,
+                                x + (k as i64 * 4 + col) * s + dx,
+                                y + row as i64 * s + dy,
+                                color,
+                            );
                         }
                     }
                 }
@@ -57,7 +62,12 @@ pub fn draw_line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), c: [u8; 3]) {
     let steps = (b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil().max(1.0) as usize;
     for i in 0..=steps {
         let t = i as f64 / steps as f64;
-        put(img, (a.0 + t * (b.0 - a.0)).round() as i64, (a.1 + t * (b.1 - a.1)).round() as i64, c);
+        put(
+            img,
+            (a.0 + t * (b.0 - a.0)).round() as i64,
+            (a.1 + t * (b.1 - a.1)).round() as i64,
+            c,
+        );
     }
 }
 
@@ -77,7 +87,10 @@ pub fn draw_panel(
     series: &[Series],
     y_range: Option<(f64, f64)>,
 ) {
-    let pts = series.iter().flat_map(|s| s.points.iter()).filter(|p| p.0.is_finite() && p.1.is_finite());
+    let pts = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .filter(|p| p.0.is_finite() && p.1.is_finite());
     let (mut xmin, mut xmax, mut ymin, mut ymax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for &(x, y) in pts {
         xmin = xmin.min(x);
@@ -101,7 +114,12 @@ pub fn draw_panel(
     let grid = [225, 225, 225];
     for k in 1..4 {
         let y = y0 + h * k / 4;
-        draw_line(img, (x0 as f64, y as f64), ((x0 + w) as f64, y as f64), grid);
+        draw_line(
+            img,
+            (x0 as f64, y as f64),
+            ((x0 + w) as f64, y as f64),
+            grid,
+        );
     }
     let frame = [80, 80, 80];
     for (a, b) in [
@@ -110,7 +128,12 @@ pub fn draw_panel(
         ((x0, y0), (x0, y0 + h)),
         ((x0 + w, y0), (x0 + w, y0 + h)),
     ] {
-        draw_line(img, (a.0 as f64, a.1 as f64), (b.0 as f64, b.1 as f64), frame);
+        draw_line(
+            img,
+            (a.0 as f64, a.1 as f64),
+            (b.0 as f64, b.1 as f64),
+            frame,
+        );
     }
     let to_px = |x: f64, y: f64| {
         (
@@ -162,14 +185,27 @@ pub fn training_plot(
 ) -> RgbImage {
     let (w, h) = (960u32, 640u32);
     let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
-    let (t, c, n) = (smooth(total, 0.95), smooth(con, 0.95), smooth(neg_weighted, 0.95));
+    let (t, c, n) = (
+        smooth(total, 0.95),
+        smooth(con, 0.95),
+        smooth(neg_weighted, 0.95),
+    );
     draw_panel(
         &mut img,
         (50, 20, w as i64 - 80, 330),
         &[
-            Series { points: &t, color: [0, 0, 0] },
-            Series { points: &c, color: [30, 80, 220] },
-            Series { points: &n, color: [220, 40, 40] },
+            Series {
+                points: &t,
+                color: [0, 0, 0],
+            },
+            Series {
+                points: &c,
+                color: [30, 80, 220],
+            },
+            Series {
+                points: &n,
+                color: [220, 40, 40],
+            },
         ],
         None,
     );
@@ -177,9 +213,18 @@ pub fn training_plot(
         &mut img,
         (50, 390, w as i64 - 80, 210),
         &[
-            Series { points: pck05, color: [40, 180, 60] },
-            Series { points: pck10, color: [0, 100, 30] },
-            Series { points: flip, color: [240, 140, 0] },
+            Series {
+                points: pck05,
+                color: [40, 180, 60],
+            },
+            Series {
+                points: pck10,
+                color: [0, 100, 30],
+            },
+            Series {
+                points: flip,
+                color: [240, 140, 0],
+            },
         ],
         Some((0.0, 1.0)),
     );
@@ -203,7 +248,8 @@ mod tests {
     fn plot_draws_curves_in_their_colours() {
         let line: Vec<(f64, f64)> = (0..50).map(|i| (i as f64, 5.0 - i as f64 * 0.05)).collect();
         let pck: Vec<(f64, f64)> = vec![(0.0, 0.1), (49.0, 0.8)];
-        let img = training_plot(&line, &line, &line, &pck, &pck, &pck);
+        let flip: Vec<(f64, f64)> = vec![(0.0, 0.9), (49.0, 0.5)];
+        let img = training_plot(&line, &line, &line, &flip, &pck, &flip);
         let count = |c: [u8; 3]| img.pixels().filter(|p| p.0 == c).count();
         assert!(count([0, 100, 30]) > 100, "validation curve drawn");
         // Losses overlap (same data): the last drawn (red) is visible.

@@ -59,6 +59,8 @@ pub struct TrainReport {
     pub val: Vec<(usize, ValMetrics)>,
     /// The raw normal-colour nearest-neighbour baseline on the validation set.
     pub baseline: ValMetrics,
+    /// PCK of predicting the source pixel position itself (meaningful for same-camera pairs).
+    pub identity: ValMetrics,
     pub interrupted: bool,
 }
 
@@ -84,14 +86,20 @@ pub fn build_source(cfg: &TrainConfig) -> anyhow::Result<Arc<dyn PairSource>> {
                 ..Default::default()
             };
             s.camera.p_same = cfg.data.p_same_camera;
-            Arc::new(TemplatePairs::load(s, cfg.data.geodesic_samples).context("cannot load the template")?)
+            Arc::new(
+                TemplatePairs::load(s, cfg.data.geodesic_samples)
+                    .context("cannot load the template")?,
+            )
         }
     })
 }
 
 /// SplitMix64 finaliser: decorrelated seeds from `(base, index)`.
 pub fn mix_seed(base: u64, index: u64) -> u64 {
-    let mut z = base ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0x632B_E59B_D9B4_E019);
+    let mut z = base
+        ^ index
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(0x632B_E59B_D9B4_E019);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
@@ -104,8 +112,13 @@ pub fn train_seed(cfg: &TrainConfig, step: usize, k: usize) -> u64 {
 }
 
 /// The fixed held-out pairs.
-pub fn validation_pairs(cfg: &TrainConfig, source: &dyn PairSource) -> anyhow::Result<Vec<TrainPair>> {
-    (0..cfg.val.pairs).map(|k| source.sample(cfg.val.seed + k as u64)).collect()
+pub fn validation_pairs(
+    cfg: &TrainConfig,
+    source: &dyn PairSource,
+) -> anyhow::Result<Vec<TrainPair>> {
+    (0..cfg.val.pairs)
+        .map(|k| source.sample(cfg.val.seed + k as u64))
+        .collect()
 }
 
 /// Validation metrics of `model` (any device; run without autodiff).
@@ -118,7 +131,13 @@ pub fn validate_model(
     device: &Device,
 ) -> anyhow::Result<ValMetrics> {
     let views: Vec<&ViewImage> = pairs.iter().flat_map(|p| [&p.src, &p.tgt]).collect();
-    let maps = model.embed_views(&views, model_cfg.image_kind, model_cfg.input_size, 8, device)?;
+    let maps = model.embed_views(
+        &views,
+        model_cfg.image_kind,
+        model_cfg.input_size,
+        8,
+        device,
+    )?;
     Ok(evaluate_maps(pairs, &maps, source, max_points))
 }
 
@@ -155,7 +174,9 @@ fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
     let t = &cfg.train;
     AdamWConfig::new()
         .with_weight_decay(t.weight_decay)
-        .with_grad_clipping((t.grad_clip > 0.0).then_some(GradientClippingConfig::Norm(t.grad_clip)))
+        .with_grad_clipping(
+            (t.grad_clip > 0.0).then_some(GradientClippingConfig::Norm(t.grad_clip)),
+        )
         .init()
 }
 
@@ -168,7 +189,12 @@ pub fn save_checkpoint(
     next_step: usize,
 ) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    save_model(&dir.join("model.ssc"), model, &cfg.model.model_config(), false)?;
+    save_model(
+        &dir.join("model.ssc"),
+        model,
+        &cfg.model.model_config(),
+        false,
+    )?;
     let bytes = optim
         .into_bytes()
         .map_err(|e| anyhow::anyhow!("cannot serialise the optimizer state: {e}"))?;
@@ -177,7 +203,10 @@ pub fn save_checkpoint(
         step: next_step,
         config: cfg.clone(),
     };
-    write_atomic(&dir.join("state.json"), serde_json::to_string_pretty(&state)?.as_bytes())
+    write_atomic(
+        &dir.join("state.json"),
+        serde_json::to_string_pretty(&state)?.as_bytes(),
+    )
 }
 
 /// Loads a checkpoint written by [`save_checkpoint`] onto `device` (autodiff for training).
@@ -186,11 +215,16 @@ pub fn load_checkpoint(
     cfg: &TrainConfig,
     device: &Device,
 ) -> anyhow::Result<(Corr2d, ModuleOptimizer, CheckpointState)> {
-    let dir = if path.is_dir() { path.to_path_buf() } else { path.parent().unwrap_or(Path::new(".")).to_path_buf() };
+    let dir = if path.is_dir() {
+        path.to_path_buf()
+    } else {
+        path.parent().unwrap_or(Path::new(".")).to_path_buf()
+    };
     let state_path = dir.join("state.json");
-    let text = std::fs::read_to_string(&state_path).with_context(|| format!("cannot read {}", state_path.display()))?;
-    let state: CheckpointState =
-        serde_json::from_str(&text).with_context(|| format!("{}: bad checkpoint state", state_path.display()))?;
+    let text = std::fs::read_to_string(&state_path)
+        .with_context(|| format!("cannot read {}", state_path.display()))?;
+    let state: CheckpointState = serde_json::from_str(&text)
+        .with_context(|| format!("{}: bad checkpoint state", state_path.display()))?;
     if state.config.model != cfg.model {
         bail!(
             "{}: checkpoint model architecture differs from the configuration's [model] section",
@@ -199,7 +233,8 @@ pub fn load_checkpoint(
     }
     let loaded = load_model(&dir.join("model.ssc"), device)?;
     let optim_path = dir.join("optim.bpk");
-    let bytes = std::fs::read(&optim_path).with_context(|| format!("cannot read {}", optim_path.display()))?;
+    let bytes = std::fs::read(&optim_path)
+        .with_context(|| format!("cannot read {}", optim_path.display()))?;
     let optim = optimizer(cfg)
         .from_bytes(Bytes::from_bytes_vec(bytes))
         .map_err(|e| anyhow::anyhow!("{}: bad optimizer state: {e}", optim_path.display()))?;
@@ -227,7 +262,11 @@ fn read_csv(path: &Path) -> Vec<Vec<f64>> {
         .unwrap_or_default()
         .lines()
         .skip(1)
-        .map(|l| l.split(',').map(|x| x.trim().parse().unwrap_or(f64::NAN)).collect())
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.trim().parse().unwrap_or(f64::NAN))
+                .collect()
+        })
         .collect()
 }
 
@@ -236,7 +275,10 @@ pub fn write_plot(out: &Path, lambda_neg: f64) -> anyhow::Result<()> {
     let log = read_csv(&out.join("log.csv"));
     let val = read_csv(&out.join("val.csv"));
     let col = |rows: &[Vec<f64>], c: usize, scale: f64| -> Vec<(f64, f64)> {
-        rows.iter().filter(|r| r.len() > c).map(|r| (r[0], r[c] * scale)).collect()
+        rows.iter()
+            .filter(|r| r.len() > c)
+            .map(|r| (r[0], r[c] * scale))
+            .collect()
     };
     let img = training_plot(
         &col(&log, 1, 1.0),
@@ -276,28 +318,46 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
         start_step: start,
         steps: start,
         baseline: validate_raw(cfg, &val_pairs, source.as_ref()),
+        identity: crate::validate::evaluate_identity(
+            &val_pairs,
+            cfg.model.input_size / 2,
+            cfg.val.max_points,
+        ),
         ..Default::default()
     };
     let val_csv = out.join("val.csv");
     let val_header = "step,pck05,pck10,flip_rate,mean_error,n_points";
-    let run_val = |model: &Corr2d, step: usize, report: &mut TrainReport| -> anyhow::Result<ValMetrics> {
-        let m = validate_model(&model.valid(), &model_cfg, &val_pairs, source.as_ref(), cfg.val.max_points, &base)?;
-        append_csv(
-            &val_csv,
-            val_header,
-            &format!("{step},{:.5},{:.5},{:.5},{:.5},{}", m.pck05, m.pck10, m.flip_rate, m.mean_error, m.n_points),
-        )?;
-        report.val.push((step, m));
-        Ok(m)
-    };
+    let run_val =
+        |model: &Corr2d, step: usize, report: &mut TrainReport| -> anyhow::Result<ValMetrics> {
+            let m = validate_model(
+                &model.valid(),
+                &model_cfg,
+                &val_pairs,
+                source.as_ref(),
+                cfg.val.max_points,
+                &base,
+            )?;
+            append_csv(
+                &val_csv,
+                val_header,
+                &format!(
+                    "{step},{:.5},{:.5},{:.5},{:.5},{}",
+                    m.pck05, m.pck10, m.flip_rate, m.mean_error, m.n_points
+                ),
+            )?;
+            report.val.push((step, m));
+            Ok(m)
+        };
     if start == 0 {
         run_val(&model, 0, &mut report)?;
     }
     let bar = if opts.progress {
         let b = indicatif::ProgressBar::new(total as u64);
         b.set_style(
-            indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:30}] {pos}/{len} {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
         b.set_position(start as u64);
         b
@@ -318,6 +378,8 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
             .recv()
             .context("the data loader stopped")?
             .with_context(|| format!("sampling the pairs of step {step}"))?;
+        // Time spent waiting for data (0 when the loader keeps ahead).
+        let data_s = t_step.elapsed().as_secs_f64();
         let b = pairs.len();
         let points = point_batch(
             &pairs,
@@ -327,7 +389,13 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
             cfg.train.neg_threshold,
             mix_seed(cfg.train.seed ^ 0xABCD, step as u64),
         );
-        let (images, valid, far) = step_tensors(&pairs, &points, model_cfg.image_kind, model_cfg.input_size, &device);
+        let (images, valid, far) = step_tensors(
+            &pairs,
+            &points,
+            model_cfg.image_kind,
+            model_cfg.input_size,
+            &device,
+        );
         let emb = model.embed(images);
         let src = gather_points(emb.clone().narrow(0, 0, b), &points.src_cells);
         let tgt = gather_points(emb.narrow(0, b, b), &points.tgt_cells);
@@ -337,9 +405,7 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
             valid,
             far,
             model.adapter.log_temperature.val(),
-            cfg.train.lambda_neg,
-            cfg.train.penalty(),
-            cfg.train.mining(),
+            &cfg.train.loss_config(),
         );
         let values = stablescore_infer::host_f32(Tensor::cat(
             vec![loss.clone().detach(), l_con.detach(), l_neg.detach()],
@@ -353,13 +419,20 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
         }
         step += 1;
         let dt = t_step.elapsed().as_secs_f64();
-        ema_step = if step == start + 1 { dt } else { 0.9 * ema_step + 0.1 * dt };
+        ema_step = if step == start + 1 {
+            dt
+        } else {
+            0.9 * ema_step + 0.1 * dt
+        };
         last_loss = values[0] as f64;
         let tau = model.temperature();
         append_csv(
             &log_csv,
-            "step,loss,l_con,l_neg,tau,lr,step_s",
-            &format!("{step},{:.6},{:.6},{:.6},{tau:.5},{lr:.3e},{dt:.3}", values[0], values[1], values[2]),
+            "step,loss,l_con,l_neg,tau,lr,step_s,data_s",
+            &format!(
+                "{step},{:.6},{:.6},{:.6},{tau:.5},{lr:.3e},{dt:.3},{data_s:.3}",
+                values[0], values[1], values[2]
+            ),
         )?;
         bar.set_position(step as u64);
         bar.set_message(format!(
@@ -370,10 +443,15 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
         let last = step == total;
         if (cfg.val.every > 0 && step.is_multiple_of(cfg.val.every)) || last {
             let m = run_val(&model, step, &mut report)?;
-            bar.println(format!(
-                "step {step}: PCK@5% {:.3} PCK@10% {:.3} flip {:.3}",
-                m.pck05, m.pck10, m.flip_rate
-            ));
+            let line = format!(
+                "step {step}: loss {:.4} PCK@5% {:.3} PCK@10% {:.3} flip {:.3} ({:.2} s/step)",
+                values[0], m.pck05, m.pck10, m.flip_rate, ema_step
+            );
+            if opts.progress {
+                bar.println(line);
+            } else {
+                eprintln!("{line}");
+            }
             write_plot(out, cfg.train.lambda_neg)?;
         }
         if (cfg.checkpoint.every > 0 && step.is_multiple_of(cfg.checkpoint.every)) || last || stop {
@@ -381,7 +459,10 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
         }
         if stop && !last {
             report.interrupted = true;
-            bar.println(format!("stopped at step {step}; checkpoint in {}", ckpt_dir.display()));
+            bar.println(format!(
+                "stopped at step {step}; checkpoint in {}",
+                ckpt_dir.display()
+            ));
             break;
         }
     }
@@ -392,7 +473,11 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
     report.steps = step;
     report.wall_s = t0.elapsed().as_secs_f64();
     let run_steps = step - start;
-    report.mean_step_s = if run_steps > 0 { t_run.elapsed().as_secs_f64() / run_steps as f64 } else { 0.0 };
+    report.mean_step_s = if run_steps > 0 {
+        t_run.elapsed().as_secs_f64() / run_steps as f64
+    } else {
+        0.0
+    };
     report.final_loss = last_loss;
     let baseline = report.baseline;
     write_atomic(
@@ -406,6 +491,7 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
             "interrupted": report.interrupted,
             "source": source.describe(),
             "baseline_raw_normals": metrics_json(&baseline),
+            "baseline_identity": metrics_json(&report.identity),
             "val": report.val.iter().map(|(s, m)| serde_json::json!({"step": s, "metrics": metrics_json(m)})).collect::<Vec<_>>(),
         }))?
         .as_bytes(),

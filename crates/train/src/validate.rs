@@ -89,15 +89,22 @@ pub fn evaluate_maps(
         if tcells.is_empty() || gt.is_empty() {
             continue;
         }
-        let sdata: Vec<f32> = gt.iter().flat_map(|m| ms.at(m.0 as usize).to_vec()).collect();
+        let sdata: Vec<f32> = gt
+            .iter()
+            .flat_map(|m| ms.at(m.0 as usize).to_vec())
+            .collect();
         let tdata: Vec<f32> = tcells.iter().flat_map(|&c| mt.at(c).to_vec()).collect();
         let nn = nearest_neighbours(&sdata, &tdata, ms.dim);
         let sx = pair.tgt.width as f32 / mt.width as f32;
         let sy = pair.tgt.height as f32 / mt.height as f32;
         for (m, &(j, _)) in gt.iter().zip(&nn.forward) {
             let c = tcells[j as usize];
-            let pred = [((c % mt.width) as f32 + 0.5) * sx, ((c / mt.width) as f32 + 0.5) * sy];
-            let e = ((pred[0] - m.2.tgt[0]).powi(2) + (pred[1] - m.2.tgt[1]).powi(2)).sqrt() / height;
+            let pred = [
+                ((c % mt.width) as f32 + 0.5) * sx,
+                ((c / mt.width) as f32 + 0.5) * sy,
+            ];
+            let e =
+                ((pred[0] - m.2.tgt[0]).powi(2) + (pred[1] - m.2.tgt[1]).powi(2)).sqrt() / height;
             n += 1;
             err_sum += e as f64;
             hits05 += (e <= 0.05) as usize;
@@ -120,6 +127,33 @@ pub fn evaluate_maps(
         mean_error: err_sum / nf,
         n_points: n,
         n_side,
+    }
+}
+
+/// PCK of the identity prediction `pred = p` (the source pixel), over the same matches as
+/// [`evaluate_maps`] on a `grid`-cell grid; a reference for same-camera pairs, where small
+/// motions are matched by doing nothing. The flip rate is not scored (0).
+pub fn evaluate_identity(pairs: &[TrainPair], grid: usize, max_points: usize) -> ValMetrics {
+    let (mut n, mut h05, mut h10, mut err) = (0usize, 0usize, 0usize, 0.0f64);
+    for pair in pairs {
+        let height = mask_height(&pair.tgt).max(1.0);
+        let mut gt = unique_cell_matches(pair, grid);
+        gt.truncate(max_points);
+        for (_, _, m) in gt {
+            let e = ((m.src[0] - m.tgt[0]).powi(2) + (m.src[1] - m.tgt[1]).powi(2)).sqrt() / height;
+            n += 1;
+            err += e as f64;
+            h05 += (e <= 0.05) as usize;
+            h10 += (e <= 0.10) as usize;
+        }
+    }
+    let nf = n.max(1) as f64;
+    ValMetrics {
+        pck05: h05 as f64 / nf,
+        pck10: h10 as f64 / nf,
+        mean_error: err / nf,
+        n_points: n,
+        ..Default::default()
     }
 }
 

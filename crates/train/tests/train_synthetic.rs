@@ -72,11 +72,19 @@ fn training_reduces_loss_and_improves_matching() {
         after.pck10,
         report.baseline.pck10
     );
-    for f in ["model.ssc", "loss.png", "val.csv", "config.toml", "report.json", "checkpoint/state.json"] {
+    for f in [
+        "model.ssc",
+        "loss.png",
+        "val.csv",
+        "config.toml",
+        "report.json",
+        "checkpoint/state.json",
+    ] {
         assert!(dir.path().join(f).exists(), "{f} written");
     }
     // The shipped half-precision file loads as a model.
-    let m = stablescore_infer::model::load_model(&dir.path().join("model.ssc"), &Device::flex()).unwrap();
+    let m = stablescore_infer::model::load_model(&dir.path().join("model.ssc"), &Device::flex())
+        .unwrap();
     assert_eq!(m.config.input_size, 64);
 }
 
@@ -108,7 +116,10 @@ fn resume_continues_from_the_checkpoint() {
     let mut opts = options(other, dir.path());
     opts.resume = Some(dir.path().join("checkpoint"));
     let err = format!("{:#}", train(&opts, source).unwrap_err());
-    assert!(err.contains("state.json") && err.contains("architecture"), "{err}");
+    assert!(
+        err.contains("state.json") && err.contains("architecture"),
+        "{err}"
+    );
 }
 
 #[test]

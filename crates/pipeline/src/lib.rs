@@ -1,0 +1,13 @@
+//! Stable-SCore end to end (paper Fig. 3, Sec. 3.3): render source and target under one
+//! fixed camera rig, compute the semantic flow of every view pair with the 2D model, and
+//! register the source onto the target with the flow loss added to the geometric terms.
+//!
+//! - [`flow_loss`]: the rendered-flow loss `L_flow = sum_i ||S~^i - S^i||_1` as a fixed
+//!   sparse linear map of the projected deformed vertices;
+//! - [`pipeline`]: the whole job ([`run_pipeline`]) and its configuration.
+
+pub mod flow_loss;
+pub mod pipeline;
+
+pub use flow_loss::{FlowLoss, FlowTarget};
+pub use pipeline::{Guidance, PipelineConfig, PipelineOutput, render_views, run_pipeline};

@@ -1,0 +1,183 @@
+//! Dense correspondences from a registration: projection onto the nearest face, and the
+//! text files they are stored in.
+//!
+//! File format (`correspondence.txt`, `target_to_source.txt`): any number of header lines
+//! starting with `#`, then one line per query vertex, `face b0 b1 b2` (0-based face index
+//! into the other mesh, barycentric coordinates w.r.t. its corners in order).
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use glam::DVec3;
+use stablescore_mesh::bvh::Bvh;
+
+use crate::error::{RegisterError, Result};
+
+/// A point on a triangle mesh: face index and barycentric coordinates.
+pub type SurfacePoint = (u32, [f64; 3]);
+
+/// Closest point on the mesh `(v, f)` of every query point (BVH, exact point-triangle
+/// distance), as face + barycentrics. This is the paper's final step: each registered
+/// vertex is projected onto its nearest target face.
+pub fn project_onto(
+    v: &[DVec3],
+    f: &[[u32; 3]],
+    points: &[DVec3],
+    what: &str,
+) -> Result<Vec<SurfacePoint>> {
+    let bvh = Bvh::new(v, f).map_err(|e| RegisterError::bad_mesh(what, e.kind.to_string()))?;
+    Ok(bvh
+        .closest_points(points)
+        .into_iter()
+        .map(|h| (h.face, h.bary))
+        .collect())
+}
+
+/// Position of a surface point: `b0 v_f0 + b1 v_f1 + b2 v_f2`.
+pub fn eval_point(v: &[DVec3], f: &[[u32; 3]], p: &SurfacePoint) -> DVec3 {
+    let t = f[p.0 as usize];
+    v[t[0] as usize] * p.1[0] + v[t[1] as usize] * p.1[1] + v[t[2] as usize] * p.1[2]
+}
+
+/// Writes a correspondence file atomically; `header` lines get a `# ` prefix.
+pub fn write_correspondence(path: &Path, header: &[String], points: &[SurfacePoint]) -> Result<()> {
+    let mut s = String::with_capacity(points.len() * 40 + 256);
+    for h in header {
+        let _ = writeln!(s, "# {h}");
+    }
+    for (face, b) in points {
+        let _ = writeln!(s, "{face} {:.9} {:.9} {:.9}", b[0], b[1], b[2]);
+    }
+    stablescore_mesh::io::atomic_write(path, s.as_bytes()).map_err(RegisterError::from)
+}
+
+fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|e| RegisterError::Io {
+        path: path.display().to_string(),
+        msg: e.to_string(),
+    })
+}
+
+/// Data lines of a text file (skipping `#` comments and blank lines) with line numbers.
+fn data_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+    text.lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
+}
+
+/// Reads a correspondence file; checks face indices against `n_faces` (the mesh the
+/// points live on) and that barycentrics are finite.
+pub fn read_correspondence(path: &Path, n_faces: usize) -> Result<Vec<SurfacePoint>> {
+    let text = read_text(path)?;
+    let bad = |line: usize, msg: String| RegisterError::BadFile {
+        path: path.display().to_string(),
+        msg: format!("line {line}: {msg}"),
+    };
+    let mut out = Vec::new();
+    for (ln, l) in data_lines(&text) {
+        let parts: Vec<&str> = l.split_whitespace().collect();
+        if parts.len() != 4 {
+            return Err(bad(
+                ln,
+                format!("expected 'face b0 b1 b2', got {} fields", parts.len()),
+            ));
+        }
+        let face: u32 = parts[0].parse().map_err(|_| {
+            bad(
+                ln,
+                format!("face index '{}' is not a non-negative integer", parts[0]),
+            )
+        })?;
+        if face as usize >= n_faces {
+            return Err(bad(
+                ln,
+                format!("face {face} out of range (the mesh has {n_faces} faces)"),
+            ));
+        }
+        let mut b = [0.0; 3];
+        for k in 0..3 {
+            b[k] = parts[k + 1]
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| {
+                    bad(
+                        ln,
+                        format!("barycentric '{}' is not a number", parts[k + 1]),
+                    )
+                })?;
+        }
+        out.push((face, b));
+    }
+    Ok(out)
+}
+
+/// Reads a ground-truth file: one 0-based target vertex index per line, checked against
+/// `n_vertices`.
+pub fn read_ground_truth(path: &Path, n_vertices: usize) -> Result<Vec<u32>> {
+    let text = read_text(path)?;
+    let mut out = Vec::new();
+    for (ln, l) in data_lines(&text) {
+        let first = l.split_whitespace().next().unwrap_or("");
+        let i: u32 = first.parse().map_err(|_| RegisterError::BadFile {
+            path: path.display().to_string(),
+            msg: format!("line {ln}: '{first}' is not a non-negative vertex index"),
+        })?;
+        if i as usize >= n_vertices {
+            return Err(RegisterError::BadFile {
+                path: path.display().to_string(),
+                msg: format!(
+                    "line {ln}: vertex {i} out of range (the target has {n_vertices} vertices)"
+                ),
+            });
+        }
+        out.push(i);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn projection_recovers_points_on_the_surface() {
+        let (v, f) = crate::shapes::icosphere(2);
+        let pts: Vec<SurfacePoint> = (0..f.len())
+            .step_by(7)
+            .map(|i| (i as u32, [0.2, 0.3, 0.5]))
+            .collect();
+        let q: Vec<DVec3> = pts.iter().map(|p| eval_point(&v, &f, p)).collect();
+        let back = project_onto(&v, &f, &q, "sphere").unwrap();
+        for (a, b) in pts.iter().zip(&back) {
+            assert_eq!(a.0, b.0);
+            for k in 0..3 {
+                assert!((a.1[k] - b.1[k]).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn file_round_trip_and_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.txt");
+        let pts = vec![(3u32, [0.25, 0.25, 0.5]), (0, [1.0, 0.0, 0.0])];
+        write_correspondence(&p, &["hello".into()], &pts).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(text.starts_with("# hello\n"));
+        assert_eq!(read_correspondence(&p, 4).unwrap(), pts);
+        let e = read_correspondence(&p, 3).unwrap_err().to_string();
+        assert!(e.contains("c.txt") && e.contains("out of range"), "{e}");
+        std::fs::write(&p, "# x\n1 0.5 0.5\n").unwrap();
+        let e = read_correspondence(&p, 4).unwrap_err().to_string();
+        assert!(e.contains("line 2"), "{e}");
+        let g = dir.path().join("gt.txt");
+        std::fs::write(&g, "0\n5\n2\n").unwrap();
+        assert_eq!(read_ground_truth(&g, 6).unwrap(), vec![0, 5, 2]);
+        let e = read_ground_truth(&g, 5).unwrap_err().to_string();
+        assert!(e.contains("vertex 5 out of range"), "{e}");
+        std::fs::write(&g, "0\n-1\n").unwrap();
+        assert!(read_ground_truth(&g, 5).is_err());
+    }
+}
