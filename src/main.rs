@@ -19,6 +19,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The main job: register a demo pair made from the template and score it.
+    Demo(cmd::demo::Args),
+    /// Accuracy benchmark of the pipeline and its ablations on gen-pairs folders.
+    BenchAccuracy(cmd::bench_accuracy::Args),
     /// Print counts, area, bounding box and topology diagnostics of a mesh.
     Info(cmd::info::Args),
     /// Render a mesh from a ring of views to PNG files.
@@ -42,6 +46,8 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(a) => cmd::demo::run(a),
+        Command::BenchAccuracy(a) => cmd::bench_accuracy::run(a),
         Command::Info(a) => cmd::info::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Register(a) => cmd::register::run(a),

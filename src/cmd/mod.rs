@@ -1,5 +1,8 @@
 //! One module per subcommand: each has `Args` (clap) and `run(Args) -> anyhow::Result<()>`.
 
+pub mod bench_accuracy;
+pub mod common;
+pub mod demo;
 pub mod eval;
 pub mod flow;
 pub mod gen_pairs;

@@ -19,7 +19,7 @@ use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 /// Levels are returned coarse to fine; each is `[B, C_l, H / s_l, W / s_l]` with the strides
 /// `s_l` given by [`level_strides`](Backbone::level_strides). The finest stride is the
 /// resolution of the embeddings the adapter produces.
-pub trait Backbone: Module {
+pub trait Backbone: Module + burn::module::ModuleDisplay {
     /// Number of input channels the backbone expects (4 for normal/RGB + mask).
     fn in_channels(&self) -> usize;
     /// Channels of each returned level, coarse to fine.

@@ -10,10 +10,13 @@
 use burn::prelude::*;
 
 use crate::adapter::l2_normalize_channels;
+use crate::backbone::Backbone;
 use crate::backbone::resize_bilinear;
+use crate::input::ImageKind;
 use crate::input::{ViewImage, encode_view, encoded_mask};
 use crate::matcher::{GridMatches, MatchFilter, match_grids_on};
-use crate::model::{EmbeddingMap, LoadedModel};
+use crate::model::{CorrespondenceModel, EmbeddingMap, LoadedModel};
+use burn::module::Module;
 
 /// Semantic flow settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -150,21 +153,50 @@ pub fn embedding_grids(
     batch: usize,
     device: &Device,
 ) -> anyhow::Result<Vec<EmbeddingMap>> {
+    let c = &model.config;
+    embedding_grids_of(
+        &model.model,
+        c.image_kind,
+        c.input_size,
+        views,
+        match_size,
+        batch,
+        device,
+    )
+}
+
+/// [`embedding_grids`] for any backbone: `views` are encoded as `kind` at `input_size`,
+/// embedded in batches of `batch`, upsampled (bilinear, renormalised) to
+/// `match_size x match_size` (0 = the finest backbone level's resolution).
+pub fn embedding_grids_of<B: Module + Backbone>(
+    net: &CorrespondenceModel<B>,
+    kind: ImageKind,
+    input_size: usize,
+    views: &[&ViewImage],
+    match_size: usize,
+    batch: usize,
+    device: &Device,
+) -> anyhow::Result<Vec<EmbeddingMap>> {
     for v in views {
         v.validate().map_err(anyhow::Error::msg)?;
     }
-    let cfg = &model.config;
-    let net = model.model.valid();
-    let stride = 2usize; // finest level of the U-Net
-    let native = cfg.input_size / stride;
-    let size = if match_size == 0 { native } else { match_size };
+    let net = net.valid();
+    let stride = net
+        .backbone
+        .level_strides()
+        .last()
+        .copied()
+        .unwrap_or(1)
+        .max(1);
+    let size = if match_size == 0 {
+        input_size / stride
+    } else {
+        match_size
+    };
+    let s = input_size;
     let mut out = Vec::with_capacity(views.len());
     for chunk in views.chunks(batch.max(1)) {
-        let enc: Vec<Vec<f32>> = chunk
-            .iter()
-            .map(|v| encode_view(v, cfg.image_kind, cfg.input_size))
-            .collect();
-        let s = cfg.input_size;
+        let enc: Vec<Vec<f32>> = chunk.iter().map(|v| encode_view(v, kind, s)).collect();
         let x = Tensor::from_data(
             TensorData::new(enc.concat(), [chunk.len(), 4, s, s]),
             device,
@@ -180,7 +212,7 @@ pub fn embedding_grids(
             let mask = if size == s {
                 encoded_mask(&enc[b], s)
             } else {
-                encoded_mask(&encode_view(v, cfg.image_kind, size), size)
+                encoded_mask(&encode_view(v, kind, size), size)
             };
             out.push(EmbeddingMap {
                 width: size,

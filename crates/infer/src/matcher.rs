@@ -168,7 +168,7 @@ pub struct GridMatches {
 /// Matches every foreground cell of `src` to its nearest foreground cell of `tgt` and
 /// filters them with `filter` (cycle distance measured on the source grid).
 pub fn match_grids(src: &EmbeddingMap, tgt: &EmbeddingMap, filter: &MatchFilter) -> GridMatches {
-    match_grids_with(src, tgt, filter, |s, t, d| nearest_neighbours(s, t, d))
+    match_grids_with(src, tgt, filter, nearest_neighbours)
 }
 
 /// [`match_grids`] with the nearest-neighbour search on a Burn device (GEMM).

@@ -4,10 +4,13 @@
 //!
 //! - [`flow_loss`]: the rendered-flow loss `L_flow = sum_i ||S~^i - S^i||_1` as a fixed
 //!   sparse linear map of the projected deformed vertices;
-//! - [`pipeline`]: the whole job ([`run_pipeline`]) and its configuration.
+//! - [`pipeline`]: the whole job ([`run_pipeline`]) and its configuration;
+//! - [`outputs`]: the files a registration writes.
 
 pub mod flow_loss;
+pub mod outputs;
 pub mod pipeline;
 
 pub use flow_loss::{FlowLoss, FlowTarget};
+pub use outputs::{Maps, correspondence_maps, write_outputs};
 pub use pipeline::{Guidance, PipelineConfig, PipelineOutput, render_views, run_pipeline};

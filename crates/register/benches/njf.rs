@@ -4,7 +4,8 @@
 //!
 //! `cargo bench -p stablescore-register --bench njf` measures `NJF_BENCH_ITERS` iterations
 //! (default 200) per size and extrapolates to the configured 5000; `NJF_BENCH_FULL=1`
-//! runs the full 5000 instead.
+//! runs the full 5000 instead; `NJF_BENCH_SIZES=10k` (comma list of 5k, 10k, 40k) picks
+//! the sizes.
 
 use std::time::Instant;
 
@@ -21,7 +22,16 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(200);
     let cfg = RegisterConfig::default();
-    let sizes = [(64usize, 40usize), (90, 56), (180, 112)];
+    let wanted = std::env::var("NJF_BENCH_SIZES").unwrap_or_else(|_| "5k,10k,40k".into());
+    let sizes: Vec<(usize, usize)> = [
+        ("5k", (64usize, 40usize)),
+        ("10k", (90, 56)),
+        ("40k", (180, 112)),
+    ]
+    .into_iter()
+    .filter(|(name, _)| wanted.split(',').any(|w| w.trim() == *name))
+    .map(|(_, s)| s)
+    .collect();
     println!(
         "| faces | verts | iters | ms/iter | solve | chamfer | normal | regularizers | backward (incl. adjoint solve) | Adam | other | 5000 iters (s) |"
     );

@@ -113,6 +113,13 @@ pub struct RegisterConfig {
     pub lambda_identity_end: f64,
     /// Shear weight (paper: 0.1).
     pub lambda_shear: f64,
+    /// Weight of an as-rigid-as-possible term on the *realised* per-face deformation
+    /// gradient of `phi` (not in the paper; 0 disables it). Keeps long geometry-only runs from
+    /// drifting tangentially (see `configs/register.toml`).
+    pub lambda_arap: f64,
+    /// Recompute the closest rotations of the shear and ARAP terms every this many
+    /// iterations (constants in between; they change slowly).
+    pub rotation_refresh_every: usize,
     /// Norm of the identity and shear residuals.
     pub regularizer_norm: RegularizerNorm,
     /// Also optimise one translation per connected component of the source (NJF leaves
@@ -135,6 +142,8 @@ impl Default for RegisterConfig {
             lambda_identity_start: 0.01,
             lambda_identity_end: 0.0001,
             lambda_shear: 0.1,
+            lambda_arap: 0.1,
+            rotation_refresh_every: 4,
             regularizer_norm: RegularizerNorm::Squared,
             optimize_translation: true,
             chamfer: ChamferConfig::default(),
@@ -178,6 +187,7 @@ impl RegisterConfig {
             ("lambda_identity_start", self.lambda_identity_start),
             ("lambda_identity_end", self.lambda_identity_end),
             ("lambda_shear", self.lambda_shear),
+            ("lambda_arap", self.lambda_arap),
         ];
         for (name, w) in weights {
             if !(w >= 0.0 && w.is_finite()) {
@@ -202,10 +212,13 @@ impl RegisterConfig {
                 self.normal.resolution
             ));
         }
-        if self.normal.refresh_every == 0 || self.chamfer.refresh_every == 0 {
-            return bad("normal.refresh_every and chamfer.refresh_every must be >= 1".into());
+        if self.normal.refresh_every == 0
+            || self.chamfer.refresh_every == 0
+            || self.rotation_refresh_every == 0
+        {
+            return bad("the refresh_every settings must be >= 1".into());
         }
-        if !(self.chamfer.eps >= 0.0) {
+        if self.chamfer.eps.is_nan() || self.chamfer.eps < 0.0 {
             return bad(format!(
                 "chamfer.eps must be >= 0, got {}",
                 self.chamfer.eps

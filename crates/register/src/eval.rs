@@ -58,7 +58,7 @@ pub fn geodesic_errors(
     let area: f64 = stablescore_mesh::ops::face_areas(target_v, target_f)
         .iter()
         .sum();
-    if !(area > 0.0) {
+    if area.is_nan() || area <= 0.0 {
         return Err(RegisterError::bad_mesh("target", "zero surface area"));
     }
     if let Some(p) = pred.iter().find(|p| p.0 as usize >= target_f.len()) {

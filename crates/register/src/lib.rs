@@ -1,10 +1,36 @@
 //! Neural-Jacobian-Field registration (paper Sec. 3.3, "Semantic Flow Guided Registration").
 //!
-//! A source mesh is deformed onto a target by optimising one 3x3 matrix per source face;
-//! vertex positions follow from the NJF Poisson solve ([`poisson`], differentiable through
-//! [`op::poisson_solve`]). Geometry losses (Chamfer, rendered normals) and regularizers
-//! (identity, shear) drive the optimisation; further losses (the 2D semantic flow) plug in
-//! through the [`loss::Loss`] trait.
+//! A source mesh is deformed onto a target by optimising one 3x3 matrix `J~_f` per source
+//! face (Adam); vertex positions follow from the NJF Poisson solve
+//! `Phi = L^-1 G^T M vec(J~)` ([`poisson`], differentiable through the Burn backend
+//! extension [`op::poisson_solve`]). Geometry losses drive the optimisation ([`loss`]:
+//! two-sided Chamfer, rendered normals), regularizers keep it smooth (identity, shear, and
+//! an optional as-rigid-as-possible term on the realised deformation), and further losses
+//! (the 2D semantic flow) plug in through the [`Loss`] trait via [`Registrar::add_loss`].
+//! The result is projected onto the target for a dense correspondence ([`correspond`]) and
+//! scored with the paper's geodesic metric ([`eval`]).
+//!
+//! Conventions and choices (details in each module):
+//! - Jacobians are `[F, 3, 3]` with `J[f, c, k] = d phi_c / d x_k`; the paper's tangent
+//!   restriction `J~ B B^T` is implicit because the hat-function gradients lie in the face
+//!   plane ([`poisson`]).
+//! - Translations are free in the Poisson solve: each connected component is re-centred to
+//!   its source mean, and one learnable translation per component is added afterwards.
+//! - Both meshes are optimised in their unit frame (area-weighted centroid at the origin,
+//!   area 1; [`frame::Similarity`]); results are mapped back to the target's frame.
+//! - Regularizers are area-weighted means over faces, so the paper's weights do not depend
+//!   on the face count ([`config::RegisterConfig`]).
+//!
+//! Typical use:
+//! ```no_run
+//! # use stablescore_register::{RegisterConfig, Registrar, RunControl};
+//! # fn f(source: &stablescore_mesh::Mesh, target: &stablescore_mesh::Mesh) -> stablescore_register::Result<()> {
+//! let device = burn::tensor::Device::flex().autodiff();
+//! let reg = Registrar::new(source, target, RegisterConfig::default(), device, ("src", "tgt"))?;
+//! // reg.add_loss(cfg.lambda_flow, Box::new(flow_loss));   // later: semantic flow
+//! let result = reg.run(&RunControl::default())?;             // result.vertices: target frame
+//! # Ok(()) }
+//! ```
 
 pub mod config;
 pub mod correspond;

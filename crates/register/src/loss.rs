@@ -80,12 +80,15 @@ pub struct ChamferLoss {
     refresh_every: usize,
     /// For the surface variant of the target -> source direction: the faces of the source
     /// and the faces around each source vertex.
-    source_faces: Option<(Vec<[u32; 3]>, Vec<Vec<u32>>)>,
+    source_faces: Option<FacesAround>,
     /// Cached constant tensor of the target points (device-specific, built lazily).
     target_tensor: Mutex<Option<Tensor<2>>>,
     /// Closest target points and nearest source vertices of the last refresh.
     matches: Mutex<Option<ChamferMatches>>,
 }
+
+/// Source faces and the faces around each source vertex.
+type FacesAround = (Vec<[u32; 3]>, Vec<Vec<u32>>);
 
 /// Host-side matches of one refresh (constants of the graph).
 struct ChamferMatches {
@@ -98,10 +101,12 @@ struct ChamferMatches {
     nearest: SourceMatch,
 }
 
+// Burn tensor handles are large (~256 bytes); one value exists per refresh, so size is moot.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone)]
 enum SourceMatch {
     Vertex(Tensor<1, Int>),
-    Surface([Tensor<1, Int>; 3], [Tensor<2>; 3]),
+    Surface(Box<([Tensor<1, Int>; 3], [Tensor<2>; 3])>),
 }
 
 impl ChamferLoss {
@@ -185,14 +190,14 @@ impl ChamferLoss {
                     let w: Vec<f32> = hits.iter().map(|h| h.1[k] as f32).collect();
                     Tensor::<2>::from_data(TensorData::new(w, [hits.len(), 1]), &phi.device())
                 };
-                SourceMatch::Surface(
+                SourceMatch::Surface(Box::new((
                     [
                         index_tensor(&corner(0), phi),
                         index_tensor(&corner(1), phi),
                         index_tensor(&corner(2), phi),
                     ],
                     [weight(0), weight(1), weight(2)],
-                )
+                )))
             }
         };
         ChamferMatches {
@@ -226,7 +231,8 @@ impl ChamferLoss {
         };
         let gathered = match nearest {
             SourceMatch::Vertex(idx) => phi.clone().select(0, idx),
-            SourceMatch::Surface([c0, c1, c2], [w0, w1, w2]) => {
+            SourceMatch::Surface(m) => {
+                let ([c0, c1, c2], [w0, w1, w2]) = *m;
                 phi.clone().select(0, c0) * w0
                     + phi.clone().select(0, c1) * w1
                     + phi.clone().select(0, c2) * w2

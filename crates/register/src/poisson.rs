@@ -116,13 +116,13 @@ pub fn vertex_components(n: usize, faces: &[[u32; 3]]) -> Vec<u32> {
     let mut label = vec![u32::MAX; n];
     let mut comp = vec![0u32; n];
     let mut next = 0u32;
-    for v in 0..n {
+    for (v, c) in comp.iter_mut().enumerate() {
         let r = find(&mut parent, v as u32) as usize;
         if label[r] == u32::MAX {
             label[r] = next;
             next += 1;
         }
-        comp[v] = label[r];
+        *c = label[r];
     }
     comp
 }

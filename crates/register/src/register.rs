@@ -175,7 +175,11 @@ impl Registrar {
                 cfg.chamfer.metric,
                 cfg.chamfer.eps,
                 cfg.chamfer.refresh_every,
-            )?;
+            )
+            .map_err(|e| match e {
+                RegisterError::Mesh(m) => RegisterError::bad_mesh(names.1, m.kind.to_string()),
+                other => other,
+            })?;
             if cfg.chamfer.target_to_source == SourceMatchKind::Surface {
                 chamfer = chamfer.with_source_surface(source_v.len(), &source_f);
             }
@@ -318,6 +322,9 @@ impl Registrar {
         let n_vert = component.len();
         let component = Tensor::<1, Int>::from_data(TensorData::new(component, [n_vert]), device);
 
+        let mut arap = RealizedArap::new(&self.solver, &self.source_v, device);
+        let mut shear_rot: Option<Tensor<3>> = None;
+
         let bar = if control.progress {
             let b = indicatif::ProgressBar::new(n_iter as u64);
             b.set_style(
@@ -405,23 +412,36 @@ impl Registrar {
             }
             if cfg.lambda_shear > 0.0 {
                 // R_f (closest rotation of J~_f) is a constant: by the envelope theorem the
-                // gradient of min_R ||J - R|| is that of ||J - R*|| with R* fixed.
-                let jh: Vec<f64> = jac.to_data().iter::<f64>().collect();
-                let rot: Vec<f32> = jh
-                    .par_chunks_exact(9)
-                    .flat_map_iter(|m| {
-                        // Row-major J[c][k] -> glam column-major.
-                        let mm = DMat3::from_cols_array(&[
-                            m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8],
-                        ]);
-                        let r = closest_rotation(mm).transpose().to_cols_array();
-                        r.map(|x| x as f32)
-                    })
-                    .collect();
-                let rot = Tensor::<3>::from_data(TensorData::new(rot, [nf, 3, 3]), device);
+                // gradient of min_R ||J - R|| is that of ||J - R*|| with R* fixed. It moves
+                // slowly, so it is recomputed every `rotation_refresh_every` iterations.
+                if shear_rot.is_none() || it % cfg.rotation_refresh_every == 0 {
+                    let jh: Vec<f64> = jac.to_data().iter::<f64>().collect();
+                    let rot: Vec<f32> = jh
+                        .par_chunks_exact(9)
+                        .flat_map_iter(|m| {
+                            // Row-major J[c][k] -> glam column-major.
+                            let mm = DMat3::from_cols_array(&[
+                                m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8],
+                            ]);
+                            let r = closest_rotation(mm).transpose().to_cols_array();
+                            r.map(|x| x as f32)
+                        })
+                        .collect();
+                    shear_rot = Some(Tensor::<3>::from_data(
+                        TensorData::new(rot, [nf, 3, 3]),
+                        device,
+                    ));
+                }
+                let rot = shear_rot.clone().expect("just computed");
                 let l = (per_face_norm(jac.clone() - rot) * area_w.clone()).sum();
                 values.insert("shear".into(), l.clone().into_scalar::<f64>());
                 add(l.mul_scalar(cfg.lambda_shear));
+            }
+            if cfg.lambda_arap > 0.0 {
+                let refresh = it % cfg.rotation_refresh_every == 0;
+                let l = arap.loss(&phi, &phi_host, &area_w, refresh);
+                values.insert("arap".into(), l.clone().into_scalar::<f64>());
+                add(l.mul_scalar(cfg.lambda_arap));
             }
             let tb = Instant::now();
             timings.regularizers_ms += (tb - tr).as_secs_f64();
@@ -522,4 +542,161 @@ pub fn register(
     control: &RunControl,
 ) -> Result<RegistrationResult> {
     Registrar::new(source, target, cfg.clone(), device, ("source", "target"))?.run(control)
+}
+
+/// As-rigid-as-possible energy of the *realised* deformation (an optional term beyond the
+/// paper; off by default):
+///
+/// ```text
+/// L_arap = sum_f |t_f|/A || D_f - R_f P_f ||_F^2,   D_f = sum_{i in f} phi_i (grad phi_i)^T
+/// ```
+///
+/// `D_f` is the deformation gradient of `phi` on face `f` (a Burn expression), `P_f = I -
+/// n_f n_f^T` the source tangent projector and `R_f` the closest rotation of `D_f + n'_f
+/// n_f^T` (`n'_f` the deformed unit normal), computed on the host without gradient. The
+/// paper's regularizers act on `J~`, which the Poisson solve only approximates; this one
+/// penalises the distortion the mesh actually undergoes, so tangential sliding costs energy.
+struct RealizedArap {
+    corners: [Tensor<1, Int>; 3],
+    grads: [Tensor<3>; 3],
+    faces: Vec<[u32; 3]>,
+    hat: Vec<[DVec3; 3]>,
+    normals: Vec<DVec3>,
+    /// `R_f P_f` of the last refresh, `[F, 3, 3]`.
+    target: Option<Tensor<3>>,
+}
+
+impl RealizedArap {
+    fn new(solver: &PoissonSolver, source_v: &[DVec3], device: &Device) -> Self {
+        let faces = solver.faces().to_vec();
+        let nf = faces.len();
+        let hat = solver.face_gradients().to_vec();
+        let corner = |k: usize| {
+            let d: Vec<i64> = faces.iter().map(|t| t[k] as i64).collect();
+            Tensor::<1, Int>::from_data(TensorData::new(d, [nf]), device)
+        };
+        let grad = |k: usize| {
+            let d: Vec<f32> = hat
+                .iter()
+                .flat_map(|g| [g[k].x as f32, g[k].y as f32, g[k].z as f32])
+                .collect();
+            Tensor::<3>::from_data(TensorData::new(d, [nf, 1, 3]), device)
+        };
+        let normals = faces
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|i| source_v[i as usize]);
+                (b - a).cross(c - a).normalize_or_zero()
+            })
+            .collect();
+        Self {
+            corners: [corner(0), corner(1), corner(2)],
+            grads: [grad(0), grad(1), grad(2)],
+            faces,
+            hat,
+            normals,
+            target: None,
+        }
+    }
+
+    /// The energy at `phi`; the rotations are recomputed when `refresh` (or on first use).
+    fn loss(
+        &mut self,
+        phi: &Tensor<2>,
+        phi_host: &[DVec3],
+        area_w: &Tensor<1>,
+        refresh: bool,
+    ) -> Tensor<1> {
+        let nf = self.faces.len();
+        let mut d: Option<Tensor<3>> = None;
+        for k in 0..3 {
+            let pk: Tensor<3> = phi
+                .clone()
+                .select(0, self.corners[k].clone())
+                .unsqueeze_dim(2);
+            let term = pk * self.grads[k].clone();
+            d = Some(match d {
+                None => term,
+                Some(acc) => acc + term,
+            });
+        }
+        let d = d.expect("three corners");
+        if refresh || self.target.is_none() {
+            self.target = Some(self.rotations(phi_host, &phi.device()));
+        }
+        let target = self.target.clone().expect("just computed");
+        let sq = (d - target)
+            .powi_scalar(2)
+            .sum_dim(2)
+            .sum_dim(1)
+            .reshape([nf]);
+        (sq * area_w.clone()).sum()
+    }
+
+    /// `R_f P_f` per face for the deformed positions `phi_host` (host, no gradient).
+    fn rotations(&self, phi_host: &[DVec3], device: &Device) -> Tensor<3> {
+        let nf = self.faces.len();
+        let targets: Vec<f32> = (0..nf)
+            .into_par_iter()
+            .flat_map_iter(|f| {
+                let t = self.faces[f];
+                let mut df = DMat3::ZERO;
+                for k in 0..3 {
+                    let p = phi_host[t[k] as usize];
+                    let g = self.hat[f][k];
+                    // Column j of D is d phi / d x_j = sum_k p_k g_k[j].
+                    df += DMat3::from_cols(p * g.x, p * g.y, p * g.z);
+                }
+                let n = self.normals[f];
+                let [a, b, c] = t.map(|i| phi_host[i as usize]);
+                let n2 = (b - a).cross(c - a).normalize_or_zero();
+                let full = df + DMat3::from_cols(n2 * n.x, n2 * n.y, n2 * n.z);
+                let r = closest_rotation(full);
+                let proj = DMat3::IDENTITY - DMat3::from_cols(n * n.x, n * n.y, n * n.z);
+                // Row-major [c][k] for the tensor: transpose of glam's column-major.
+                (r * proj).transpose().to_cols_array().map(|x| x as f32)
+            })
+            .collect();
+        Tensor::<3>::from_data(TensorData::new(targets, [nf, 3, 3]), device)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn arap_value(phi_host: &[DVec3], arap: &mut RealizedArap, solver: &PoissonSolver) -> f64 {
+        let device = Device::flex();
+        let d: Vec<f32> = phi_host
+            .iter()
+            .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        let phi = Tensor::<2>::from_data(TensorData::new(d, [phi_host.len(), 3]), &device);
+        let total = solver.total_area();
+        let w: Vec<f32> = solver
+            .face_areas()
+            .iter()
+            .map(|a| (a / total) as f32)
+            .collect();
+        let n = w.len();
+        let w = Tensor::<1>::from_data(TensorData::new(w, [n]), &device);
+        arap.loss(&phi, phi_host, &w, true).into_scalar::<f64>()
+    }
+
+    #[test]
+    fn realized_arap_vanishes_on_rigid_motion_and_measures_stretch() {
+        let (v, f) = crate::shapes::icosphere(2);
+        let solver = PoissonSolver::new(&v, &f, "sphere").unwrap();
+        let mut arap = RealizedArap::new(&solver, &v, &Device::flex());
+        let r = DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 0.5).normalize(), 1.1);
+        let moved: Vec<DVec3> = v
+            .iter()
+            .map(|p| r * *p + DVec3::new(3.0, -1.0, 2.0))
+            .collect();
+        assert!(arap_value(&moved, &mut arap, &solver) < 1e-9);
+        // Uniform scale s: D_f = s P_f, R_f = I, residual (s - 1)^2 ||P_f||^2 = 2 (s - 1)^2.
+        let scaled: Vec<DVec3> = v.iter().map(|p| *p * 1.5).collect();
+        let e = arap_value(&scaled, &mut arap, &solver);
+        assert!((e - 2.0 * 0.25).abs() < 1e-4, "{e}");
+    }
 }

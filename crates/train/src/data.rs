@@ -22,6 +22,8 @@ pub struct TrainPair {
     /// Template vertex seen at every target pixel (`u32::MAX` off the mask), for the
     /// symmetry-flip metric.
     pub tgt_vertex: Vec<u32>,
+    /// Whether both views share the camera (`None` when the source does not say).
+    pub same_camera: Option<bool>,
 }
 
 /// Where pairs come from.
@@ -115,6 +117,7 @@ impl PairSource for TemplatePairs {
                 })
                 .collect(),
             tgt_vertex,
+            same_camera: Some(s.same_camera),
         })
     }
 
@@ -385,6 +388,7 @@ impl PairSource for SyntheticPairs {
             tgt,
             matches,
             tgt_vertex: vb,
+            same_camera: Some(true),
         })
     }
 

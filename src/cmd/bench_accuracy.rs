@@ -1,0 +1,191 @@
+//! `stablescore bench-accuracy --pairs DIR`: runs the pipeline and its ablation variants on
+//! a folder written by `gen-pairs` and prints a markdown table: variant x tier -> mean
+//! geodesic error x100 (the paper's metric), PCK@5, seconds per pair.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use stablescore_data_gen::pairs::PairsIndex;
+use stablescore_pipeline::{Guidance, PipelineConfig, correspondence_maps, run_pipeline};
+use stablescore_register::correspond::read_ground_truth;
+use stablescore_register::eval::{geodesic_errors, summarize};
+use stablescore_register::{RegisterConfig, RunControl};
+
+use super::common::{self, Backend};
+
+/// An ablation variant (paper Tables 2-4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Variant {
+    /// Stable-SCore: semantic flow + geometry + shear-resistant term.
+    Flow,
+    /// Geometry only (Chamfer, normals, regularizers).
+    None,
+    /// Semantic flow without the shear-resistant term.
+    NoShear,
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Folder written by `stablescore gen-pairs` (several folders: repeat the flag).
+    #[arg(long, required = true)]
+    pub pairs: Vec<PathBuf>,
+    /// Variants to run, comma separated.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "flow,none")]
+    pub variants: Vec<Variant>,
+    /// Override the number of registration iterations.
+    #[arg(long)]
+    pub iters: Option<usize>,
+    /// Registration settings (TOML).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// At most this many pairs per folder.
+    #[arg(long)]
+    pub max_pairs: Option<usize>,
+    /// 2D model (default: the embedded weights).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: Backend,
+    /// Also write the table and per-pair rows as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(serde::Serialize)]
+struct Row {
+    variant: String,
+    tier: String,
+    pair: String,
+    mean: f64,
+    pck5: f64,
+    seconds: f64,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let base = match &args.config {
+        Some(p) => RegisterConfig::load(p)?,
+        None => RegisterConfig::default(),
+    };
+    let infer = common::device(args.backend)?;
+    let model = if args.variants.iter().any(|v| *v != Variant::None) {
+        Some(common::model(args.model.as_deref(), &infer)?)
+    } else {
+        None
+    };
+    let stop = common::stop_flag();
+    let mut rows: Vec<Row> = Vec::new();
+    'outer: for dir in &args.pairs {
+        let index_path = dir.join("pairs.json");
+        let text = std::fs::read_to_string(&index_path).with_context(|| {
+            format!("cannot read {} (run gen-pairs first)", index_path.display())
+        })?;
+        let index: PairsIndex = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a gen-pairs index", index_path.display()))?;
+        let n = args.max_pairs.unwrap_or(usize::MAX).min(index.pairs.len());
+        for rec in &index.pairs[..n] {
+            let pdir = dir.join(&rec.name);
+            let source = stablescore_mesh::io::load(&pdir.join("source.obj"))?;
+            let target = stablescore_mesh::io::load(&pdir.join("target.obj"))?;
+            let gt = read_ground_truth(&pdir.join("gt.txt"), target.v.len())?;
+            anyhow::ensure!(
+                gt.len() == source.v.len(),
+                "{}: {} lines but the source has {} vertices",
+                pdir.join("gt.txt").display(),
+                gt.len(),
+                source.v.len()
+            );
+            let tier = format!(
+                "{}{}",
+                serde_json::to_value(rec.tier)?.as_str().unwrap_or("?"),
+                if rec.remeshed { "+remesh" } else { "" }
+            );
+            for &variant in &args.variants {
+                let mut register = base.clone();
+                let guidance = match variant {
+                    Variant::Flow => Guidance::Flow,
+                    Variant::None => Guidance::None,
+                    Variant::NoShear => {
+                        register.lambda_shear = 0.0;
+                        Guidance::Flow
+                    }
+                };
+                let cfg = PipelineConfig {
+                    register,
+                    guidance,
+                    ..Default::default()
+                };
+                let control = RunControl {
+                    stop: Some(stop.clone()),
+                    progress: false,
+                    iterations: args.iters,
+                };
+                let t = Instant::now();
+                let out = run_pipeline(
+                    &source,
+                    &target,
+                    model.as_ref(),
+                    &cfg,
+                    infer.clone().autodiff(),
+                    &infer,
+                    &control,
+                )?;
+                let maps = correspondence_maps(&source, &target, &out)?;
+                let seconds = t.elapsed().as_secs_f64();
+                let s = summarize(&geodesic_errors(&target.v, &target.f, &maps.forward, &gt)?);
+                eprintln!(
+                    "{} {:?} [{tier}]: mean {:.2}, PCK@5 {:.1}%, {seconds:.1} s",
+                    rec.name,
+                    variant,
+                    s.mean,
+                    100.0 * s.pck5
+                );
+                rows.push(Row {
+                    variant: format!("{variant:?}").to_lowercase(),
+                    tier: tier.clone(),
+                    pair: format!("{}/{}", dir.display(), rec.name),
+                    mean: s.mean,
+                    pck5: s.pck5,
+                    seconds,
+                });
+                if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                    eprintln!("interrupted: reporting the pairs done so far");
+                    break 'outer;
+                }
+            }
+        }
+    }
+    anyhow::ensure!(!rows.is_empty(), "no pair was run");
+    // variant -> tier -> rows
+    let mut groups: BTreeMap<(String, String), Vec<&Row>> = BTreeMap::new();
+    for r in &rows {
+        groups
+            .entry((r.variant.clone(), r.tier.clone()))
+            .or_default()
+            .push(r);
+    }
+    println!("| variant | tier | pairs | mean geodesic error x100 | PCK@5 | s / pair |");
+    println!("|---|---|---:|---:|---:|---:|");
+    let mut table = Vec::new();
+    for ((variant, tier), rs) in &groups {
+        let k = rs.len() as f64;
+        let mean = rs.iter().map(|r| r.mean).sum::<f64>() / k;
+        let pck5 = rs.iter().map(|r| r.pck5).sum::<f64>() / k;
+        let secs = rs.iter().map(|r| r.seconds).sum::<f64>() / k;
+        println!(
+            "| {variant} | {tier} | {} | {mean:.2} | {:.1}% | {secs:.1} |",
+            rs.len(),
+            100.0 * pck5
+        );
+        table.push(
+            serde_json::json!({"variant": variant, "tier": tier, "pairs": rs.len(),
+            "mean": mean, "pck5": pck5, "seconds": secs}),
+        );
+    }
+    if let Some(p) = &args.json {
+        let j = serde_json::json!({ "table": table, "rows": rows });
+        stablescore_mesh::io::atomic_write(p, serde_json::to_string_pretty(&j)?.as_bytes())?;
+    }
+    Ok(())
+}

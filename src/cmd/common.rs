@@ -1,0 +1,54 @@
+//! Pieces shared by `register`, `demo` and `bench-accuracy`.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use burn::tensor::Device;
+use stablescore_infer::model::{LoadedModel, load_default_model, load_model};
+
+/// Burn backend of the registration and the 2D model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backend {
+    /// burn-flex: Burn's pure-Rust CPU backend (the default, fastest on CPU).
+    Flex,
+    /// burn-ndarray (CPU).
+    Ndarray,
+    /// burn-wgpu (GPU; needs the `wgpu` build feature).
+    Wgpu,
+}
+
+/// The plain (inference) device of a backend.
+#[allow(deprecated)] // Device::ndarray(): burn-ndarray is deprecated upstream, still supported.
+pub fn device(b: Backend) -> anyhow::Result<Device> {
+    match b {
+        Backend::Flex => Ok(Device::flex()),
+        Backend::Ndarray => Ok(Device::ndarray()),
+        #[cfg(feature = "wgpu")]
+        Backend::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+        #[cfg(not(feature = "wgpu"))]
+        Backend::Wgpu => anyhow::bail!(
+            "this binary was built without the wgpu backend: rebuild with `cargo build --release --features wgpu`"
+        ),
+    }
+}
+
+/// The 2D model: `path`, or the default weights embedded in the binary.
+pub fn model(path: Option<&std::path::Path>, device: &Device) -> anyhow::Result<LoadedModel> {
+    match path {
+        Some(p) => load_model(p, device),
+        None => load_default_model(device),
+    }
+}
+
+/// A stop flag set by Ctrl-C (a second Ctrl-C exits at once).
+pub fn stop_flag() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    let _ = ctrlc::set_handler(move || {
+        if s.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("\ninterrupted: stopping after this iteration and writing the result");
+    });
+    stop
+}

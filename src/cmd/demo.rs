@@ -1,0 +1,130 @@
+//! `stablescore demo --out DIR`: the main job on an embedded default. Makes a source and a
+//! clearly different target from the parametric template (other body shape and pose),
+//! registers them with the default 2D model and semantic-flow guidance, writes the outputs
+//! of `register` plus the pair itself, and scores the map against the known ground truth.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use stablescore_data_gen::pairs::{PairConfig, PairTier, generate_pair, gt_to_string};
+use stablescore_data_gen::{TemplateModel, ensure_assets};
+use stablescore_pipeline::{
+    Guidance, PipelineConfig, correspondence_maps, run_pipeline, write_outputs,
+};
+use stablescore_register::eval::{geodesic_errors, summarize};
+use stablescore_register::{RegisterConfig, RunControl};
+
+use super::common::{self, Backend};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Output directory (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Seed of the demo pair (0 is the documented default).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Re-triangulate the target (different topology from the source).
+    #[arg(long)]
+    pub remesh: bool,
+    /// Override the number of registration iterations.
+    #[arg(long)]
+    pub iters: Option<usize>,
+    /// Registration settings (TOML, see configs/register.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Burn backend.
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: Backend,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let register = match &args.config {
+        Some(p) => RegisterConfig::load(p)?,
+        None => RegisterConfig::default(),
+    };
+    let paths = ensure_assets().context("the demo needs the MakeHuman template assets")?;
+    let template = TemplateModel::load_from(&paths).context("cannot load the template")?;
+    let pair_cfg = PairConfig {
+        seed: args.seed,
+        tier: PairTier::Noniso,
+        remesh: args.remesh,
+        p_extreme: 1.0,
+        ..Default::default()
+    };
+    let pair = generate_pair(&template, &pair_cfg, 0);
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    stablescore_mesh::io::save(&args.out.join("source.obj"), &pair.source)?;
+    stablescore_mesh::io::save(&args.out.join("target.obj"), &pair.target)?;
+    stablescore_mesh::io::atomic_write(
+        &args.out.join("gt.txt"),
+        gt_to_string(&pair.gt).as_bytes(),
+    )?;
+    eprintln!(
+        "demo pair: source {} vertices / {} faces, target {} vertices / {} faces",
+        pair.source.v.len(),
+        pair.source.f.len(),
+        pair.target.v.len(),
+        pair.target.f.len()
+    );
+
+    let infer = common::device(args.backend)?;
+    let model = common::model(None, &infer)?;
+    let cfg = PipelineConfig {
+        register,
+        guidance: Guidance::Flow,
+        ..Default::default()
+    };
+    let control = RunControl {
+        stop: Some(common::stop_flag()),
+        progress: !args.quiet,
+        iterations: args.iters,
+    };
+    let out = run_pipeline(
+        &pair.source,
+        &pair.target,
+        Some(&model),
+        &cfg,
+        infer.clone().autodiff(),
+        &infer,
+        &control,
+    )?;
+    let maps = correspondence_maps(&pair.source, &pair.target, &out)?;
+    let errors = geodesic_errors(&pair.target.v, &pair.target.f, &maps.forward, &pair.gt)?;
+    let summary = summarize(&errors);
+    let extra = serde_json::json!({
+        "demo": { "seed": args.seed, "remesh": args.remesh, "pair": pair.record },
+        "guidance": "flow",
+        "backend": format!("{:?}", args.backend).to_lowercase(),
+        "config": cfg.register,
+        "geodesic_error_x100": summary,
+    });
+    write_outputs(
+        &args.out,
+        ("source.obj", "target.obj"),
+        &pair.source,
+        &pair.target,
+        &out,
+        &maps,
+        extra,
+    )?;
+    println!(
+        "mean geodesic error x100: {:.2} (median {:.2}, PCK@5 {:.1}%, PCK@10 {:.1}%)",
+        summary.mean,
+        summary.median,
+        100.0 * summary.pck5,
+        100.0 * summary.pck10
+    );
+    println!(
+        "wrote {} in {:.1} s (see preview.png and flow/)",
+        args.out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
