@@ -1,38 +1,26 @@
-//! `stablescore register`: NJF registration of SOURCE onto TARGET (paper Sec. 3.3).
-//!
-//! Writes into `--out DIR`:
-//! - `registered.obj`: the source topology (and UVs) at the deformed positions, in the
-//!   target's frame;
-//! - `correspondence.txt`: per source vertex, the nearest target face and barycentrics;
-//! - `target_to_source.txt`: per target vertex, the nearest face of the registered mesh
-//!   (a source face) and barycentrics;
-//! - `report.json`: settings, per-stage timings, final and sampled losses;
-//! - `preview.png`: source coloured by position (top) and target coloured through the map.
+//! `stablescore register SOURCE TARGET --out DIR`: Stable-SCore registration of SOURCE onto
+//! TARGET (paper Sec. 3.3): multi-view semantic flow from the 2D model guiding an NJF
+//! deformation, with Chamfer, normal, shear and identity terms. `--guidance none` is the
+//! geometry-only baseline. Outputs are listed in `stablescore_pipeline::outputs`.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use anyhow::{Context, bail};
-use burn::tensor::Device;
+use anyhow::bail;
 use stablescore_mesh::Mesh;
-use stablescore_register::correspond::{project_onto, write_correspondence};
-use stablescore_register::preview::{preview, save_png};
-use stablescore_register::{RegisterConfig, Registrar, RunControl};
+use stablescore_pipeline::{
+    Guidance as PipelineGuidance, PipelineConfig, correspondence_maps, run_pipeline, write_outputs,
+};
+use stablescore_register::{RegisterConfig, RunControl};
+
+use super::common::{self, Backend};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Guidance {
+    /// Multi-view semantic flow from the 2D model (Stable-SCore).
+    Flow,
     /// Geometry only: Chamfer, rendered normals and the regularizers.
     None,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Backend {
-    /// Burn's pure-Rust CPU backend.
-    Flex,
-    /// burn-ndarray (CPU).
-    Ndarray,
 }
 
 #[derive(clap::Args)]
@@ -50,9 +38,15 @@ pub struct Args {
     /// Override the number of iterations.
     #[arg(long)]
     pub iters: Option<usize>,
-    /// Extra guidance beyond geometry (only `none` for now).
-    #[arg(long, value_enum, default_value = "none")]
+    /// What guides the registration besides geometry.
+    #[arg(long, value_enum, default_value = "flow")]
     pub guidance: Guidance,
+    /// 2D correspondence model (default: the weights embedded in the binary).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Views of the semantic flow, "azimuth:elevation,..." in degrees, or "default" / "paper".
+    #[arg(long)]
+    pub views: Option<String>,
     /// Burn backend.
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: Backend,
@@ -65,17 +59,9 @@ fn load(path: &Path) -> anyhow::Result<Mesh> {
     Ok(stablescore_mesh::io::load(path)?)
 }
 
-#[allow(deprecated)] // Device::ndarray(): burn-ndarray is deprecated upstream, still supported.
-fn device(b: Backend) -> Device {
-    match b {
-        Backend::Flex => Device::flex().autodiff(),
-        Backend::Ndarray => Device::ndarray().autodiff(),
-    }
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
     let t_start = Instant::now();
-    let cfg = match &args.config {
+    let register = match &args.config {
         Some(p) => RegisterConfig::load(p)?,
         None => RegisterConfig::default(),
     };
@@ -84,119 +70,64 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let source = load(&args.source)?;
     let target = load(&args.target)?;
-    let t_loaded = Instant::now();
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-
+    let infer = common::device(args.backend)?;
+    let model = match args.guidance {
+        Guidance::Flow => Some(common::model(args.model.as_deref(), &infer)?),
+        Guidance::None => None,
+    };
+    let mut cfg = PipelineConfig {
+        register,
+        guidance: match args.guidance {
+            Guidance::Flow => PipelineGuidance::Flow,
+            Guidance::None => PipelineGuidance::None,
+        },
+        ..Default::default()
+    };
+    if let Some(v) = &args.views {
+        cfg.views = stablescore_render::parse_views(v)?;
+    }
     let names = (
         args.source.display().to_string(),
         args.target.display().to_string(),
     );
-    let registrar = Registrar::new(
-        &source,
-        &target,
-        cfg.clone(),
-        device(args.backend),
-        (&names.0, &names.1),
-    )?;
-    match args.guidance {
-        Guidance::None => {}
-    }
-
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        // A second Ctrl-C while the flag is already set exits at once.
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-            eprintln!("\ninterrupted: stopping after this iteration and writing the result");
-        });
-    }
-    let result = registrar.run(&RunControl {
-        stop: Some(stop),
+    let control = RunControl {
+        stop: Some(common::stop_flag()),
         progress: !args.quiet,
         iterations: args.iters,
-    })?;
-    let t_opt = Instant::now();
-
-    let mut registered = source.clone();
-    registered.v = result.vertices.clone();
-    let obj = args.out.join("registered.obj");
-    stablescore_mesh::io::save(&obj, &registered)?;
-
-    let forward = project_onto(&target.v, &target.f, &registered.v, &names.1)?;
-    let backward = project_onto(&registered.v, &registered.f, &target.v, "registered mesh")?;
-    let header = |what: &str| {
-        vec![
-            format!("stablescore register: {what}"),
-            format!(
-                "source {} ({} vertices, {} faces)",
-                names.0,
-                source.v.len(),
-                source.f.len()
-            ),
-            format!(
-                "target {} ({} vertices, {} faces)",
-                names.1,
-                target.v.len(),
-                target.f.len()
-            ),
-            "one line per query vertex: face b0 b1 b2 (0-based face, barycentrics)".to_string(),
-        ]
     };
-    write_correspondence(
-        &args.out.join("correspondence.txt"),
-        &header("each source vertex on a target face"),
-        &forward,
+    let out = run_pipeline(
+        &source,
+        &target,
+        model.as_ref(),
+        &cfg,
+        infer.clone().autodiff(),
+        &infer,
+        &control,
     )?;
-    write_correspondence(
-        &args.out.join("target_to_source.txt"),
-        &header("each target vertex on a source face (of the registered mesh)"),
-        &backward,
-    )?;
-    let t_corr = Instant::now();
-
-    let views = [(0.0, 10.0), (90.0, 10.0), (180.0, 10.0), (270.0, 10.0)];
-    let img = preview(&source, &target, &backward, &views, 256)?;
-    save_png(&args.out.join("preview.png"), &img)?;
-    let t_prev = Instant::now();
-
-    let report = serde_json::json!({
-        "source": names.0,
-        "target": names.1,
-        "source_vertices": source.v.len(),
-        "source_faces": source.f.len(),
-        "target_vertices": target.v.len(),
-        "target_faces": target.f.len(),
+    let maps = correspondence_maps(&source, &target, &out)?;
+    let extra = serde_json::json!({
+        "guidance": format!("{:?}", args.guidance).to_lowercase(),
         "backend": format!("{:?}", args.backend).to_lowercase(),
-        "guidance": "none",
-        "config": cfg,
-        "iterations_requested": args.iters.unwrap_or(cfg.iterations),
-        "iterations_run": result.iterations_run,
-        "stopped_early": result.stopped_early,
-        "final_losses": result.final_losses,
-        "history": result.history,
-        "source_frame": result.source_frame,
-        "target_frame": result.target_frame,
-        "timings": {
-            "load_s": (t_loaded - t_start).as_secs_f64(),
-            "registration": result.timings,
-            "correspondence_s": (t_corr - t_opt).as_secs_f64(),
-            "preview_s": (t_prev - t_corr).as_secs_f64(),
-            "total_s": t_prev.duration_since(t_start).as_secs_f64(),
-        },
+        "config": cfg.register,
+        "views": cfg.views,
+        "total_s": t_start.elapsed().as_secs_f64(),
     });
-    let text = serde_json::to_string_pretty(&report)?;
-    stablescore_mesh::io::atomic_write(&args.out.join("report.json"), text.as_bytes())?;
+    write_outputs(
+        &args.out,
+        (&names.0, &names.1),
+        &source,
+        &target,
+        &out,
+        &maps,
+        extra,
+    )?;
     eprintln!(
         "registered {} onto {} in {:.1} s ({} iterations{}); wrote {}",
         names.0,
         names.1,
-        result.timings.optimize_s,
-        result.iterations_run,
-        if result.stopped_early {
+        t_start.elapsed().as_secs_f64(),
+        out.result.iterations_run,
+        if out.result.stopped_early {
             ", stopped early"
         } else {
             ""
