@@ -1,0 +1,174 @@
+//! End-to-end tests of `register`, `eval` and `demo` through the binary.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use stablescore_mesh::Mesh;
+use stablescore_register::shapes::{bend_stretch, closed_cylinder};
+
+fn run(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_stablescore"))
+        .args(args)
+        .output()
+        .expect("spawn stablescore")
+}
+
+fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "failed: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// A closed cylinder and a bent, stretched copy (same vertex order: gt = identity).
+fn write_pair(dir: &Path) {
+    let (v, f) = closed_cylinder(24, 12, 2.0);
+    let src = Mesh::new(v.clone(), f.clone());
+    let tgt = Mesh::new(v.iter().map(|&p| bend_stretch(p, 1.2, 0.2)).collect(), f);
+    stablescore_mesh::io::save(&dir.join("source.obj"), &src).unwrap();
+    stablescore_mesh::io::save(&dir.join("target.obj"), &tgt).unwrap();
+    let gt: String = (0..v.len()).map(|i| format!("{i}\n")).collect();
+    std::fs::write(dir.join("gt.txt"), gt).unwrap();
+}
+
+fn eval_mean(dir: &Path, out: &Path) -> f64 {
+    let s = ok(&run(&[
+        "eval",
+        "--source",
+        dir.join("source.obj").to_str().unwrap(),
+        "--target",
+        dir.join("target.obj").to_str().unwrap(),
+        "--pred",
+        out.join("correspondence.txt").to_str().unwrap(),
+        "--gt",
+        dir.join("gt.txt").to_str().unwrap(),
+        "--json",
+    ]));
+    let j: serde_json::Value = serde_json::from_str(&s).unwrap();
+    j["mean"].as_f64().unwrap()
+}
+
+fn register_none(dir: &Path, out: &Path, iters: &str) {
+    ok(&run(&[
+        "register",
+        dir.join("source.obj").to_str().unwrap(),
+        dir.join("target.obj").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--guidance",
+        "none",
+        "--iters",
+        iters,
+        "--quiet",
+    ]));
+}
+
+#[test]
+fn geometry_only_registration_writes_outputs_and_reduces_the_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    // One iteration: the rigid unit-frame alignment only (the starting point).
+    let start = dir.join("start");
+    register_none(dir, &start, "1");
+    let out = dir.join("out");
+    register_none(dir, &out, "600");
+    for f in [
+        "registered.obj",
+        "correspondence.txt",
+        "target_to_source.txt",
+        "report.json",
+        "preview.png",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let n = stablescore_mesh::io::load(&dir.join("source.obj"))
+        .unwrap()
+        .v
+        .len();
+    let corr = std::fs::read_to_string(out.join("correspondence.txt")).unwrap();
+    assert_eq!(corr.lines().filter(|l| !l.starts_with('#')).count(), n);
+    let before = eval_mean(dir, &start);
+    let after = eval_mean(dir, &out);
+    assert!(
+        after < 0.6 * before && after < 3.0,
+        "error x100 before {before}, after {after}"
+    );
+}
+
+#[test]
+fn flow_guided_registration_runs_with_the_embedded_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    let out = dir.join("out");
+    ok(&run(&[
+        "register",
+        dir.join("source.obj").to_str().unwrap(),
+        dir.join("target.obj").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--iters",
+        "50",
+        "--views",
+        "0:0,90:0",
+        "--quiet",
+    ]));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["guidance"], "flow");
+    assert!(report["final_losses"]["flow"].as_f64().unwrap().is_finite());
+    assert!(out.join("flow/view_00_matches.png").exists());
+    assert!(out.join("flow/view_01_flow.png").exists());
+}
+
+#[test]
+fn register_rejects_bad_input_naming_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    std::fs::write(dir.join("bad.obj"), "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n").unwrap();
+    let out = run(&[
+        "register",
+        dir.join("source.obj").to_str().unwrap(),
+        dir.join("bad.obj").to_str().unwrap(),
+        "--out",
+        dir.join("o").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.obj"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn demo_makes_scores_and_writes_a_template_pair() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let s = ok(&run(&[
+        "demo",
+        "--out",
+        out.to_str().unwrap(),
+        "--iters",
+        "150",
+        "--quiet",
+    ]));
+    assert!(s.contains("mean geodesic error x100"), "{s}");
+    for f in [
+        "source.obj",
+        "target.obj",
+        "gt.txt",
+        "registered.obj",
+        "preview.png",
+        "report.json",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let mean = report["geodesic_error_x100"]["mean"].as_f64().unwrap();
+    assert!(mean.is_finite() && mean > 0.0 && mean < 50.0, "{mean}");
+}
