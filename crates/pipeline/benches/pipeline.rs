@@ -1,0 +1,129 @@
+//! Whole-pipeline speed on a ~10k-face pair (the project's target: <= 60 s on a 2-core CPU):
+//! render, 2D model + semantic flow, 5000-iteration flow-guided registration, correspondence,
+//! outputs. Both meshes are template bodies of different shape and pose, each re-triangulated
+//! (edge collapses) to about 10k faces with different topologies.
+//!
+//! `cargo bench -p stablescore-pipeline --bench pipeline`
+//! (`PIPELINE_BENCH_ITERS=N` overrides the iteration count, `PIPELINE_BENCH_COLLAPSE=f` the
+//! fraction of template vertices collapsed away.)
+
+use std::time::Instant;
+
+use burn::prelude::Device;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use stablescore_data_gen::TemplateModel;
+use stablescore_data_gen::pairs::{PairConfig, PairTier, generate_pair};
+use stablescore_data_gen::remesh::{RemeshConfig, remesh};
+use stablescore_mesh::Mesh;
+use stablescore_pipeline::{PipelineConfig, correspondence_maps, run_pipeline, write_outputs};
+use stablescore_register::RunControl;
+
+fn main() -> anyhow::Result<()> {
+    let iters: usize = std::env::var("PIPELINE_BENCH_ITERS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5000);
+    let collapse: f32 = std::env::var("PIPELINE_BENCH_COLLAPSE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.62);
+    let model = TemplateModel::load()?;
+    let pair = generate_pair(
+        &model,
+        &PairConfig {
+            seed: 3,
+            tier: PairTier::Noniso,
+            ..Default::default()
+        },
+        0,
+    );
+    let rest = model.body_of(&model.base_rest);
+    let cfg = RemeshConfig {
+        collapse,
+        split: 0.0,
+        ..Default::default()
+    };
+    let coarse = |posed: &[glam::Vec3], seed: u64| {
+        let r = remesh(&rest, &model.faces, &cfg, &mut StdRng::seed_from_u64(seed));
+        let pos = r.positions(posed);
+        Mesh::new(pos.iter().map(|p| p.as_dvec3()).collect(), r.faces)
+    };
+    let source = coarse(&pair.source_instance.posed, 1);
+    let target = coarse(&pair.target_instance.posed, 2);
+
+    let infer = Device::flex();
+    let t = Instant::now();
+    let net = stablescore_infer::model::load_default_model(&infer)?;
+    let load_s = t.elapsed().as_secs_f64();
+    let pcfg = PipelineConfig::default();
+    let control = RunControl {
+        stop: None,
+        progress: false,
+        iterations: Some(iters),
+    };
+    let t_all = Instant::now();
+    let out = run_pipeline(
+        &source,
+        &target,
+        Some(&net),
+        &pcfg,
+        infer.clone().autodiff(),
+        &infer,
+        &control,
+    )?;
+    let t = Instant::now();
+    let maps = correspondence_maps(&source, &target, &out)?;
+    let corr_s = t.elapsed().as_secs_f64();
+    let dir = tempfile::tempdir()?;
+    let out_s = write_outputs(
+        dir.path(),
+        ("source", "target"),
+        &source,
+        &target,
+        &out,
+        &maps,
+        serde_json::json!({}),
+    )?;
+    let total = t_all.elapsed().as_secs_f64();
+    let r = &out.result.timings;
+    let g = |k: &str| out.timings.get(k).copied().unwrap_or(0.0);
+    println!(
+        "source {} vertices / {} faces, target {} vertices / {} faces, {} views at {} px, {} iterations, {} threads\n",
+        source.v.len(),
+        source.f.len(),
+        target.v.len(),
+        target.f.len(),
+        pcfg.views.len(),
+        pcfg.render_size,
+        out.result.iterations_run,
+        rayon::current_num_threads()
+    );
+    println!("| stage | seconds |");
+    println!("|---|---:|");
+    println!("| load 2D model | {load_s:.2} |");
+    println!(
+        "| setup (clean, normalise, factorise, samples) | {:.2} |",
+        g("setup_s")
+    );
+    println!(
+        "| render 2 x {} views | {:.2} |",
+        pcfg.views.len(),
+        g("render_s")
+    );
+    println!("| 2D model + semantic flow | {:.2} |", g("flow_s"));
+    println!(
+        "| registration ({} iterations, {:.2} ms each) | {:.2} |",
+        out.result.iterations_run,
+        r.iteration_ms,
+        g("register_s")
+    );
+    println!("| correspondence (both directions) | {corr_s:.2} |");
+    println!("| outputs (OBJ, maps, previews, report) | {out_s:.2} |");
+    println!("| **total (after model load)** | **{total:.2}** |");
+    println!(
+        "\nper iteration (ms): solve {:.2}, losses {:?}, regularizers {:.2}, backward {:.2}, optimizer {:.2}",
+        r.solve_ms, r.losses_ms, r.regularizers_ms, r.backward_ms, r.optimizer_ms
+    );
+    Ok(())
+}
