@@ -25,15 +25,18 @@ fn deform(p: DVec3) -> DVec3 {
     )
 }
 
-/// Sphere, cameras, rasters and the exact flow targets of `deform` (per pixel: the
-/// bary-interpolated displacement of the projected corners, i.e. what the loss renders).
-fn setup() -> (
+/// Mesh, cameras, rasters and flow targets of the test scene.
+type Setup = (
     Vec<DVec3>,
     Vec<[u32; 3]>,
     Vec<Camera>,
     Vec<stablescore_render::Raster>,
     Vec<FlowTarget>,
-) {
+);
+
+/// Sphere, cameras, rasters and the exact flow targets of `deform` (per pixel: the
+/// bary-interpolated displacement of the projected corners, i.e. what the loss renders).
+fn setup() -> Setup {
     let (v, f) = icosphere(2);
     let m = stablescore_mesh::Mesh::new(v.clone(), f.clone());
     let cfg = RigConfig {
