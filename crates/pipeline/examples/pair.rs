@@ -24,10 +24,13 @@ fn main() -> anyhow::Result<()> {
     let gt = read_ground_truth(&dir.join("gt.txt"), tgt.v.len())?;
     let infer = Device::flex();
     let model = stablescore_infer::model::load_model(&model_path, &infer)?;
-    let cfg = PipelineConfig {
+    let mut cfg = PipelineConfig {
         guidance,
         ..Default::default()
     };
+    if let Some(c) = a.get(5) {
+        cfg.register = stablescore_register::RegisterConfig::load(std::path::Path::new(c))?;
+    }
     let ctl = RunControl {
         stop: None,
         progress: false,

@@ -2,15 +2,18 @@
 //! fixed camera rig, compute the semantic flow of every view pair with the 2D model, and
 //! register the source onto the target with the flow loss added to the geometric terms.
 //!
+//! - [`consensus`]: multi-view consistency filter of the flows;
 //! - [`flow_loss`]: the rendered-flow loss `L_flow = sum_i ||S~^i - S^i||_1` as a fixed
 //!   sparse linear map of the projected deformed vertices;
 //! - [`pipeline`]: the whole job ([`run_pipeline`]) and its configuration;
 //! - [`outputs`]: the files a registration writes.
 
+pub mod consensus;
 pub mod flow_loss;
 pub mod outputs;
 pub mod pipeline;
 
+pub use consensus::{ConsensusConfig, multiview_consensus};
 pub use flow_loss::{FlowLoss, FlowTarget};
 pub use outputs::{Maps, correspondence_maps, write_outputs};
 pub use pipeline::{Guidance, PipelineConfig, PipelineOutput, render_views, run_pipeline};

@@ -13,6 +13,7 @@ use stablescore_mesh::Mesh;
 use stablescore_register::{RegisterConfig, Registrar, RegistrationResult, RunControl};
 use stablescore_render::{self as render, BACKGROUND, Camera, Raster, RigConfig, ViewRig};
 
+use crate::consensus::{ConsensusConfig, multiview_consensus};
 use crate::flow_loss::{FlowLoss, FlowTarget};
 
 /// What guides the registration besides geometry.
@@ -38,6 +39,10 @@ pub struct PipelineConfig {
     pub min_confidence: f32,
     /// At most this many flow pixels per view enter the loss (regular subsample).
     pub max_pixels_per_view: usize,
+    /// Drop flow pixels that disagree with the other views (`None`: keep all). Off by
+    /// default: on two template pairs it did not lower the error (the 2D model's left/right
+    /// confusions are consistent across views; see docs/benchmarks.md).
+    pub consensus: Option<ConsensusConfig>,
 }
 
 impl Default for PipelineConfig {
@@ -50,6 +55,7 @@ impl Default for PipelineConfig {
             flow: FlowConfig::default(),
             min_confidence: 0.0,
             max_pixels_per_view: 4000,
+            consensus: None,
         }
     }
 }
@@ -131,7 +137,7 @@ pub fn run_pipeline(
             || render_views(&tgt.v, &tgt.f, &cameras),
         );
         let (src_rasters, src_imgs): (Vec<Raster>, Vec<ViewImage>) = s.into_iter().unzip();
-        let tgt_imgs: Vec<ViewImage> = tv.into_iter().map(|(_, img)| img).collect();
+        let (tgt_rasters, tgt_imgs): (Vec<Raster>, Vec<ViewImage>) = tv.into_iter().unzip();
         timings.insert("render_s".to_string(), t.elapsed().as_secs_f64());
 
         let t = Instant::now();
@@ -139,6 +145,25 @@ pub fn run_pipeline(
         flows = semantic_flows(model, &pairs, &cfg.flow, infer_device)?;
         timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
 
+        if let Some(c) = &cfg.consensus {
+            let t = Instant::now();
+            let keep = multiview_consensus(
+                &src_rasters,
+                &src.v,
+                &src.f,
+                &tgt_rasters,
+                &tgt.v,
+                &tgt.f,
+                &flows,
+                c,
+            );
+            for (fl, k) in flows.iter_mut().zip(&keep) {
+                for (valid, &ok) in fl.valid.iter_mut().zip(k) {
+                    *valid &= ok;
+                }
+            }
+            timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
+        }
         let targets: Vec<FlowTarget> = flows
             .par_iter()
             .map(|fl| FlowTarget {
