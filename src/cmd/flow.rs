@@ -17,7 +17,7 @@ use stablescore_infer::flow::{FlowConfig, semantic_flows};
 use stablescore_infer::model::{LoadedModel, load_default_model, load_model};
 use stablescore_infer::viz::{flow_color_image, matches_image, write_flow_npy};
 use stablescore_infer::{MatchFilter, ViewImage};
-use stablescore_mesh::{Mesh, io};
+use stablescore_mesh::io;
 use stablescore_render as render;
 
 #[derive(clap::Args)]
@@ -52,25 +52,6 @@ pub struct Args {
     pub lines: usize,
 }
 
-/// Renders `mesh` as a [`ViewImage`] of two-sided camera-space normals.
-fn render_view(mesh: &Mesh, cam: &render::Camera) -> (render::Raster, ViewImage) {
-    let raster = render::rasterize(&mesh.v, &mesh.f, cam);
-    let mut normal = render::normal_map(&raster, &mesh.v, &mesh.f, cam, true);
-    render::face_camera(&mut normal, &raster);
-    let mask = raster
-        .face
-        .iter()
-        .map(|&f| f != render::BACKGROUND)
-        .collect();
-    let view = ViewImage {
-        width: raster.width as usize,
-        height: raster.height as usize,
-        pixels: normal,
-        mask,
-    };
-    (raster, view)
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.size >= 16 && args.size <= 4096,
@@ -102,11 +83,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("cannot create {}", args.out.display()))?;
 
     let t_render = Instant::now();
-    let rendered: Vec<((render::Raster, ViewImage), (render::Raster, ViewImage))> = rig
-        .cameras
-        .iter()
-        .map(|cam| (render_view(&src, cam), render_view(&tgt, cam)))
-        .collect();
+    let rendered: Vec<((render::Raster, ViewImage), (render::Raster, ViewImage))> =
+        stablescore_pipeline::render_views(&src.v, &src.f, &rig.cameras)
+            .into_iter()
+            .zip(stablescore_pipeline::render_views(
+                &tgt.v,
+                &tgt.f,
+                &rig.cameras,
+            ))
+            .collect();
     let render_s = t_render.elapsed().as_secs_f64();
 
     let cfg = FlowConfig {

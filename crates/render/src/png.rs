@@ -3,9 +3,7 @@
 //! Encodings: normals `n -> round((n + 1) / 2 * 255)`; masks 0/255; depth near
 //! bright (255) to far dark (32), background 0; colour linear -> sRGB.
 
-use std::io::Write;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use image::{GrayImage, ImageEncoder, RgbImage};
 
@@ -170,34 +168,6 @@ pub fn write_png_atomic(
     image::codecs::png::PngEncoder::new(&mut bytes)
         .write_image(pixels, width, height, color)
         .map_err(|e| werr(format!("PNG encoding failed: {e}")))?;
-    write_atomic(path, &bytes).map_err(|e| werr(e.to_string()))
-}
-
-/// Write `bytes` to `path` through a temporary sibling file and a rename.
-fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let name = path
-        .file_name()
-        .ok_or_else(|| std::io::Error::other("path has no file name"))?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => std::path::PathBuf::from("."),
-    };
-    let tmp = dir.join(format!(
-        ".{}.{}.{}.tmp",
-        name.to_string_lossy(),
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let result = (|| {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        drop(file);
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    // The message of a mesh-crate I/O error already names the path; keep only the problem.
+    stablescore_mesh::io::atomic_write(path, &bytes).map_err(|e| werr(e.kind.to_string()))
 }
