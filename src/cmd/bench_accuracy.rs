@@ -76,14 +76,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let stop = common::stop_flag();
     let mut rows: Vec<Row> = Vec::new();
-    'outer: for dir in &args.pairs {
+    let mut indexes = Vec::new();
+    for dir in &args.pairs {
         let index_path = dir.join("pairs.json");
         let text = std::fs::read_to_string(&index_path).with_context(|| {
             format!("cannot read {} (run gen-pairs first)", index_path.display())
         })?;
         let index: PairsIndex = serde_json::from_str(&text)
             .with_context(|| format!("{}: not a gen-pairs index", index_path.display()))?;
-        let n = args.max_pairs.unwrap_or(usize::MAX).min(index.pairs.len());
+        indexes.push((dir, index));
+    }
+    let limit = args.max_pairs.unwrap_or(usize::MAX);
+    let total: usize = indexes
+        .iter()
+        .map(|(_, i)| i.pairs.len().min(limit) * args.variants.len())
+        .sum();
+    let bar = indicatif::ProgressBar::new(total as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} runs [{elapsed_precise} < {eta}]",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    'outer: for (dir, index) in &indexes {
+        let n = limit.min(index.pairs.len());
         for rec in &index.pairs[..n] {
             let pdir = dir.join(&rec.name);
             let source = stablescore_mesh::io::load(&pdir.join("source.obj"))?;
@@ -134,13 +149,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let maps = correspondence_maps(&source, &target, &out)?;
                 let seconds = t.elapsed().as_secs_f64();
                 let s = summarize(&geodesic_errors(&target.v, &target.f, &maps.forward, &gt)?);
-                eprintln!(
+                let line = format!(
                     "{} {:?} [{tier}]: mean {:.2}, PCK@5 {:.1}%, {seconds:.1} s",
                     rec.name,
                     variant,
                     s.mean,
                     100.0 * s.pck5
                 );
+                // A hidden bar (stderr not a terminal) drops println: log plainly then.
+                if bar.is_hidden() {
+                    eprintln!("{line}");
+                } else {
+                    bar.println(line);
+                }
+                bar.inc(1);
                 rows.push(Row {
                     variant: format!("{variant:?}").to_lowercase(),
                     tier: tier.clone(),
@@ -156,6 +178,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         }
     }
+    bar.finish_and_clear();
     anyhow::ensure!(!rows.is_empty(), "no pair was run");
     // variant -> tier -> rows
     let mut groups: BTreeMap<(String, String), Vec<&Row>> = BTreeMap::new();

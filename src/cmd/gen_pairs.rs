@@ -2,7 +2,6 @@
 //! source/target pairs with ground truth from the parametric MakeHuman template.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Context;
 use stablescore_data_gen::pairs::{PairConfig, PairTier, write_pairs};
@@ -41,8 +40,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         remesh: args.remesh,
         ..Default::default()
     };
-    let done = AtomicUsize::new(0);
     let n = args.n;
+    let bar = indicatif::ProgressBar::new(n as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} pairs [{elapsed_precise} < {eta}]",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     let preview = args.preview;
     let index = write_pairs(&model, &args.out, n, &cfg, |pair, dir| {
         if preview {
@@ -59,13 +63,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )?;
             stablescore_mesh::io::atomic_write(&dir.join("preview.png"), &bytes)?;
         }
-        let k = done.fetch_add(1, Ordering::Relaxed) + 1;
-        if k.is_multiple_of(10) || k == n {
-            eprintln!("{k}/{n} pairs");
-        }
+        bar.inc(1);
         Ok(())
     })
     .with_context(|| format!("writing pairs to {}", args.out.display()))?;
+    bar.finish_and_clear();
     let flipped: usize = index
         .pairs
         .iter()
