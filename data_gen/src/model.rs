@@ -52,7 +52,36 @@ pub struct TemplateModel {
     pub rig: Rig,
     /// The MPFB2 Mixamo-compatible rig (52 bones), for rig transfer.
     pub mixamo: Rig,
+    /// The body's UV layout from `base.obj` (`uv` points, per-corner indices aligned with
+    /// `faces`), carried by every mesh [`TemplateModel::to_mesh`] makes; `None` if the file's
+    /// UVs do not cover the body faces.
+    pub uv: Option<(Vec<glam::Vec2>, Vec<[u32; 3]>)>,
     pub paths: AssetPaths,
+}
+
+/// Per-corner UVs of `faces` taken from `group` (the same body loaded by the mesh crate, whose
+/// triangulation may pick other diagonals or corner orders): each face is found by its vertex
+/// set and its corners reordered. `None` if any face is missing.
+fn body_uvs(faces: &[[u32; 3]], group: &Mesh) -> Option<(Vec<glam::Vec2>, Vec<[u32; 3]>)> {
+    let (uv, f_uv) = (group.uv.as_ref()?, group.f_uv.as_ref()?);
+    let key = |t: &[u32; 3]| {
+        let mut k = *t;
+        k.sort_unstable();
+        k
+    };
+    let by_set: std::collections::HashMap<[u32; 3], usize> = group
+        .f
+        .iter()
+        .enumerate()
+        .map(|(i, t)| (key(t), i))
+        .collect();
+    let mut out = Vec::with_capacity(faces.len());
+    for t in faces {
+        let g = *by_set.get(&key(t))?;
+        let corner = |v: u32| group.f[g].iter().position(|&x| x == v).map(|k| f_uv[g][k]);
+        out.push([corner(t[0])?, corner(t[1])?, corner(t[2])?]);
+    }
+    Some((uv.clone(), out))
 }
 
 /// One shaped and posed character.
@@ -229,7 +258,19 @@ impl TemplateModel {
             &base_to_body,
             n_body,
         )?;
+        // The mesh crate's OBJ reader keeps the body's vertex order (body = the leading base
+        // vertices) and its UVs; a mismatch only costs the UVs.
+        let uv = stablescore_mesh::io::load_obj_group(&obj_path, "body")
+            .ok()
+            .filter(|g| {
+                g.v.len() == body_to_base.len()
+                    && g.v.iter().zip(&body_to_base).all(|(p, &b)| {
+                        (p.as_vec3() * UNIT_SCALE).distance(base_rest[b as usize]) < 1e-5
+                    })
+            })
+            .and_then(|g| body_uvs(&faces, &g));
         Ok(Self {
+            uv,
             base_rest,
             body_to_base,
             base_to_body,
@@ -301,7 +342,12 @@ impl TemplateModel {
 
     /// Wrap body vertices with the template faces.
     pub fn to_mesh(&self, v: &[Vec3]) -> Mesh {
-        Mesh::new(v.iter().map(|p| p.as_dvec3()).collect(), self.faces.clone())
+        let mut m = Mesh::new(v.iter().map(|p| p.as_dvec3()).collect(), self.faces.clone());
+        if let Some((uv, f_uv)) = &self.uv {
+            m.uv = Some(uv.clone());
+            m.f_uv = Some(f_uv.clone());
+        }
+        m
     }
 
     /// A glTF-style skin of `rig` for a rest-pose mesh of this shape: joints at the rig's rest

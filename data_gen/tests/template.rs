@@ -423,3 +423,30 @@ fn symmetric_poses_give_mirror_symmetric_bodies() {
     assert!(e0 < 1e-3, "rest asymmetry {e0}");
     assert!(e1 < 1e-3, "posed asymmetry {e1} (rest {e0})");
 }
+
+#[test]
+fn template_meshes_carry_the_body_uv_layout() {
+    let m = model();
+    let (uv, f_uv) = m.uv.as_ref().expect("base.obj UVs cover the body");
+    assert_eq!(f_uv.len(), m.faces.len());
+    let mesh = m.to_mesh(&m.body_of(&m.base_rest));
+    assert_eq!(mesh.f_uv.as_ref().map(|x| x.len()), Some(mesh.f.len()));
+    assert!(f_uv.iter().flatten().all(|&i| (i as usize) < uv.len()));
+    assert!(
+        uv.iter()
+            .all(|p| (-1e-4..=1.0001).contains(&p.x) && (-1e-4..=1.0001).contains(&p.y))
+    );
+    // UV seams: more UV points than vertices, and corners of one vertex may differ.
+    assert!(uv.len() > m.n_vertices());
+    // A face's UV triangle is not degenerate for most faces (a real layout, not zeros).
+    let area = |t: &[u32; 3]| {
+        let (a, b, c) = (uv[t[0] as usize], uv[t[1] as usize], uv[t[2] as usize]);
+        ((b - a).perp_dot(c - a)).abs()
+    };
+    let ok = f_uv.iter().filter(|t| area(t) > 1e-9).count();
+    assert!(
+        ok as f64 > 0.99 * f_uv.len() as f64,
+        "{ok} of {}",
+        f_uv.len()
+    );
+}
