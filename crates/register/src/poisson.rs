@@ -468,24 +468,7 @@ mod tests {
     use super::*;
     use faer::linalg::solvers::Solve;
 
-    /// An (nx+1) x (ny+1) grid in the z = 0 plane, two triangles per cell.
-    pub(crate) fn grid(nx: usize, ny: usize) -> (Vec<DVec3>, Vec<[u32; 3]>) {
-        let mut v = Vec::new();
-        for j in 0..=ny {
-            for i in 0..=nx {
-                v.push(DVec3::new(i as f64 / nx as f64, j as f64 / ny as f64, 0.0));
-            }
-        }
-        let id = |i: usize, j: usize| (j * (nx + 1) + i) as u32;
-        let mut f = Vec::new();
-        for j in 0..ny {
-            for i in 0..nx {
-                f.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
-                f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
-            }
-        }
-        (v, f)
-    }
+    use crate::shapes::grid;
 
     #[test]
     fn sparse_cholesky_solves_grid_laplacian_plus_identity() {
