@@ -126,6 +126,73 @@ fn flow_guided_registration_runs_with_the_embedded_model() {
 }
 
 #[test]
+fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    let start = dir.join("start");
+    register_none(dir, &start, "1");
+    let before = eval_mean(dir, &start);
+    // Per-vertex displacement baseline (geometry only): reduces the error too.
+    let vert = dir.join("vertex");
+    ok(&run(&[
+        "register",
+        dir.join("source.obj").to_str().unwrap(),
+        dir.join("target.obj").to_str().unwrap(),
+        "--out",
+        vert.to_str().unwrap(),
+        "--guidance",
+        "none",
+        "--deform",
+        "vertex",
+        "--iters",
+        "400",
+        "--quiet",
+    ]));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(vert.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["config"]["deform"], "vertex");
+    assert!(
+        report["final_losses"]["laplacian"]
+            .as_f64()
+            .unwrap()
+            .is_finite()
+    );
+    assert!(report["final_losses"].get("shear").is_none());
+    let after = eval_mean(dir, &vert);
+    assert!(after < 0.8 * before, "vertex mode: {before} -> {after}");
+
+    // 3D-correspondence guidance without the shear term.
+    let c3 = dir.join("corr3d");
+    ok(&run(&[
+        "register",
+        dir.join("source.obj").to_str().unwrap(),
+        dir.join("target.obj").to_str().unwrap(),
+        "--out",
+        c3.to_str().unwrap(),
+        "--guidance",
+        "corr3d",
+        "--no-shear",
+        "--iters",
+        "30",
+        "--views",
+        "0:0,90:0,180:0",
+        "--quiet",
+    ]));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(c3.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["guidance"], "corr3d");
+    assert_eq!(report["config"]["lambda_shear"], 0.0);
+    assert!(report["corr3d_matches"].as_u64().unwrap() > 0);
+    assert!(
+        report["final_losses"]["corr3d"]
+            .as_f64()
+            .unwrap()
+            .is_finite()
+    );
+}
+
+#[test]
 fn register_rejects_bad_input_naming_the_file() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();

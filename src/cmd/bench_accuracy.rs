@@ -8,10 +8,12 @@ use std::time::Instant;
 
 use anyhow::Context;
 use stablescore_data_gen::pairs::PairsIndex;
-use stablescore_pipeline::{Guidance, PipelineConfig, correspondence_maps, run_pipeline};
+use stablescore_pipeline::{
+    Guidance, PipelineConfig, RotationSearch, correspondence_maps, run_pipeline,
+};
 use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::eval::{geodesic_errors, summarize};
-use stablescore_register::{RegisterConfig, RunControl};
+use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
 use super::common::{self, Backend};
 
@@ -24,6 +26,12 @@ pub enum Variant {
     None,
     /// Semantic flow without the shear-resistant term.
     NoShear,
+    /// Semantic flow with per-vertex displacements + Laplacian smoothing instead of NJF.
+    Vertex,
+    /// Back-projected embeddings matched in 3D instead of the semantic flow.
+    Corr3d,
+    /// Semantic flow after the initial-rotation search.
+    FlowRot,
 }
 
 #[derive(clap::Args)]
@@ -118,6 +126,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
             for &variant in &args.variants {
                 let mut register = base.clone();
+                let mut rotation_search = None;
                 let guidance = match variant {
                     Variant::Flow => Guidance::Flow,
                     Variant::None => Guidance::None,
@@ -125,10 +134,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         register.lambda_shear = 0.0;
                         Guidance::Flow
                     }
+                    Variant::Vertex => {
+                        register.deform = DeformKind::Vertex;
+                        Guidance::Flow
+                    }
+                    Variant::Corr3d => Guidance::Corr3d,
+                    Variant::FlowRot => {
+                        rotation_search = Some(RotationSearch::default());
+                        Guidance::Flow
+                    }
                 };
                 let cfg = PipelineConfig {
                     register,
                     guidance,
+                    rotation_search,
                     ..Default::default()
                 };
                 let control = RunControl {

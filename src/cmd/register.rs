@@ -9,9 +9,10 @@ use std::time::Instant;
 use anyhow::bail;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    Guidance as PipelineGuidance, PipelineConfig, correspondence_maps, run_pipeline, write_outputs,
+    Guidance as PipelineGuidance, PipelineConfig, RotationSearch, correspondence_maps,
+    run_pipeline, write_outputs,
 };
-use stablescore_register::{RegisterConfig, RunControl};
+use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
 use super::common::{self, Backend};
 
@@ -19,8 +20,30 @@ use super::common::{self, Backend};
 pub enum Guidance {
     /// Multi-view semantic flow from the 2D model (Stable-SCore).
     Flow,
+    /// The 2D model's embeddings back-projected to the vertices, nearest neighbours as 3D
+    /// correspondences (the paper's Diff3F-style baseline).
+    Corr3d,
     /// Geometry only: Chamfer, rendered normals and the regularizers.
     None,
+}
+
+impl Guidance {
+    pub fn pipeline(self) -> PipelineGuidance {
+        match self {
+            Guidance::Flow => PipelineGuidance::Flow,
+            Guidance::Corr3d => PipelineGuidance::Corr3d,
+            Guidance::None => PipelineGuidance::None,
+        }
+    }
+}
+
+/// What the registration optimises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Deform {
+    /// Per-face Jacobians with the NJF Poisson solve (Stable-SCore).
+    Jacobian,
+    /// Per-vertex displacements with Laplacian smoothing (the paper's baseline).
+    Vertex,
 }
 
 #[derive(clap::Args)]
@@ -41,6 +64,17 @@ pub struct Args {
     /// What guides the registration besides geometry.
     #[arg(long, value_enum, default_value = "flow")]
     pub guidance: Guidance,
+    /// Deformation model (overrides the config's `deform`).
+    #[arg(long, value_enum)]
+    pub deform: Option<Deform>,
+    /// Drop the shear-resistant term (ablation).
+    #[arg(long)]
+    pub no_shear: bool,
+    /// Try the source turned about the vertical axis in 90-degree steps, and upside down,
+    /// and keep the rotation whose semantic flows agree best across views (for meshes that
+    /// are not facing the same way).
+    #[arg(long)]
+    pub search_rotation: bool,
     /// 2D correspondence model (default: the weights embedded in the binary).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -61,26 +95,34 @@ fn load(path: &Path) -> anyhow::Result<Mesh> {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let t_start = Instant::now();
-    let register = match &args.config {
+    let mut register = match &args.config {
         Some(p) => RegisterConfig::load(p)?,
         None => RegisterConfig::default(),
     };
+    if let Some(d) = args.deform {
+        register.deform = match d {
+            Deform::Jacobian => DeformKind::Jacobian,
+            Deform::Vertex => DeformKind::Vertex,
+        };
+    }
+    if args.no_shear {
+        register.lambda_shear = 0.0;
+    }
     if args.iters == Some(0) {
         bail!("--iters must be at least 1");
     }
     let source = load(&args.source)?;
     let target = load(&args.target)?;
     let infer = common::device(args.backend)?;
-    let model = match args.guidance {
-        Guidance::Flow => Some(common::model(args.model.as_deref(), &infer)?),
-        Guidance::None => None,
+    let model = if args.guidance != Guidance::None || args.search_rotation {
+        Some(common::model(args.model.as_deref(), &infer)?)
+    } else {
+        None
     };
     let mut cfg = PipelineConfig {
         register,
-        guidance: match args.guidance {
-            Guidance::Flow => PipelineGuidance::Flow,
-            Guidance::None => PipelineGuidance::None,
-        },
+        guidance: args.guidance.pipeline(),
+        rotation_search: args.search_rotation.then(RotationSearch::default),
         ..Default::default()
     };
     if let Some(v) = &args.views {
@@ -110,6 +152,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "backend": format!("{:?}", args.backend).to_lowercase(),
         "config": cfg.register,
         "views": cfg.views,
+        "rotation": out.rotation,
+        "corr3d_matches": out.corr3d_matches,
         "total_s": t_start.elapsed().as_secs_f64(),
     });
     write_outputs(
@@ -121,6 +165,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &maps,
         extra,
     )?;
+    if let Some(r) = &out.rotation {
+        eprintln!(
+            "rotation search: kept yaw {:.0} deg{} (consistency {:.3}; candidates {})",
+            r.yaw_deg,
+            if r.flipped { ", upside down" } else { "" },
+            r.score,
+            r.candidates
+                .iter()
+                .map(|(y, f, s)| format!("{y:.0}{}:{s:.3}", if *f { "F" } else { "" }))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+    }
     eprintln!(
         "registered {} onto {} in {:.1} s ({} iterations{}); wrote {}",
         names.0,

@@ -16,7 +16,7 @@ use stablescore_infer::flow::SemanticFlow;
 use stablescore_render::Raster;
 
 /// Settings of [`multiview_consensus`].
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct ConsensusConfig {
     /// Grid cell of the source grouping (unit frame: the mesh has area 1).
     pub cell: f64,

@@ -9,6 +9,7 @@
 //! - [`outputs`]: the files a registration writes.
 
 pub mod consensus;
+pub mod corr3d;
 pub mod flow_loss;
 pub mod outputs;
 pub mod pipeline;
@@ -16,4 +17,7 @@ pub mod pipeline;
 pub use consensus::{ConsensusConfig, multiview_consensus};
 pub use flow_loss::{FlowLoss, FlowTarget};
 pub use outputs::{Maps, correspondence_maps, write_outputs};
-pub use pipeline::{Guidance, PipelineConfig, PipelineOutput, render_views, run_pipeline};
+pub use pipeline::{
+    Guidance, PipelineConfig, PipelineOutput, RotationChoice, RotationSearch, candidate_rotation,
+    render_views, run_pipeline, search_rotation,
+};

@@ -4,16 +4,18 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use burn::prelude::Device;
-use glam::DVec3;
+use glam::{DMat3, DVec3};
 use rayon::prelude::*;
 use stablescore_infer::ViewImage;
-use stablescore_infer::flow::{FlowConfig, SemanticFlow, semantic_flows};
+use stablescore_infer::flow::{FlowConfig, SemanticFlow, embedding_grids, semantic_flows};
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
+use stablescore_register::frame::Similarity;
 use stablescore_register::{RegisterConfig, Registrar, RegistrationResult, RunControl};
 use stablescore_render::{self as render, BACKGROUND, Camera, Raster, RigConfig, ViewRig};
 
 use crate::consensus::{ConsensusConfig, multiview_consensus};
+use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
 
 /// What guides the registration besides geometry.
@@ -21,8 +23,63 @@ use crate::flow_loss::{FlowLoss, FlowTarget};
 pub enum Guidance {
     /// Multi-view semantic flow from the 2D model (the paper's method).
     Flow,
+    /// The 2D model's embeddings back-projected to the vertices and matched in 3D, the
+    /// matches supervising the registration (the paper's Diff3F-style baseline, Table 4).
+    Corr3d,
     /// Geometry only (Chamfer, normals, regularizers).
     None,
+}
+
+/// Candidate initial rotations of the source (the paper's first limitation: the 2D model
+/// assumes both meshes roughly upright and facing the same way). Each candidate rotates the
+/// source about the vertical axis (`+Y`) by `k * 360 / yaw_steps` degrees, optionally after
+/// turning it upside down (180 degrees about `+X`); the one whose semantic flows agree best
+/// across views (the share of source pixels passing [`multiview_consensus`]) is kept.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct RotationSearch {
+    pub yaw_steps: usize,
+    pub flip: bool,
+    pub consensus: ConsensusConfig,
+}
+
+impl Default for RotationSearch {
+    fn default() -> Self {
+        Self {
+            yaw_steps: 4,
+            flip: true,
+            consensus: ConsensusConfig::default(),
+        }
+    }
+}
+
+/// The outcome of a [`RotationSearch`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RotationChoice {
+    /// Degrees about `+Y` of the kept candidate.
+    pub yaw_deg: f64,
+    /// Whether the kept candidate is turned upside down.
+    pub flipped: bool,
+    /// Its consistency score.
+    pub score: f64,
+    /// `(yaw_deg, flipped, score)` of every candidate.
+    pub candidates: Vec<(f64, bool, f64)>,
+}
+
+impl RotationChoice {
+    /// The rotation `R = R_y(yaw) R_x(flip ? pi : 0)`.
+    pub fn matrix(&self) -> DMat3 {
+        candidate_rotation(self.yaw_deg, self.flipped)
+    }
+}
+
+/// `R_y(yaw) R_x(pi if flipped)`.
+pub fn candidate_rotation(yaw_deg: f64, flipped: bool) -> DMat3 {
+    let flip = if flipped {
+        DMat3::from_rotation_x(std::f64::consts::PI)
+    } else {
+        DMat3::IDENTITY
+    };
+    DMat3::from_rotation_y(yaw_deg.to_radians()) * flip
 }
 
 /// Settings of the end-to-end job (the registration's own settings are in `register`).
@@ -43,6 +100,12 @@ pub struct PipelineConfig {
     /// default: on two template pairs it did not lower the error (the 2D model's left/right
     /// confusions are consistent across views; see docs/benchmarks.md).
     pub consensus: Option<ConsensusConfig>,
+    /// Try candidate initial rotations of the source first (`None`: assume aligned, as the
+    /// paper does).
+    pub rotation_search: Option<RotationSearch>,
+    /// `corr3d` guidance: keep a vertex match when the cycle source -> target -> source
+    /// comes back within this distance (unit frame; `None`: keep all).
+    pub corr3d_cycle_tolerance: Option<f64>,
 }
 
 impl Default for PipelineConfig {
@@ -56,6 +119,8 @@ impl Default for PipelineConfig {
             min_confidence: 0.0,
             max_pixels_per_view: 4000,
             consensus: None,
+            rotation_search: None,
+            corr3d_cycle_tolerance: Some(0.1),
         }
     }
 }
@@ -71,6 +136,101 @@ pub struct PipelineOutput {
     pub cameras: Vec<Camera>,
     /// Seconds per stage.
     pub timings: BTreeMap<String, f64>,
+    /// The initial rotation applied to the source, when searched.
+    pub rotation: Option<RotationChoice>,
+    /// Number of 3D vertex matches (`corr3d` guidance).
+    pub corr3d_matches: usize,
+}
+
+/// The shared camera rig of `src` and `tgt` (unit frames) at `size` pixels, and both meshes'
+/// renders under it.
+#[allow(clippy::type_complexity)]
+fn render_pair(
+    src: &Mesh,
+    tgt: &Mesh,
+    views: &[(f64, f64)],
+    size: u32,
+) -> anyhow::Result<(
+    Vec<Camera>,
+    Vec<(Raster, ViewImage)>,
+    Vec<(Raster, ViewImage)>,
+)> {
+    let rig_cfg = RigConfig {
+        width: size,
+        height: size,
+        ..Default::default()
+    };
+    let rig = ViewRig::for_meshes(&[src, tgt], views, &rig_cfg)?;
+    let cameras = rig.cameras.clone();
+    let (s, t) = rayon::join(
+        || render_views(&src.v, &src.f, &cameras),
+        || render_views(&tgt.v, &tgt.f, &cameras),
+    );
+    Ok((cameras, s, t))
+}
+
+/// Scores the candidate rotations of `search` for the source `src` against `tgt` (both in
+/// their unit frames) and returns the best (ties: the earlier candidate, i.e. no rotation).
+pub fn search_rotation(
+    src: &Mesh,
+    tgt: &Mesh,
+    model: &LoadedModel,
+    cfg: &PipelineConfig,
+    search: &RotationSearch,
+    infer_device: &Device,
+) -> anyhow::Result<RotationChoice> {
+    anyhow::ensure!(
+        search.yaw_steps >= 1,
+        "rotation search needs yaw_steps >= 1"
+    );
+    let mut candidates = Vec::new();
+    for flipped in [false, true] {
+        if flipped && !search.flip {
+            continue;
+        }
+        for k in 0..search.yaw_steps {
+            let yaw = 360.0 * k as f64 / search.yaw_steps as f64;
+            let r = candidate_rotation(yaw, flipped);
+            let rotated = Mesh::new(src.v.iter().map(|p| r * *p).collect(), src.f.clone());
+            let (_, s, t) = render_pair(&rotated, tgt, &cfg.views, cfg.render_size)?;
+            let pairs: Vec<(&ViewImage, &ViewImage)> =
+                s.iter().zip(&t).map(|(a, b)| (&a.1, &b.1)).collect();
+            let flows = semantic_flows(model, &pairs, &cfg.flow, infer_device)?;
+            let src_r: Vec<Raster> = s.into_iter().map(|x| x.0).collect();
+            let tgt_r: Vec<Raster> = t.into_iter().map(|x| x.0).collect();
+            let keep = multiview_consensus(
+                &src_r,
+                &rotated.v,
+                &rotated.f,
+                &tgt_r,
+                &tgt.v,
+                &tgt.f,
+                &flows,
+                &search.consensus,
+            );
+            let kept: usize = keep.iter().flatten().filter(|k| **k).count();
+            let fg: usize = src_r
+                .iter()
+                .map(|r| r.face.iter().filter(|&&x| x != BACKGROUND).count())
+                .sum();
+            let score = kept as f64 / fg.max(1) as f64;
+            candidates.push((yaw, flipped, score));
+        }
+    }
+    let best = candidates
+        .iter()
+        .copied()
+        .fold(None::<(f64, bool, f64)>, |acc, c| match acc {
+            Some(a) if a.2 >= c.2 => Some(a),
+            _ => Some(c),
+        })
+        .expect("at least one candidate");
+    Ok(RotationChoice {
+        yaw_deg: best.0,
+        flipped: best.1,
+        score: best.2,
+        candidates,
+    })
 }
 
 /// Renders `v`/`f` as two-sided camera-space normal maps (the model's "Normal" input) under
@@ -106,6 +266,42 @@ pub fn run_pipeline(
     control: &RunControl,
 ) -> anyhow::Result<PipelineOutput> {
     let mut timings = BTreeMap::new();
+    let needs_model = cfg.guidance != Guidance::None || cfg.rotation_search.is_some();
+    let model = match (needs_model, model) {
+        (true, None) => anyhow::bail!("semantic guidance and the rotation search need a 2D model"),
+        (_, m) => m,
+    };
+
+    // Optional initial rotation of the source about its own centre (unit frame).
+    let mut rotation = None;
+    let rotated_source;
+    let source = match (&cfg.rotation_search, model) {
+        (Some(search), Some(model)) => {
+            let t = Instant::now();
+            let sf = Similarity::unit_frame(&source.v, &source.f);
+            let tf = Similarity::unit_frame(&target.v, &target.f);
+            let src = Mesh::new(
+                source.v.iter().map(|p| sf.to_unit(*p)).collect(),
+                source.f.clone(),
+            );
+            let tgt = Mesh::new(
+                target.v.iter().map(|p| tf.to_unit(*p)).collect(),
+                target.f.clone(),
+            );
+            let choice = search_rotation(&src, &tgt, model, cfg, search, infer_device)?;
+            let r = choice.matrix();
+            let mut m = source.clone();
+            for p in &mut m.v {
+                *p = sf.from_unit(r * sf.to_unit(*p));
+            }
+            rotated_source = m;
+            rotation = Some(choice);
+            timings.insert("rotation_search_s".to_string(), t.elapsed().as_secs_f64());
+            &rotated_source
+        }
+        _ => source,
+    };
+
     let t0 = Instant::now();
     let mut reg = Registrar::new(
         source,
@@ -120,82 +316,98 @@ pub fn run_pipeline(
     let mut target_views = Vec::new();
     let mut flows = Vec::new();
     let mut cameras = Vec::new();
-    if cfg.guidance == Guidance::Flow {
-        let model = model.ok_or_else(|| anyhow::anyhow!("flow guidance needs a 2D model"))?;
+    let mut corr3d_matches = 0;
+    if let (Some(model), true) = (model, cfg.guidance != Guidance::None) {
         let t = Instant::now();
         let src = Mesh::new(reg.source_vertices().to_vec(), reg.source_faces().to_vec());
         let tgt = Mesh::new(reg.target_vertices().to_vec(), reg.target_faces().to_vec());
-        let rig_cfg = RigConfig {
-            width: cfg.render_size,
-            height: cfg.render_size,
-            ..Default::default()
-        };
-        let rig = ViewRig::for_meshes(&[&src, &tgt], &cfg.views, &rig_cfg)?;
-        cameras = rig.cameras.clone();
-        let (s, tv) = rayon::join(
-            || render_views(&src.v, &src.f, &cameras),
-            || render_views(&tgt.v, &tgt.f, &cameras),
-        );
+        let (cams, s, tv) = render_pair(&src, &tgt, &cfg.views, cfg.render_size)?;
+        cameras = cams;
         let (src_rasters, src_imgs): (Vec<Raster>, Vec<ViewImage>) = s.into_iter().unzip();
         let (tgt_rasters, tgt_imgs): (Vec<Raster>, Vec<ViewImage>) = tv.into_iter().unzip();
         timings.insert("render_s".to_string(), t.elapsed().as_secs_f64());
 
-        let t = Instant::now();
-        let pairs: Vec<(&ViewImage, &ViewImage)> = src_imgs.iter().zip(&tgt_imgs).collect();
-        flows = semantic_flows(model, &pairs, &cfg.flow, infer_device)?;
-        timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
-
-        if let Some(c) = &cfg.consensus {
+        if cfg.guidance == Guidance::Corr3d {
             let t = Instant::now();
-            let keep = multiview_consensus(
-                &src_rasters,
+            let views: Vec<&ViewImage> = src_imgs.iter().chain(&tgt_imgs).collect();
+            let grids = embedding_grids(
+                model,
+                &views,
+                cfg.flow.match_size,
+                cfg.flow.batch,
+                infer_device,
+            )?;
+            let k = src_imgs.len();
+            let (se, te) = rayon::join(
+                || back_project(src.v.len(), &src.f, &src_rasters, &grids[..k]),
+                || back_project(tgt.v.len(), &tgt.f, &tgt_rasters, &grids[k..]),
+            );
+            let matches =
+                match_vertices(&se?, &src.v, &te?, cfg.corr3d_cycle_tolerance, infer_device);
+            corr3d_matches = matches.len();
+            let loss = Corr3dLoss::new(&matches, &tgt.v, cfg.register.chamfer.eps, &device)?;
+            reg.add_loss(cfg.register.lambda_flow, Box::new(loss));
+            timings.insert("corr3d_s".to_string(), t.elapsed().as_secs_f64());
+            source_views = src_imgs;
+            target_views = tgt_imgs;
+        } else {
+            let t = Instant::now();
+            let pairs: Vec<(&ViewImage, &ViewImage)> = src_imgs.iter().zip(&tgt_imgs).collect();
+            flows = semantic_flows(model, &pairs, &cfg.flow, infer_device)?;
+            timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
+
+            if let Some(c) = &cfg.consensus {
+                let t = Instant::now();
+                let keep = multiview_consensus(
+                    &src_rasters,
+                    &src.v,
+                    &src.f,
+                    &tgt_rasters,
+                    &tgt.v,
+                    &tgt.f,
+                    &flows,
+                    c,
+                );
+                for (fl, k) in flows.iter_mut().zip(&keep) {
+                    for (valid, &ok) in fl.valid.iter_mut().zip(k) {
+                        *valid &= ok;
+                    }
+                }
+                timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
+            }
+            let targets: Vec<FlowTarget> = flows
+                .par_iter()
+                .map(|fl| FlowTarget {
+                    width: fl.width,
+                    height: fl.height,
+                    flow: fl.flow.clone(),
+                    weight: fl
+                        .valid
+                        .iter()
+                        .zip(&fl.confidence)
+                        .map(|(&ok, &c)| {
+                            if ok && c >= cfg.min_confidence {
+                                1.0
+                            } else {
+                                0.0
+                            }
+                        })
+                        .collect(),
+                })
+                .collect();
+            let loss = FlowLoss::new(
                 &src.v,
                 &src.f,
-                &tgt_rasters,
-                &tgt.v,
-                &tgt.f,
-                &flows,
-                c,
-            );
-            for (fl, k) in flows.iter_mut().zip(&keep) {
-                for (valid, &ok) in fl.valid.iter_mut().zip(k) {
-                    *valid &= ok;
-                }
-            }
-            timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
+                &cameras,
+                &src_rasters,
+                &targets,
+                cfg.max_pixels_per_view,
+                &device,
+            )?;
+            reg.add_loss(cfg.register.lambda_flow, Box::new(loss));
+            source_views = src_imgs;
+            target_views = tgt_imgs;
         }
-        let targets: Vec<FlowTarget> = flows
-            .par_iter()
-            .map(|fl| FlowTarget {
-                width: fl.width,
-                height: fl.height,
-                flow: fl.flow.clone(),
-                weight: fl
-                    .valid
-                    .iter()
-                    .zip(&fl.confidence)
-                    .map(|(&ok, &c)| {
-                        if ok && c >= cfg.min_confidence {
-                            1.0
-                        } else {
-                            0.0
-                        }
-                    })
-                    .collect(),
-            })
-            .collect();
-        let loss = FlowLoss::new(
-            &src.v,
-            &src.f,
-            &cameras,
-            &src_rasters,
-            &targets,
-            cfg.max_pixels_per_view,
-            &device,
-        )?;
-        reg.add_loss(cfg.register.lambda_flow, Box::new(loss));
-        source_views = src_imgs;
-        target_views = tgt_imgs;
     }
     let t = Instant::now();
     let result = reg.run(control)?;
@@ -207,5 +419,7 @@ pub fn run_pipeline(
         flows,
         cameras,
         timings,
+        rotation,
+        corr3d_matches,
     })
 }

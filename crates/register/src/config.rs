@@ -37,6 +37,18 @@ pub enum SourceMatchKind {
     Surface,
 }
 
+/// What the registration optimises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeformKind {
+    /// Per-face Jacobians `J~_f` and the NJF Poisson solve (the paper's method).
+    Jacobian,
+    /// Per-vertex displacements with Laplacian smoothing (the paper's ablation baseline,
+    /// Table 2): `phi = V_src + D`. The Jacobian regularizers (identity, shear) and ARAP do not
+    /// apply; `lambda_laplacian` smooths `D` instead.
+    Vertex,
+}
+
 /// Chamfer term settings.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
@@ -95,6 +107,11 @@ impl Default for NormalConfig {
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RegisterConfig {
+    /// "jacobian" (NJF, the paper's method) or "vertex" (per-vertex displacement baseline).
+    pub deform: DeformKind,
+    /// Weight of the Laplacian smoothing of the displacements in `deform = "vertex"` mode:
+    /// `mean_i ||D_i - mean_{j in N(i)} D_j||^2 / h^2`, `h` the mean source edge length.
+    pub lambda_laplacian: f64,
     /// Adam iterations (paper: 5000).
     pub iterations: usize,
     /// Adam learning rate on the Jacobians (and translations).
@@ -133,6 +150,8 @@ pub struct RegisterConfig {
 impl Default for RegisterConfig {
     fn default() -> Self {
         Self {
+            deform: DeformKind::Jacobian,
+            lambda_laplacian: 1.0,
             iterations: 5000,
             learning_rate: 2e-3,
             lr_final_fraction: 0.1,
@@ -188,6 +207,7 @@ impl RegisterConfig {
             ("lambda_identity_end", self.lambda_identity_end),
             ("lambda_shear", self.lambda_shear),
             ("lambda_arap", self.lambda_arap),
+            ("lambda_laplacian", self.lambda_laplacian),
         ];
         for (name, w) in weights {
             if !(w >= 0.0 && w.is_finite()) {

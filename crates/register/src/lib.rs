@@ -44,7 +44,7 @@ pub mod preview;
 pub mod register;
 pub mod shapes;
 
-pub use config::RegisterConfig;
+pub use config::{DeformKind, RegisterConfig};
 pub use error::{RegisterError, Result};
 pub use loss::Loss;
 pub use op::{PoissonBackend, poisson_solve};

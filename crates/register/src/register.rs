@@ -16,20 +16,23 @@ use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::{CleanOptions, clean};
 use stablescore_render::{RigConfig, ViewRig, default_views, parse_views};
 
-use crate::config::{RegisterConfig, RegularizerNorm, SourceMatchKind};
+use crate::config::{DeformKind, RegisterConfig, RegularizerNorm, SourceMatchKind};
 use crate::error::{RegisterError, Result};
 use crate::frame::{Similarity, closest_rotation};
 use crate::loss::{ChamferLoss, Loss, NormalLoss, to_points};
 use crate::op::poisson_solve;
 use crate::poisson::PoissonSolver;
 
-/// The optimised deformation: one 3x3 matrix per face, one translation per component.
+/// The optimised deformation: one 3x3 matrix per face and one translation per component
+/// (NJF), or one displacement per vertex (the baseline); the unused fields are `None`.
 #[derive(Module, Debug)]
 pub struct Deformation {
     /// `J~_f`, `[F, 3, 3]` (`J[f, c, k]` = d phi_c / d x_k).
-    pub jacobians: Param<Tensor<3>>,
+    pub jacobians: Option<Param<Tensor<3>>>,
     /// `[C, 3]`, added to every vertex of its component after the Poisson solve.
-    pub translations: Param<Tensor<2>>,
+    pub translations: Option<Param<Tensor<2>>>,
+    /// `[N, 3]`, `phi = V_src + D` (`deform = "vertex"`).
+    pub displacements: Option<Param<Tensor<2>>>,
 }
 
 /// A loss term with its weight.
@@ -275,6 +278,14 @@ impl Registrar {
     }
 
     fn initial_deformation(&self) -> Deformation {
+        if self.cfg.deform == DeformKind::Vertex {
+            let d = Tensor::<2>::zeros([self.source_v.len(), 3], &self.device);
+            return Deformation {
+                jacobians: None,
+                translations: None,
+                displacements: Some(Param::from_tensor(d)),
+            };
+        }
         let nf = self.source_f.len();
         let j: Vec<f32> = self
             .solver
@@ -285,9 +296,44 @@ impl Registrar {
         let jac = Tensor::<3>::from_data(TensorData::new(j, [nf, 3, 3]), &self.device);
         let t = Tensor::<2>::zeros([self.solver.n_components(), 3], &self.device);
         Deformation {
-            jacobians: Param::from_tensor(jac),
-            translations: Param::from_tensor(t),
+            jacobians: Some(Param::from_tensor(jac)),
+            translations: Some(Param::from_tensor(t)),
+            displacements: None,
         }
+    }
+
+    /// The source vertices as a `[N, 3]` tensor (the undeformed `phi`).
+    fn source_tensor(&self) -> Tensor<2> {
+        let d: Vec<f32> = self
+            .source_v
+            .iter()
+            .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        Tensor::<2>::from_data(TensorData::new(d, [self.source_v.len(), 3]), &self.device)
+    }
+
+    /// `phi` of the current deformation, and the Jacobians it came from (NJF mode).
+    fn realize(
+        &self,
+        model: &Deformation,
+        source: &Tensor<2>,
+        component: &Tensor<1, Int>,
+    ) -> (Tensor<2>, Option<Tensor<3>>) {
+        if let Some(d) = &model.displacements {
+            return (source.clone() + d.val(), None);
+        }
+        let jac = model
+            .jacobians
+            .as_ref()
+            .expect("NJF deformation has Jacobians")
+            .val();
+        let mut phi = poisson_solve(jac.clone(), &self.solver);
+        if self.cfg.optimize_translation
+            && let Some(t) = &model.translations
+        {
+            phi = phi + t.val().select(0, component.clone());
+        }
+        (phi, Some(jac))
     }
 
     /// Runs the optimisation and returns the deformed source in the target's frame.
@@ -323,6 +369,9 @@ impl Registrar {
         let component = Tensor::<1, Int>::from_data(TensorData::new(component, [n_vert]), device);
 
         let mut arap = RealizedArap::new(&self.solver, &self.source_v, device);
+        let source_t = self.source_tensor();
+        let laplacian = (cfg.deform == DeformKind::Vertex)
+            .then(|| UniformLaplacian::new(&self.source_v, &self.source_f, device));
         let mut shear_rot: Option<Tensor<3>> = None;
 
         let bar = if control.progress {
@@ -362,11 +411,7 @@ impl Registrar {
                 break;
             }
             let t0 = Instant::now();
-            let jac = model.jacobians.val();
-            let mut phi = poisson_solve(jac.clone(), &self.solver);
-            if cfg.optimize_translation {
-                phi = phi + model.translations.val().select(0, component.clone());
-            }
+            let (phi, jac) = self.realize(&model, &source_t, &component);
             let t1 = Instant::now();
             timings.solve_ms += (t1 - t0).as_secs_f64();
 
@@ -405,12 +450,21 @@ impl Registrar {
                     RegularizerNorm::Squared => sq,
                 }
             };
-            if lam_id > 0.0 {
+            if let (Some(lap), Some(d)) = (&laplacian, &model.displacements)
+                && cfg.lambda_laplacian > 0.0
+            {
+                let l = lap.loss(d.val());
+                values.insert("laplacian".into(), l.clone().into_scalar::<f64>());
+                add(l.mul_scalar(cfg.lambda_laplacian));
+            }
+            let jac_regs = jac.is_some();
+            let jac = jac.unwrap_or_else(|| eye.clone());
+            if jac_regs && lam_id > 0.0 {
                 let l = (per_face_norm(jac.clone() - eye.clone()) * area_w.clone()).sum();
                 values.insert("identity".into(), l.clone().into_scalar::<f64>());
                 add(l.mul_scalar(lam_id));
             }
-            if cfg.lambda_shear > 0.0 {
+            if jac_regs && cfg.lambda_shear > 0.0 {
                 // R_f (closest rotation of J~_f) is a constant: by the envelope theorem the
                 // gradient of min_R ||J - R|| is that of ||J - R*|| with R* fixed. It moves
                 // slowly, so it is recomputed every `rotation_refresh_every` iterations.
@@ -437,7 +491,7 @@ impl Registrar {
                 values.insert("shear".into(), l.clone().into_scalar::<f64>());
                 add(l.mul_scalar(cfg.lambda_shear));
             }
-            if cfg.lambda_arap > 0.0 {
+            if jac_regs && cfg.lambda_arap > 0.0 {
                 let refresh = it % cfg.rotation_refresh_every == 0;
                 let l = arap.loss(&phi, &phi_host, &area_w, refresh);
                 values.insert("arap".into(), l.clone().into_scalar::<f64>());
@@ -476,17 +530,8 @@ impl Registrar {
             b.finish();
         }
 
-        // Final positions (no gradient needed).
-        let jac = model.jacobians.val().inner();
-        let mut phi = poisson_solve(jac, &self.solver);
-        if cfg.optimize_translation {
-            phi = phi
-                + model
-                    .translations
-                    .val()
-                    .inner()
-                    .select(0, component.inner());
-        }
+        // Final positions.
+        let (phi, _) = self.realize(&model, &source_t, &component);
         let phi_unit = to_points(&phi);
         timings.optimize_s = t_opt.elapsed().as_secs_f64();
         let per = |s: f64| {
@@ -542,6 +587,89 @@ pub fn register(
     control: &RunControl,
 ) -> Result<RegistrationResult> {
     Registrar::new(source, target, cfg.clone(), device, ("source", "target"))?.run(control)
+}
+
+/// Laplacian smoothing of per-vertex displacements (the vertex baseline's regularizer):
+///
+/// ```text
+/// L_lap = (1/N) sum_i || D_i - (1/|N(i)|) sum_{j in N(i)} D_j ||^2 / h^2
+/// ```
+///
+/// with the uniform (graph) Laplacian and `h` the mean source edge length, so the value is
+/// a squared fraction of an edge whatever the resolution. Neighbour lists are padded to the
+/// largest degree (padding weight 0), so the operator is one gather and one weighted sum.
+pub struct UniformLaplacian {
+    /// `[N * K]` neighbour indices (padded with the vertex itself).
+    neighbours: Tensor<1, Int>,
+    /// `[N, K, 1]` weights `1/|N(i)|` (0 for padding).
+    weights: Tensor<3>,
+    n: usize,
+    k: usize,
+    inv_h2: f64,
+}
+
+impl UniformLaplacian {
+    pub fn new(v: &[DVec3], f: &[[u32; 3]], device: &Device) -> Self {
+        let n = v.len();
+        let mut adj: Vec<Vec<u32>> = vec![Vec::new(); n];
+        let mut edge_len = 0.0;
+        let mut n_edges = 0usize;
+        for t in f {
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                if !adj[a as usize].contains(&b) {
+                    adj[a as usize].push(b);
+                    adj[b as usize].push(a);
+                    edge_len += (v[a as usize] - v[b as usize]).length();
+                    n_edges += 1;
+                }
+            }
+        }
+        let k = adj.iter().map(Vec::len).max().unwrap_or(0).max(1);
+        let mut idx = Vec::with_capacity(n * k);
+        let mut w = Vec::with_capacity(n * k);
+        for (i, nb) in adj.iter().enumerate() {
+            for s in 0..k {
+                match nb.get(s) {
+                    Some(&j) => {
+                        idx.push(j as i64);
+                        w.push(1.0 / nb.len() as f32);
+                    }
+                    None => {
+                        idx.push(i as i64);
+                        w.push(0.0);
+                    }
+                }
+            }
+        }
+        let h = if n_edges == 0 {
+            1.0
+        } else {
+            edge_len / n_edges as f64
+        };
+        Self {
+            neighbours: Tensor::<1, Int>::from_data(TensorData::new(idx, [n * k]), device),
+            weights: Tensor::<3>::from_data(TensorData::new(w, [n, k, 1]), device),
+            n,
+            k,
+            inv_h2: 1.0 / (h * h).max(1e-30),
+        }
+    }
+
+    /// `L_lap(D)` for `d` of shape `[N, 3]`.
+    pub fn loss(&self, d: Tensor<2>) -> Tensor<1> {
+        let mean_nb = (d.clone().select(0, self.neighbours.clone()).reshape([
+            self.n as i64,
+            self.k as i64,
+            3,
+        ]) * self.weights.clone())
+        .sum_dim(1)
+        .reshape([self.n, 3]);
+        (d - mean_nb)
+            .powi_scalar(2)
+            .sum()
+            .mul_scalar(self.inv_h2 / self.n as f64)
+    }
 }
 
 /// As-rigid-as-possible energy of the *realised* deformation (an optional term beyond the
@@ -681,6 +809,105 @@ mod tests {
         let n = w.len();
         let w = Tensor::<1>::from_data(TensorData::new(w, [n]), &device);
         arap.loss(&phi, phi_host, &w, true).into_scalar::<f64>()
+    }
+
+    #[test]
+    fn uniform_laplacian_zero_on_translation_and_hand_value_on_a_bump() {
+        // A 2x2-cell grid (spacing 1/2): the centre vertex has 6 neighbours in grid()'s
+        // triangulation; lifting it by 1 gives (L D)_4 = 1, each neighbour j gets
+        // -1/|N(j)|, everyone else 0.
+        let (v, f) = crate::shapes::grid(2, 2);
+        let device = Device::flex();
+        let lap = UniformLaplacian::new(&v, &f, &device);
+        let n = v.len();
+        let shift = Tensor::<2>::ones([n, 3], &device).mul_scalar(0.7);
+        assert!(lap.loss(shift).into_scalar::<f64>().abs() < 1e-10);
+
+        let mut adj: Vec<std::collections::BTreeSet<u32>> = vec![Default::default(); n];
+        for t in &f {
+            for k in 0..3 {
+                adj[t[k] as usize].insert(t[(k + 1) % 3]);
+                adj[t[(k + 1) % 3] as usize].insert(t[k]);
+            }
+        }
+        let centre = (0..n)
+            .find(|&i| (v[i] - DVec3::new(0.5, 0.5, 0.0)).length() < 1e-9)
+            .expect("grid has a centre vertex");
+        let mut d = vec![0.0f32; n * 3];
+        d[centre * 3 + 2] = 1.0;
+        let mut expect = 1.0;
+        for &j in &adj[centre] {
+            expect += (1.0 / adj[j as usize].len() as f64).powi(2);
+        }
+        let mut h = 0.0;
+        let mut ne = 0.0;
+        for (i, nb) in adj.iter().enumerate() {
+            for &j in nb {
+                h += (v[i] - v[j as usize]).length();
+                ne += 1.0;
+            }
+        }
+        let h = h / ne;
+        expect /= n as f64 * h * h;
+        let got = lap
+            .loss(Tensor::<2>::from_data(TensorData::new(d, [n, 3]), &device))
+            .into_scalar::<f64>();
+        assert!((got - expect).abs() < 1e-5 * expect, "{got} vs {expect}");
+    }
+
+    #[test]
+    fn vertex_mode_registers_a_scaled_shifted_sphere() {
+        let (v, f) = crate::shapes::icosphere(2);
+        // Non-uniform scale: the unit frames do not absorb it.
+        let tv: Vec<DVec3> = v.iter().map(|p| *p * DVec3::new(1.3, 0.8, 1.0)).collect();
+        let cfg = RegisterConfig {
+            deform: DeformKind::Vertex,
+            iterations: 400,
+            lambda_normal: 0.0,
+            ..RegisterConfig::default()
+        };
+        let src = Mesh::new(v.clone(), f.clone());
+        let tgt = Mesh::new(tv.clone(), f.clone());
+        let res = register(
+            &src,
+            &tgt,
+            &cfg,
+            Device::flex().autodiff(),
+            &RunControl::default(),
+        )
+        .unwrap();
+        assert!(res.final_losses.contains_key("laplacian"));
+        assert!(!res.final_losses.contains_key("shear"));
+        let init = Registrar::new(
+            &src,
+            &tgt,
+            cfg.clone(),
+            Device::flex().autodiff(),
+            ("s", "t"),
+        )
+        .unwrap();
+        let before: f64 = v
+            .iter()
+            .zip(&tv)
+            .map(|(p, q)| {
+                let u = init
+                    .target_frame()
+                    .from_unit(init.source_frame().to_unit(*p));
+                (u - *q).length()
+            })
+            .sum::<f64>()
+            / v.len() as f64;
+        let after: f64 = res
+            .vertices
+            .iter()
+            .zip(&tv)
+            .map(|(p, q)| (*p - *q).length())
+            .sum::<f64>()
+            / v.len() as f64;
+        assert!(
+            after < 0.3 * before,
+            "mean error {after} vs initial {before}"
+        );
     }
 
     #[test]

@@ -1,0 +1,59 @@
+//! The initial-rotation search: on a template pair it keeps "no rotation" when the meshes
+//! face the same way, and finds the turn when the target is rotated about the vertical axis.
+
+use burn::prelude::Device;
+use glam::DVec3;
+use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
+use stablescore_infer::model::load_default_model;
+use stablescore_mesh::Mesh;
+use stablescore_pipeline::{PipelineConfig, RotationSearch, candidate_rotation, search_rotation};
+use stablescore_register::frame::Similarity;
+
+fn unit(m: &Mesh) -> Mesh {
+    let s = Similarity::unit_frame(&m.v, &m.f);
+    Mesh::new(m.v.iter().map(|p| s.to_unit(*p)).collect(), m.f.clone())
+}
+
+#[test]
+fn rotation_search_finds_the_turn_and_keeps_aligned_pairs() {
+    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let source = unit(&model.mesh(&ShapeParams::default(), &Pose::rest()));
+    let heavy = ShapeParams {
+        weight: 0.9,
+        muscle: 0.8,
+        height: 0.3,
+        ..ShapeParams::default()
+    };
+    let target = unit(&model.mesh(&heavy, &Pose::rest()));
+    let device = Device::flex();
+    let net = load_default_model(&device).unwrap();
+    let cfg = PipelineConfig::default();
+    let search = RotationSearch::default();
+
+    let aligned = search_rotation(&source, &target, &net, &cfg, &search, &device).unwrap();
+    assert_eq!(aligned.candidates.len(), 8);
+    assert_eq!(
+        (aligned.yaw_deg, aligned.flipped),
+        (0.0, false),
+        "{aligned:?}"
+    );
+
+    // Target turned by +90 degrees about +Y: the source must be turned the same way.
+    let r = candidate_rotation(90.0, false);
+    let turned = Mesh::new(target.v.iter().map(|p| r * *p).collect(), target.f.clone());
+    let choice = search_rotation(&source, &turned, &net, &cfg, &search, &device).unwrap();
+    assert_eq!(
+        (choice.yaw_deg, choice.flipped),
+        (90.0, false),
+        "{choice:?}"
+    );
+    let best = choice.score;
+    for &(y, f, s) in &choice.candidates {
+        if (y, f) != (90.0, false) {
+            assert!(s < best, "candidate {y} {f} scores {s} >= {best}");
+        }
+    }
+    // R_y(90) maps +X to -Z.
+    let x = choice.matrix() * DVec3::X;
+    assert!((x - DVec3::new(0.0, 0.0, -1.0)).length() < 1e-12, "{x}");
+}
