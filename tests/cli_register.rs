@@ -190,6 +190,28 @@ fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
             .unwrap()
             .is_finite()
     );
+
+    // One refinement stage: the iterations are split over two flow stages.
+    let rf = dir.join("refine");
+    ok(&run(&[
+        "register",
+        dir.join("source.obj").to_str().unwrap(),
+        dir.join("target.obj").to_str().unwrap(),
+        "--out",
+        rf.to_str().unwrap(),
+        "--refine",
+        "1",
+        "--iters",
+        "31",
+        "--views",
+        "0:0,90:0",
+        "--quiet",
+    ]));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rf.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["iterations_run"], 31);
+    assert_eq!(report["timings"]["pipeline_s"]["refine_stages"], 2.0);
+    assert!(report["final_losses"]["flow"].as_f64().unwrap().is_finite());
 }
 
 #[test]

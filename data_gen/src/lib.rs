@@ -23,9 +23,11 @@
 //! (joint angles, presets, sampler), [`model`] (the template), [`quality`] (triangle
 //! statistics), [`remesh`] (re-triangulation with exact surface points), [`pairs`]
 //! (`gen-pairs`), [`geodesic_table`] (cached template geodesics), [`sampler2d`] (2D training
-//! samples), [`preview`] (PNG previews).
+//! samples), [`preview`] (PNG previews), [`character`] (textured, skinned template characters
+//! for texture and rig transfer).
 
 pub mod assets;
+pub mod character;
 pub mod geodesic_table;
 pub mod model;
 pub mod obj;
@@ -40,6 +42,7 @@ pub mod shape;
 pub mod target;
 
 pub use assets::{AssetPaths, ensure_assets};
+pub use character::{CharacterConfig, template_character};
 pub use geodesic_table::GeodesicTable;
 pub use model::{Instance, TemplateModel};
 pub use pose::{Pose, PoseLimits};

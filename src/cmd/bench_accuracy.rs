@@ -32,6 +32,8 @@ pub enum Variant {
     Corr3d,
     /// Semantic flow after the initial-rotation search.
     FlowRot,
+    /// Semantic flow with one re-render / re-match refinement stage.
+    FlowRefine,
 }
 
 #[derive(clap::Args)]
@@ -127,6 +129,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             for &variant in &args.variants {
                 let mut register = base.clone();
                 let mut rotation_search = None;
+                let mut refine_rounds = 0;
                 let guidance = match variant {
                     Variant::Flow => Guidance::Flow,
                     Variant::None => Guidance::None,
@@ -143,11 +146,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         rotation_search = Some(RotationSearch::default());
                         Guidance::Flow
                     }
+                    Variant::FlowRefine => {
+                        refine_rounds = 1;
+                        Guidance::Flow
+                    }
                 };
                 let cfg = PipelineConfig {
                     register,
                     guidance,
                     rotation_search,
+                    refine_rounds,
                     ..Default::default()
                 };
                 let control = RunControl {

@@ -2,8 +2,10 @@
 //! clearly different target from the parametric template (other body shape and pose),
 //! registers them with the default 2D model and semantic-flow guidance, writes the outputs
 //! of `register` plus the pair itself, and scores the map against the known ground truth.
+//! The source also comes as a textured, skinned character (`source_character.glb`); texture
+//! transfer (to the target) and rig transfer run on it into `OUT/texture` and `OUT/rig`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
@@ -66,6 +68,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &args.out.join("gt.txt"),
         gt_to_string(&pair.gt).as_bytes(),
     )?;
+    let character = super::gen_pairs::source_character(&template, &pair, 1024)?;
+    stablescore_mesh::io::save(&args.out.join("source_character.glb"), &character)?;
     eprintln!(
         "demo pair: source {} vertices / {} faces, target {} vertices / {} faces",
         pair.source.v.len(),
@@ -121,10 +125,67 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         100.0 * summary.pck5,
         100.0 * summary.pck10
     );
+    applications(&args.out, args.remesh)?;
     println!(
         "wrote {} in {:.1} s (see preview.png and flow/)",
         args.out.display(),
         t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// Texture transfer (source character -> target's UVs, or vertex colours for a remeshed
+/// target) into `out/texture` and rig transfer into `out/rig`, from the files written above.
+fn applications(out: &Path, remesh: bool) -> anyhow::Result<()> {
+    use stablescore_apply::jobs::{Direction, RigJob, TextureJob};
+    use stablescore_apply::preview::PreviewConfig;
+    let character = out.join("source_character.glb");
+    let target = out.join("target.obj");
+    let back = out.join("target_to_source.txt");
+    let tex = TextureJob {
+        source: character.clone(),
+        target: target.clone(),
+        corr: back.clone(),
+        direction: Direction::ToTarget,
+        out: out.join("texture"),
+        bake: Default::default(),
+        vertex_colors: remesh,
+        preview: Some(PreviewConfig::default()),
+    }
+    .run()
+    .context("demo texture transfer")?;
+    println!(
+        "texture transfer: {} -> {} ({})",
+        character.display(),
+        out.join("texture").display(),
+        if tex.vertex_colors {
+            "vertex colours on the remeshed target".to_string()
+        } else {
+            format!("{} texels baked into the target's UVs", tex.texels_covered)
+        }
+    );
+    let rig = RigJob {
+        source: character.clone(),
+        registered: out.join("registered.obj"),
+        target: Some(target),
+        corr_back: Some(back),
+        out: out.join("rig"),
+        config: Default::default(),
+        preview: Some(PreviewConfig::default()),
+    }
+    .run()
+    .context("demo rig transfer")?;
+    let moved = rig
+        .joints
+        .iter()
+        .map(|j| glam::DVec3::from(j.refit).distance(glam::DVec3::from(j.rest)))
+        .sum::<f64>()
+        / rig.joints.len().max(1) as f64;
+    println!(
+        "rig transfer: {} joints refitted (mean move {:.3} m) -> {}",
+        rig.joints.len(),
+        moved,
+        out.join("rig").display()
     );
     Ok(())
 }

@@ -1,11 +1,12 @@
-//! `stablescore gen-pairs --out DIR --n N --seed S [--tier iso|noniso] [--remesh] [--preview]`:
-//! source/target pairs with ground truth from the parametric MakeHuman template.
+//! `stablescore gen-pairs --out DIR --n N --seed S [--tier iso|noniso] [--remesh] [--preview]
+//! [--character]`: source/target pairs with ground truth from the parametric MakeHuman template;
+//! with `--character` each source also comes as a textured, skinned GLB character.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
-use stablescore_data_gen::pairs::{PairConfig, PairTier, write_pairs};
-use stablescore_data_gen::{TemplateModel, ensure_assets};
+use stablescore_data_gen::pairs::{Pair, PairConfig, PairTier, write_pairs};
+use stablescore_data_gen::{CharacterConfig, TemplateModel, ensure_assets, template_character};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -27,11 +28,45 @@ pub struct Args {
     /// Also write DIR/pair_XXX/preview.png (renders and a few hundred matches as lines).
     #[arg(long)]
     pub preview: bool,
+    /// Also write DIR/pair_XXX/source_character.glb: the source (same vertices and pose as
+    /// source.obj) with the template's UVs, a procedural body-region texture and the Mixamo
+    /// skin bound to its pose, for `transfer texture` / `transfer rig`.
+    #[arg(long)]
+    pub character: bool,
+    /// Texture size in texels of the --character GLBs.
+    #[arg(long, default_value_t = 1024)]
+    pub texture_size: u32,
+}
+
+/// The textured, skinned source character of `pair` (Mixamo rig, bound in the source pose);
+/// an error if it does not reproduce the pair's source vertices.
+pub fn source_character(
+    model: &TemplateModel,
+    pair: &Pair,
+    texture_size: u32,
+) -> anyhow::Result<stablescore_mesh::Mesh> {
+    let cfg = CharacterConfig {
+        pose: Some(pair.record.source_pose.clone()),
+        texture_size,
+        ..CharacterConfig::default()
+    };
+    let c = template_character(model, &pair.record.source_shape, &model.mixamo, &cfg)?;
+    anyhow::ensure!(
+        c.v == pair.source.v && c.f == pair.source.f,
+        "{}: the character does not reproduce the source mesh",
+        pair.record.name
+    );
+    Ok(c)
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.n > 0, "--n must be at least 1");
     anyhow::ensure!(args.n <= 1_000_000, "--n must be at most 1000000");
+    anyhow::ensure!(
+        (16..=8192).contains(&args.texture_size),
+        "--texture-size must be between 16 and 8192, got {}",
+        args.texture_size
+    );
     let paths = ensure_assets().context("gen-pairs needs the MakeHuman assets")?;
     let model = TemplateModel::load_from(&paths).context("cannot load the template")?;
     let cfg = PairConfig {
@@ -48,7 +83,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let preview = args.preview;
+    let (character, texture_size) = (args.character, args.texture_size);
     let index = write_pairs(&model, &args.out, n, &cfg, |pair, dir| {
+        if character {
+            let c = source_character(&model, pair, texture_size)?;
+            stablescore_mesh::io::save(&dir.join("source_character.glb"), &c)?;
+        }
         if preview {
             let img = stablescore_data_gen::preview::pair_preview(
                 pair,
@@ -79,12 +119,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|p| p.source_quality.degenerate_faces + p.target_quality.degenerate_faces)
         .sum();
     println!(
-        "wrote {} pairs to {} (tier {:?}{}); faces flipped by skinning: {:.1} per mesh, degenerate: {}",
+        "wrote {} pairs to {} (tier {:?}{}{}); faces flipped by skinning: {:.1} per mesh, degenerate: {}",
         index.pairs.len(),
         args.out.display(),
         args.tier,
         if args.remesh {
             ", remeshed targets"
+        } else {
+            ""
+        },
+        if args.character {
+            ", textured + skinned source_character.glb"
         } else {
             ""
         },

@@ -75,6 +75,10 @@ pub struct Args {
     /// are not facing the same way).
     #[arg(long)]
     pub search_rotation: bool,
+    /// Re-render the deformed source and match it to the target again this many times
+    /// (the iterations are split evenly between the stages).
+    #[arg(long, default_value_t = 0)]
+    pub refine: usize,
     /// 2D correspondence model (default: the weights embedded in the binary).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -123,6 +127,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         register,
         guidance: args.guidance.pipeline(),
         rotation_search: args.search_rotation.then(RotationSearch::default),
+        refine_rounds: args.refine,
         ..Default::default()
     };
     if let Some(v) = &args.views {

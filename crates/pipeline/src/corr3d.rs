@@ -62,12 +62,12 @@ pub fn back_project(
                 let cell = gy * g.width + (x * g.width / w).min(g.width - 1);
                 let e = g.at(cell);
                 let t = f[face as usize];
-                for k in 0..3 {
-                    let b = r.bary[p][k] as f64;
+                for (&corner, &bk) in t.iter().zip(&r.bary[p]) {
+                    let b = bk as f64;
                     if b <= 0.0 {
                         continue;
                     }
-                    let v = t[k] as usize;
+                    let v = corner as usize;
                     weight[v] += b;
                     for (a, &ek) in acc[v * dim..(v + 1) * dim].iter_mut().zip(e) {
                         *a += b * ek as f64;

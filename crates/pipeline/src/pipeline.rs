@@ -106,6 +106,8 @@ pub struct PipelineConfig {
     /// `corr3d` guidance: keep a vertex match when the cycle source -> target -> source
     /// comes back within this distance (unit frame; `None`: keep all).
     pub corr3d_cycle_tolerance: Option<f64>,
+    /// Re-render and re-match the deformed source this many times (see [`run_pipeline`]).
+    pub refine_rounds: usize,
 }
 
 impl Default for PipelineConfig {
@@ -121,6 +123,7 @@ impl Default for PipelineConfig {
             consensus: None,
             rotation_search: None,
             corr3d_cycle_tolerance: Some(0.1),
+            refine_rounds: 0,
         }
     }
 }
@@ -256,7 +259,78 @@ pub fn render_views(v: &[DVec3], f: &[[u32; 3]], cameras: &[Camera]) -> Vec<(Ras
 
 /// Registers `source` onto `target`. `device` runs the registration (autodiff), and
 /// `infer_device` the 2D model (plain). `model` is needed for flow guidance.
+///
+/// With `cfg.refine_rounds = k > 0` the iterations are split into `k + 1` stages: after each
+/// stage the *deformed* source is re-rendered and matched to the target again, and the next
+/// stage registers that deformed mesh (source topology) with the new flows. Once the poses
+/// roughly agree, the 2D matches are between near-identical views and so more reliable
+/// than the first ones.
 pub fn run_pipeline(
+    source: &Mesh,
+    target: &Mesh,
+    model: Option<&LoadedModel>,
+    cfg: &PipelineConfig,
+    device: Device,
+    infer_device: &Device,
+    control: &RunControl,
+) -> anyhow::Result<PipelineOutput> {
+    let stages = cfg.refine_rounds + 1;
+    if stages == 1 || cfg.guidance == Guidance::None {
+        return run_stage(source, target, model, cfg, device, infer_device, control);
+    }
+    let total = control.iterations.unwrap_or(cfg.register.iterations);
+    anyhow::ensure!(
+        total >= stages,
+        "{total} iterations cannot be split into {stages} refinement stages"
+    );
+    let mut current = source.clone();
+    let mut timings = BTreeMap::new();
+    let mut iterations_run = 0;
+    let mut rotation = None;
+    let mut stage_cfg = cfg.clone();
+    for stage in 0..stages {
+        let iters = total / stages + usize::from(stage < total % stages);
+        let ctl = RunControl {
+            iterations: Some(iters),
+            ..control.clone()
+        };
+        let mut out = run_stage(
+            &current,
+            target,
+            model,
+            &stage_cfg,
+            device.clone(),
+            infer_device,
+            &ctl,
+        )?;
+        for (k, v) in &out.timings {
+            *timings.entry(k.clone()).or_insert(0.0) += v;
+        }
+        iterations_run += out.result.iterations_run;
+        if stage == 0 {
+            rotation = out.rotation.take();
+            // Later stages start from the registered pose: no rotation search.
+            stage_cfg.rotation_search = None;
+        }
+        let stopped = out.result.stopped_early;
+        if stage + 1 == stages || stopped {
+            out.result.iterations_run = iterations_run;
+            out.timings = timings;
+            out.timings
+                .insert("refine_stages".to_string(), (stage + 1) as f64);
+            out.rotation = rotation;
+            return Ok(out);
+        }
+        current = Mesh {
+            v: out.result.vertices.clone(),
+            ..source.clone()
+        };
+    }
+    unreachable!("the last stage returns")
+}
+
+/// One registration stage of [`run_pipeline`].
+fn run_stage(
     source: &Mesh,
     target: &Mesh,
     model: Option<&LoadedModel>,
