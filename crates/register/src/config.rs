@@ -114,6 +114,10 @@ pub struct RegisterConfig {
     pub lambda_laplacian: f64,
     /// Adam iterations (paper: 5000).
     pub iterations: usize,
+    /// Fraction of the iterations over which the geometry terms (Chamfer, normals) ramp
+    /// linearly from 0 to their weights, so the guidance places the parts before the
+    /// closest-point pull can trap them (0: full weight from the start, as in the paper).
+    pub geometry_warmup: f64,
     /// Adam learning rate on the Jacobians (and translations).
     pub learning_rate: f64,
     /// The learning rate decays linearly to `learning_rate * lr_final_fraction`.
@@ -153,6 +157,7 @@ impl Default for RegisterConfig {
             deform: DeformKind::Jacobian,
             lambda_laplacian: 1.0,
             iterations: 5000,
+            geometry_warmup: 0.0,
             learning_rate: 2e-3,
             lr_final_fraction: 0.1,
             lambda_cd: 1.0,
@@ -220,6 +225,12 @@ impl RegisterConfig {
                 self.learning_rate
             ));
         }
+        if !(0.0..=1.0).contains(&self.geometry_warmup) {
+            return bad(format!(
+                "geometry_warmup must be in [0, 1], got {}",
+                self.geometry_warmup
+            ));
+        }
         if !(0.0..=1.0).contains(&self.lr_final_fraction) {
             return bad(format!(
                 "lr_final_fraction must be in [0, 1], got {}",
@@ -257,6 +268,17 @@ impl RegisterConfig {
         self.lambda_identity_start + (self.lambda_identity_end - self.lambda_identity_start) * t
     }
 
+    /// Factor of the geometry weights at iteration `iter` of `n_iter`:
+    /// `min(1, iter / (geometry_warmup * n_iter))` (1 without warm-up).
+    pub fn geometry_ramp(&self, iter: usize, n_iter: usize) -> f64 {
+        let len = self.geometry_warmup * n_iter as f64;
+        if len <= 0.0 {
+            1.0
+        } else {
+            (iter as f64 / len).min(1.0)
+        }
+    }
+
     /// Learning rate at iteration `iter` of `n_iter`: linear decay to the final fraction.
     pub fn lr(&self, iter: usize, n_iter: usize) -> f64 {
         let t = if n_iter <= 1 {
@@ -283,6 +305,15 @@ mod tests {
         assert!((c.lambda_identity(0, 5000) - 0.01).abs() < 1e-15);
         assert!((c.lambda_identity(4999, 5000) - 0.0001).abs() < 1e-15);
         assert!((c.lambda_identity(2500, 5001) - 0.00505).abs() < 1e-12);
+        assert_eq!(c.geometry_ramp(0, 5000), 1.0);
+        let w = RegisterConfig {
+            geometry_warmup: 0.2,
+            ..c
+        };
+        assert_eq!(w.geometry_ramp(0, 5000), 0.0);
+        assert!((w.geometry_ramp(500, 5000) - 0.5).abs() < 1e-12);
+        assert_eq!(w.geometry_ramp(1000, 5000), 1.0);
+        assert_eq!(w.geometry_ramp(4000, 5000), 1.0);
     }
 
     #[test]

@@ -39,6 +39,8 @@ pub struct Deformation {
 pub struct WeightedLoss {
     pub weight: f64,
     pub loss: Box<dyn Loss>,
+    /// A geometry term (Chamfer, normals): ramped in over `geometry_warmup`.
+    pub geometry: bool,
 }
 
 /// How a run is controlled from outside.
@@ -189,6 +191,7 @@ impl Registrar {
             losses.push(WeightedLoss {
                 weight: cfg.lambda_cd,
                 loss: Box::new(chamfer),
+                geometry: true,
             });
         }
         let views = if cfg.normal.views.trim().is_empty() {
@@ -211,6 +214,7 @@ impl Registrar {
             .cameras;
         if cfg.lambda_normal > 0.0 {
             losses.push(WeightedLoss {
+                geometry: true,
                 weight: cfg.lambda_normal,
                 loss: Box::new(NormalLoss::new(
                     &source_f,
@@ -243,7 +247,11 @@ impl Registrar {
     /// sees `phi` for the cleaned source ([`source_faces`](Self::source_faces)) in the
     /// target's unit frame.
     pub fn add_loss(&mut self, weight: f64, loss: Box<dyn Loss>) {
-        self.losses.push(WeightedLoss { weight, loss });
+        self.losses.push(WeightedLoss {
+            weight,
+            loss,
+            geometry: false,
+        });
     }
 
     pub fn config(&self) -> &RegisterConfig {
@@ -437,7 +445,12 @@ impl Registrar {
                 let ts = Instant::now();
                 let l = wl.loss.loss(&phi, it);
                 values.insert(wl.loss.name().to_string(), l.clone().into_scalar::<f64>());
-                add(l.mul_scalar(wl.weight));
+                let w = if wl.geometry {
+                    wl.weight * cfg.geometry_ramp(it, n_iter)
+                } else {
+                    wl.weight
+                };
+                add(l.mul_scalar(w));
                 loss_time[k] += ts.elapsed().as_secs_f64();
             }
 
