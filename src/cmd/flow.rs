@@ -92,6 +92,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 &rig.cameras,
             ))
             .collect();
+    // A model trained on colour renders gets colour renders (texture or vertex colours).
+    let rendered = if model.config.image_kind == stablescore_infer::ImageKind::Rgb {
+        for (m, path) in [(&src, &args.source), (&tgt, &args.target)] {
+            anyhow::ensure!(
+                stablescore_pipeline::has_appearance(m),
+                "{}: the 2D model takes RGB renders, but this mesh has neither a UV texture \
+                 nor vertex colours",
+                path.display()
+            );
+        }
+        let si = stablescore_pipeline::render_rgb_views(&src, &rig.cameras);
+        let ti = stablescore_pipeline::render_rgb_views(&tgt, &rig.cameras);
+        rendered
+            .into_iter()
+            .zip(si.into_iter().zip(ti))
+            .map(|(((sr, _), (tr, _)), (a, b))| ((sr, a), (tr, b)))
+            .collect()
+    } else {
+        rendered
+    };
     let render_s = t_render.elapsed().as_secs_f64();
 
     let cfg = FlowConfig {

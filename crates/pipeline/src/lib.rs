@@ -19,5 +19,5 @@ pub use flow_loss::{FlowLoss, FlowTarget};
 pub use outputs::{Maps, correspondence_maps, write_outputs};
 pub use pipeline::{
     Guidance, PipelineConfig, PipelineOutput, RotationChoice, RotationSearch, candidate_rotation,
-    render_views, run_pipeline, search_rotation,
+    has_appearance, render_rgb_views, render_views, run_pipeline, search_rotation,
 };

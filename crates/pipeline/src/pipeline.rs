@@ -6,9 +6,9 @@ use std::time::Instant;
 use burn::prelude::Device;
 use glam::{DMat3, DVec3};
 use rayon::prelude::*;
-use stablescore_infer::ViewImage;
 use stablescore_infer::flow::{FlowConfig, SemanticFlow, embedding_grids, semantic_flows};
 use stablescore_infer::model::LoadedModel;
+use stablescore_infer::{ImageKind, ViewImage};
 use stablescore_mesh::Mesh;
 use stablescore_register::frame::Similarity;
 use stablescore_register::{RegisterConfig, Registrar, RegistrationResult, RunControl};
@@ -145,14 +145,68 @@ pub struct PipelineOutput {
     pub corr3d_matches: usize,
 }
 
+/// Whether `m` carries an appearance the RGB renders can show: a UV texture (with UVs for
+/// every face) or one colour per vertex.
+pub fn has_appearance(m: &Mesh) -> bool {
+    let textured = matches!((&m.texture, &m.uv, &m.f_uv), (Some(_), Some(uv), Some(fuv))
+        if fuv.len() == m.f.len() && fuv.iter().flatten().all(|&i| (i as usize) < uv.len()));
+    textured || m.color.as_ref().is_some_and(|c| c.len() == m.v.len())
+}
+
+/// Lambert-shaded colour renders of `m` (texture or vertex colours) under every camera, in
+/// `[0, 1]` (the model's "RGB" input).
+pub fn render_rgb_views(m: &Mesh, cameras: &[Camera]) -> Vec<ViewImage> {
+    let light = render::Light::default();
+    cameras
+        .iter()
+        .map(|cam| {
+            let raster = render::rasterize(&m.v, &m.f, cam);
+            let pixels = render::rgb(&raster, m, cam, &light)
+                .into_iter()
+                .map(|c| c.map(|x| x.clamp(0.0, 1.0)))
+                .collect();
+            ViewImage {
+                width: raster.width as usize,
+                height: raster.height as usize,
+                pixels,
+                mask: raster.face.iter().map(|&x| x != BACKGROUND).collect(),
+            }
+        })
+        .collect()
+}
+
+/// What the 2D model sees: normal maps, or colour renders of these unit-frame meshes (same
+/// geometry as the rasterized ones, with their textures or colours).
+#[derive(Clone, Copy)]
+enum Input<'a> {
+    Normal,
+    Rgb(&'a Mesh, &'a Mesh),
+}
+
+/// Checks both meshes can be shown to a model of kind `kind`.
+fn check_input(kind: ImageKind, source: &Mesh, target: &Mesh) -> anyhow::Result<()> {
+    if kind == ImageKind::Rgb {
+        for (m, what) in [(source, "source"), (target, "target")] {
+            anyhow::ensure!(
+                has_appearance(m),
+                "the 2D model takes RGB renders, but the {what} mesh has neither a UV texture \
+                 nor vertex colours (use a model trained on normal maps, or give the {what} \
+                 an appearance)"
+            );
+        }
+    }
+    Ok(())
+}
+
 /// The shared camera rig of `src` and `tgt` (unit frames) at `size` pixels, and both meshes'
-/// renders under it.
+/// rasterizations and model inputs under it.
 #[allow(clippy::type_complexity)]
 fn render_pair(
     src: &Mesh,
     tgt: &Mesh,
     views: &[(f64, f64)],
     size: u32,
+    input: Input,
 ) -> anyhow::Result<(
     Vec<Camera>,
     Vec<(Raster, ViewImage)>,
@@ -165,15 +219,28 @@ fn render_pair(
     };
     let rig = ViewRig::for_meshes(&[src, tgt], views, &rig_cfg)?;
     let cameras = rig.cameras.clone();
-    let (s, t) = rayon::join(
+    let (mut s, mut t) = rayon::join(
         || render_views(&src.v, &src.f, &cameras),
         || render_views(&tgt.v, &tgt.f, &cameras),
     );
+    if let Input::Rgb(sa, ta) = input {
+        let (si, ti) = rayon::join(
+            || render_rgb_views(sa, &cameras),
+            || render_rgb_views(ta, &cameras),
+        );
+        for (x, img) in s.iter_mut().zip(si) {
+            x.1 = img;
+        }
+        for (x, img) in t.iter_mut().zip(ti) {
+            x.1 = img;
+        }
+    }
     Ok((cameras, s, t))
 }
 
 /// Scores the candidate rotations of `search` for the source `src` against `tgt` (both in
-/// their unit frames) and returns the best (ties: the earlier candidate, i.e. no rotation).
+/// their unit frames, with their appearance for an RGB model) and returns the best (ties:
+/// the earlier candidate, i.e. no rotation).
 pub fn search_rotation(
     src: &Mesh,
     tgt: &Mesh,
@@ -194,8 +261,15 @@ pub fn search_rotation(
         for k in 0..search.yaw_steps {
             let yaw = 360.0 * k as f64 / search.yaw_steps as f64;
             let r = candidate_rotation(yaw, flipped);
-            let rotated = Mesh::new(src.v.iter().map(|p| r * *p).collect(), src.f.clone());
-            let (_, s, t) = render_pair(&rotated, tgt, &cfg.views, cfg.render_size)?;
+            let rotated = Mesh {
+                v: src.v.iter().map(|p| r * *p).collect(),
+                ..src.clone()
+            };
+            let input = match model.config.image_kind {
+                ImageKind::Rgb => Input::Rgb(&rotated, tgt),
+                ImageKind::Normal => Input::Normal,
+            };
+            let (_, s, t) = render_pair(&rotated, tgt, &cfg.views, cfg.render_size, input)?;
             let pairs: Vec<(&ViewImage, &ViewImage)> =
                 s.iter().zip(&t).map(|(a, b)| (&a.1, &b.1)).collect();
             let flows = semantic_flows(model, &pairs, &cfg.flow, infer_device)?;
@@ -354,14 +428,14 @@ fn run_stage(
             let t = Instant::now();
             let sf = Similarity::unit_frame(&source.v, &source.f);
             let tf = Similarity::unit_frame(&target.v, &target.f);
-            let src = Mesh::new(
-                source.v.iter().map(|p| sf.to_unit(*p)).collect(),
-                source.f.clone(),
-            );
-            let tgt = Mesh::new(
-                target.v.iter().map(|p| tf.to_unit(*p)).collect(),
-                target.f.clone(),
-            );
+            let src = Mesh {
+                v: source.v.iter().map(|p| sf.to_unit(*p)).collect(),
+                ..source.clone()
+            };
+            let tgt = Mesh {
+                v: target.v.iter().map(|p| tf.to_unit(*p)).collect(),
+                ..target.clone()
+            };
             let choice = search_rotation(&src, &tgt, model, cfg, search, infer_device)?;
             let r = choice.matrix();
             let mut m = source.clone();
@@ -395,7 +469,25 @@ fn run_stage(
         let t = Instant::now();
         let src = Mesh::new(reg.source_vertices().to_vec(), reg.source_faces().to_vec());
         let tgt = Mesh::new(reg.target_vertices().to_vec(), reg.target_faces().to_vec());
-        let (cams, s, tv) = render_pair(&src, &tgt, &cfg.views, cfg.render_size)?;
+        check_input(model.config.image_kind, source, target)?;
+        let appearance = (model.config.image_kind == ImageKind::Rgb).then(|| {
+            let (sf, tf) = (reg.source_frame(), reg.target_frame());
+            (
+                Mesh {
+                    v: source.v.iter().map(|p| sf.to_unit(*p)).collect(),
+                    ..source.clone()
+                },
+                Mesh {
+                    v: target.v.iter().map(|p| tf.to_unit(*p)).collect(),
+                    ..target.clone()
+                },
+            )
+        });
+        let input = match &appearance {
+            Some((a, b)) => Input::Rgb(a, b),
+            None => Input::Normal,
+        };
+        let (cams, s, tv) = render_pair(&src, &tgt, &cfg.views, cfg.render_size, input)?;
         cameras = cams;
         let (src_rasters, src_imgs): (Vec<Raster>, Vec<ViewImage>) = s.into_iter().unzip();
         let (tgt_rasters, tgt_imgs): (Vec<Raster>, Vec<ViewImage>) = tv.into_iter().unzip();
