@@ -958,18 +958,129 @@ fn vertex_normals(mesh: &Mesh) -> Vec<Vec3> {
     acc.iter()
         .map(|n| {
             let l = n.length();
-            if l > 0.0 { (*n / l).as_vec3() } else { Vec3::Z }
+            if l > 0.0 && l.is_finite() {
+                (*n / l).as_vec3()
+            } else {
+                Vec3::Z
+            }
         })
         .collect()
+}
+
+/// One vertex's skin row made glTF-conformant (the validator's `ACCESSOR_WEIGHTS_*` /
+/// `ACCESSOR_JOINTS_*` rules): weights of the same joint are merged, negative weights
+/// (which glTF cannot store) and weights of joints `>= nj` are dropped, and the rest is
+/// renormalised, `w'_k = w_k / sum_l w_l` over the kept `w_k > 0`. A vertex with no
+/// positive weight left is bound to `fallback` (the skeleton's root) with weight 1, since
+/// glTF requires every skinned vertex's weights to sum to 1. Unused slots are joint 0 with
+/// weight 0.
+fn gltf_skin_row(
+    joints: [u16; 4],
+    weights: [f32; 4],
+    nj: usize,
+    fallback: u16,
+) -> ([u16; 4], [f32; 4]) {
+    let mut kept: Vec<(u16, f64)> = Vec::with_capacity(4);
+    for (&j, &w) in joints.iter().zip(&weights) {
+        if w > 0.0 && (j as usize) < nj {
+            match kept.iter_mut().find(|(k, _)| *k == j) {
+                Some((_, x)) => *x += f64::from(w),
+                None => kept.push((j, f64::from(w))),
+            }
+        }
+    }
+    let total: f64 = kept.iter().map(|x| x.1).sum();
+    let mut out_j = [0u16; 4];
+    let mut out_w = [0f32; 4];
+    if !(total > 0.0 && total.is_finite()) {
+        out_j[0] = fallback;
+        out_w[0] = 1.0;
+        return (out_j, out_w);
+    }
+    for (s, &(j, w)) in kept.iter().enumerate() {
+        out_j[s] = j;
+        out_w[s] = (w / total) as f32;
+    }
+    (out_j, out_w)
+}
+
+/// The joint nodes of a skin: local `(translation, rotation, scale)` per joint and the
+/// inverse bind matrices that match them. The rest world matrices `W_j = IBM_j^{-1}` give
+/// locals `L_j = W_parent^{-1} W_j` (`W_j` for roots), written as TRS; glTF nodes cannot
+/// hold shear (`NODE_MATRIX_NON_TRS`), so the IBMs written are recomputed from the TRS
+/// actually written, `IBM'_j = (prod_{a in root..j} T_a R_a S_a)^{-1}`, which makes
+/// `W'_j IBM'_j = I`: the mesh is drawn at its stored positions. (For rigid or scaled
+/// IBMs, as this project writes, `IBM' = IBM` up to f32 rounding.) Errors on a parent
+/// cycle or a singular (non-invertible) inverse bind matrix.
+#[allow(clippy::type_complexity)]
+fn joint_rest_transforms(skin: &Skin) -> Result<(Vec<([f32; 3], [f32; 4], [f32; 3])>, Vec<DMat4>)> {
+    let nj = skin.joint_names.len();
+    // Depth of each joint (parents first when sorted by it); a walk longer than nj is a cycle.
+    let mut depth = vec![0usize; nj];
+    for (j, d) in depth.iter_mut().enumerate() {
+        let mut cur = skin.parents[j];
+        while let Some(p) = cur {
+            *d += 1;
+            if *d > nj {
+                return Err(invalid(format!(
+                    "skin joint '{}' is its own ancestor (cycle in the joint parents)",
+                    skin.joint_names[j]
+                )));
+            }
+            cur = skin.parents[p];
+        }
+    }
+    let rest_world: Vec<DMat4> = skin.inverse_bind.iter().map(DMat4::inverse).collect();
+    for (j, (w, ibm)) in rest_world.iter().zip(&skin.inverse_bind).enumerate() {
+        if !w.is_finite() || !ibm.is_finite() {
+            return Err(invalid(format!(
+                "skin joint '{}': the inverse bind matrix is singular or not finite",
+                skin.joint_names[j]
+            )));
+        }
+    }
+    let mut order: Vec<usize> = (0..nj).collect();
+    order.sort_by_key(|&j| depth[j]);
+    let mut trs = vec![([0f32; 3], [0f32; 4], [0f32; 3]); nj];
+    let mut written_world = vec![DMat4::IDENTITY; nj];
+    for j in order {
+        let local = match skin.parents[j] {
+            Some(p) => rest_world[p].inverse() * rest_world[j],
+            None => rest_world[j],
+        };
+        let (s, r, t) = local.to_scale_rotation_translation();
+        let (s, r, t) = (s.as_vec3(), r.as_quat().normalize(), t.as_vec3());
+        if !(s.is_finite() && r.is_finite() && t.is_finite()) {
+            return Err(invalid(format!(
+                "skin joint '{}': its rest transform has no finite TRS decomposition",
+                skin.joint_names[j]
+            )));
+        }
+        let written_local =
+            DMat4::from_scale_rotation_translation(s.as_dvec3(), r.as_dquat(), t.as_dvec3());
+        written_world[j] = match skin.parents[j] {
+            Some(p) => written_world[p] * written_local,
+            None => written_local,
+        };
+        trs[j] = (t.to_array(), r.to_array(), s.to_array());
+    }
+    let ibm = written_world.iter().map(DMat4::inverse).collect();
+    Ok((trs, ibm))
 }
 
 /// The GLB bytes of a mesh: one node with one primitive (POSITION with min/max,
 /// NORMAL, TEXCOORD_0, COLOR_0, JOINTS_0 / WEIGHTS_0, u32 indices), the texture as an
 /// embedded PNG base-colour material, and the skin as a joint-node hierarchy whose rest
 /// world matrices are `W_j = IBM_j^{-1}` (local `L_j = W_parent^{-1} W_j`, written as
-/// TRS). glTF stores UVs per vertex, so vertices on UV seams are duplicated (positions,
-/// colours and skin weights copied); vertices keep their numbers otherwise. The mesh
-/// is validated first.
+/// TRS, and the IBMs recomputed from the TRS written). glTF stores UVs per vertex, so
+/// vertices on UV seams are duplicated (positions, colours and skin weights copied);
+/// vertices keep their numbers otherwise. The mesh is validated first.
+///
+/// What glTF 2.0 forbids is made conformant (checked with the Khronos glTF-Validator,
+/// `scripts/validate-gltf.sh`): colours are clamped to 0..1, skin rows merged, made
+/// non-negative and renormalised to sum 1 (unskinned vertices bound to the root joint,
+/// rather than left with no weight), and several root joints get one common (non-joint)
+/// parent.
 pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
     use json::buffer::Target;
     super::validate(mesh).map_err(MeshError::new)?;
@@ -986,6 +1097,11 @@ pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
         .iter()
         .map(|&s| mesh.v[s as usize].as_vec3())
         .collect();
+    if let Some(i) = pos.iter().position(|p| !p.is_finite()) {
+        return Err(invalid(format!(
+            "vertex {i} is outside the f32 range glTF stores"
+        )));
+    }
     let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
     for p in &pos {
         lo = lo.min(*p);
@@ -1022,8 +1138,16 @@ pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
         attributes.insert(Checked::Valid(json::mesh::Semantic::TexCoords(0)), a);
     }
     if let Some(color) = &mesh.color {
+        if let Some(i) = color.iter().position(|c| !c.is_finite()) {
+            return Err(invalid(format!("vertex colour {i} is not finite")));
+        }
+        // glTF float colours must lie in 0..1 (`ACCESSOR_NON_CLAMPED`).
         let a = b.accessor(
-            &f32_bytes(source.iter().flat_map(|&s| color[s as usize].to_array())),
+            &f32_bytes(
+                source
+                    .iter()
+                    .flat_map(|&s| color[s as usize].clamp(Vec3::ZERO, Vec3::ONE).to_array()),
+            ),
             nv,
             ComponentType::F32,
             Type::Vec3,
@@ -1038,18 +1162,23 @@ pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
         && !skin.joint_names.is_empty()
     {
         let nj = skin.joint_names.len();
-        let joints: Vec<u8> = source
+        if nj > usize::from(u16::MAX) + 1 {
+            return Err(invalid(format!(
+                "skin has {nj} joints; glTF JOINTS_0 holds at most 65536"
+            )));
+        }
+        let (trs, inverse_bind) = joint_rest_transforms(skin)?;
+        let fallback = skin.parents.iter().position(Option::is_none).unwrap_or(0) as u16;
+        let rows: Vec<([u16; 4], [f32; 4])> = source
             .iter()
-            .flat_map(|&s| {
-                let (j, w) = (skin.joints[s as usize], skin.weights[s as usize]);
-                (0..4).map(move |k| {
-                    if w[k] != 0.0 && (j[k] as usize) < nj {
-                        j[k]
-                    } else {
-                        0
-                    }
-                })
+            .map(|&s| {
+                let s = s as usize;
+                gltf_skin_row(skin.joints[s], skin.weights[s], nj, fallback)
             })
+            .collect();
+        let joints: Vec<u8> = rows
+            .iter()
+            .flat_map(|r| r.0)
             .flat_map(u16::to_le_bytes)
             .collect();
         let a = b.accessor(
@@ -1061,7 +1190,7 @@ pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
             None,
         );
         attributes.insert(Checked::Valid(json::mesh::Semantic::Joints(0)), a);
-        let weights = f32_bytes(source.iter().flat_map(|&s| skin.weights[s as usize]));
+        let weights = f32_bytes(rows.iter().flat_map(|r| r.1));
         let a = b.accessor(
             &weights,
             nv,
@@ -1072,29 +1201,21 @@ pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
         );
         attributes.insert(Checked::Valid(json::mesh::Semantic::Weights(0)), a);
         let ibm = f32_bytes(
-            skin.inverse_bind
+            inverse_bind
                 .iter()
                 .flat_map(|m| m.as_mat4().to_cols_array()),
         );
         let ibm = b.accessor(&ibm, nj, ComponentType::F32, Type::Mat4, None, None);
-        let rest_world: Vec<DMat4> = skin.inverse_bind.iter().map(|m| m.inverse()).collect();
-        for j in 0..nj {
-            let local = match skin.parents[j] {
-                Some(p) => rest_world[p].inverse() * rest_world[j],
-                None => rest_world[j],
-            };
-            let (s, r, t) = local.to_scale_rotation_translation();
+        for (j, (t, r, s)) in trs.into_iter().enumerate() {
             let children: Vec<Index<json::Node>> = (0..nj)
                 .filter(|&c| skin.parents[c] == Some(j))
                 .map(|c| Index::new((c + 1) as u32))
                 .collect();
             joint_nodes.push(json::Node {
                 name: Some(skin.joint_names[j].clone()),
-                translation: Some(t.as_vec3().to_array()),
-                rotation: Some(json::scene::UnitQuaternion(
-                    r.as_quat().normalize().to_array(),
-                )),
-                scale: Some(s.as_vec3().to_array()),
+                translation: Some(t),
+                rotation: Some(json::scene::UnitQuaternion(r)),
+                scale: Some(s),
                 children: (!children.is_empty()).then_some(children),
                 ..Default::default()
             });
@@ -1180,11 +1301,24 @@ pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
     });
     let mut scene_nodes = vec![mesh_node];
     if let Some(s) = &mesh.skin {
+        let mut roots = Vec::new();
         for (j, node) in joint_nodes.into_iter().enumerate() {
             let idx = b.root.push(node);
             if s.parents[j].is_none() {
-                scene_nodes.push(idx);
+                roots.push(idx);
             }
+        }
+        // A skin's joints must share one root node (`SKIN_NO_COMMON_ROOT`): several root
+        // joints go under an identity node, which is not a joint.
+        if roots.len() > 1 {
+            let root = b.root.push(json::Node {
+                name: Some("skeleton".into()),
+                children: Some(roots),
+                ..Default::default()
+            });
+            scene_nodes.push(root);
+        } else {
+            scene_nodes.extend(roots);
         }
     }
     let scene = b.root.push(json::Scene {
