@@ -534,3 +534,90 @@ fn demo_writes_the_character_and_the_application_outputs() {
         assert_eq!(png_size(&rig.join("rig_preview.png")), (3 * 384, 768));
     }
 }
+
+#[test]
+fn retopo_and_interpolation_on_a_template_character() {
+    let fx = fixture();
+    let out = fx.reg.parent().unwrap().join("retopo");
+    let text = ok(&run(&[
+        "transfer",
+        "retopo",
+        "--registered",
+        s(&fx.reg.join("registered.obj")),
+        "--source",
+        s(&fx.pair.join("source_character.glb")),
+        "--target",
+        s(&fx.pair.join("target.obj")),
+        "--out",
+        s(&out),
+        "--samples",
+        "5000",
+    ]));
+    assert!(!text.is_empty());
+    // The re-export carries the source's topology, UVs and texture on the registered shape.
+    let glb = io::load(&out.join("registered.glb")).unwrap();
+    let reg = io::load(&fx.reg.join("registered.obj")).unwrap();
+    assert_eq!(glb.f.len(), reg.f.len());
+    assert!(max_dist(head(&glb, reg.v.len()), &reg.v) < 1e-4);
+    assert!(glb.uv.is_some() && glb.texture.is_some());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("retopo_report.json")).unwrap())
+            .unwrap();
+    // Even a short registration lies much closer to the target than the source itself.
+    let rel = report["chamfer_relative"].as_f64().unwrap();
+    let base = fx.reg.parent().unwrap().join("retopo_unregistered");
+    ok(&run(&[
+        "transfer",
+        "retopo",
+        "--registered",
+        s(&fx.pair.join("source.obj")),
+        "--source",
+        s(&fx.pair.join("source.obj")),
+        "--target",
+        s(&fx.pair.join("target.obj")),
+        "--out",
+        s(&base),
+        "--samples",
+        "5000",
+    ]));
+    let unreg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(base.join("retopo_report.json")).unwrap())
+            .unwrap();
+    let rel0 = unreg["chamfer_relative"].as_f64().unwrap();
+    assert!(
+        rel > 0.0 && rel < 0.75 * rel0,
+        "chamfer / diagonal {rel} vs unregistered {rel0}"
+    );
+    assert!(report["flipped_fraction"].as_f64().unwrap() < 0.5);
+
+    // Interpolation from the source (t = 0) to its registration (t = 1).
+    let frames = fx.reg.parent().unwrap().join("interp");
+    ok(&run(&[
+        "interpolate",
+        "--a",
+        s(&fx.pair.join("source.obj")),
+        "--b",
+        s(&fx.reg.join("registered.obj")),
+        "--out",
+        s(&frames),
+        "--frames",
+        "3",
+        "--preview-size",
+        "96",
+    ]));
+    let source = io::load(&fx.pair.join("source.obj")).unwrap();
+    let f0 = io::load(&frames.join("frame_000.obj")).unwrap();
+    let f1 = io::load(&frames.join("frame_001.obj")).unwrap();
+    let f2 = io::load(&frames.join("frame_002.obj")).unwrap();
+    assert!(max_dist(&f0.v, &source.v) < 1e-5);
+    assert!(max_dist(&f2.v, &reg.v) < 1e-5);
+    let mid: Vec<DVec3> = source
+        .v
+        .iter()
+        .zip(&reg.v)
+        .map(|(a, b)| 0.5 * (*a + *b))
+        .collect();
+    assert!(max_dist(&f1.v, &mid) < 1e-5);
+    let (w, h) = png_size(&frames.join("interpolation_preview.png"));
+    assert_eq!((w, h), (3 * 96, 2 * 96));
+}
