@@ -348,6 +348,71 @@ pub fn run_pipeline(
     infer_device: &Device,
     control: &RunControl,
 ) -> anyhow::Result<PipelineOutput> {
+    let Some(search) = &cfg.rotation_search else {
+        return run_stages(source, target, model, cfg, device, infer_device, control);
+    };
+    let model = model.ok_or_else(|| anyhow::anyhow!("the rotation search needs a 2D model"))?;
+    // The candidate R turns the source to face like the target. The *target* is turned by
+    // R^T instead (about its centre), so the camera rig keeps seeing the source (the mesh
+    // the user supplies as the reference, usually facing the front view) as it is; the
+    // registered vertices are turned back by R at the end. Correspondences are barycentric
+    // on the target's faces, which the rotation does not change.
+    let t = Instant::now();
+    let sf = Similarity::unit_frame(&source.v, &source.f);
+    let tf = Similarity::unit_frame(&target.v, &target.f);
+    let src = Mesh {
+        v: source.v.iter().map(|p| sf.to_unit(*p)).collect(),
+        ..source.clone()
+    };
+    let tgt = Mesh {
+        v: target.v.iter().map(|p| tf.to_unit(*p)).collect(),
+        ..target.clone()
+    };
+    let choice = search_rotation(&src, &tgt, model, cfg, search, infer_device)?;
+    let search_s = t.elapsed().as_secs_f64();
+    let r = choice.matrix();
+    let turned = Mesh {
+        v: target
+            .v
+            .iter()
+            .map(|p| tf.from_unit(r.transpose() * tf.to_unit(*p)))
+            .collect(),
+        ..target.clone()
+    };
+    let inner = PipelineConfig {
+        rotation_search: None,
+        ..cfg.clone()
+    };
+    let mut out = run_stages(
+        source,
+        &turned,
+        Some(model),
+        &inner,
+        device,
+        infer_device,
+        control,
+    )?;
+    let tf_turned = Similarity::unit_frame(&turned.v, &turned.f);
+    for p in &mut out.result.vertices {
+        *p = tf.from_unit(r * tf_turned.to_unit(*p));
+    }
+    out.result.target_frame = tf;
+    out.timings
+        .insert("rotation_search_s".to_string(), search_s);
+    out.rotation = Some(choice);
+    Ok(out)
+}
+
+/// [`run_pipeline`] without the rotation search: the refinement stages.
+fn run_stages(
+    source: &Mesh,
+    target: &Mesh,
+    model: Option<&LoadedModel>,
+    cfg: &PipelineConfig,
+    device: Device,
+    infer_device: &Device,
+    control: &RunControl,
+) -> anyhow::Result<PipelineOutput> {
     let stages = cfg.refine_rounds + 1;
     if stages == 1 || cfg.guidance == Guidance::None {
         return run_stage(source, target, model, cfg, device, infer_device, control);
@@ -360,8 +425,6 @@ pub fn run_pipeline(
     let mut current = source.clone();
     let mut timings = BTreeMap::new();
     let mut iterations_run = 0;
-    let mut rotation = None;
-    let mut stage_cfg = cfg.clone();
     for stage in 0..stages {
         let iters = total / stages + usize::from(stage < total % stages);
         let ctl = RunControl {
@@ -372,7 +435,7 @@ pub fn run_pipeline(
             &current,
             target,
             model,
-            &stage_cfg,
+            cfg,
             device.clone(),
             infer_device,
             &ctl,
@@ -381,18 +444,12 @@ pub fn run_pipeline(
             *timings.entry(k.clone()).or_insert(0.0) += v;
         }
         iterations_run += out.result.iterations_run;
-        if stage == 0 {
-            rotation = out.rotation.take();
-            // Later stages start from the registered pose: no rotation search.
-            stage_cfg.rotation_search = None;
-        }
         let stopped = out.result.stopped_early;
         if stage + 1 == stages || stopped {
             out.result.iterations_run = iterations_run;
             out.timings = timings;
             out.timings
                 .insert("refine_stages".to_string(), (stage + 1) as f64);
-            out.rotation = rotation;
             return Ok(out);
         }
         current = Mesh {
@@ -414,40 +471,9 @@ fn run_stage(
     control: &RunControl,
 ) -> anyhow::Result<PipelineOutput> {
     let mut timings = BTreeMap::new();
-    let needs_model = cfg.guidance != Guidance::None || cfg.rotation_search.is_some();
-    let model = match (needs_model, model) {
-        (true, None) => anyhow::bail!("semantic guidance and the rotation search need a 2D model"),
+    let model = match (cfg.guidance != Guidance::None, model) {
+        (true, None) => anyhow::bail!("semantic guidance needs a 2D model"),
         (_, m) => m,
-    };
-
-    // Optional initial rotation of the source about its own centre (unit frame).
-    let mut rotation = None;
-    let rotated_source;
-    let source = match (&cfg.rotation_search, model) {
-        (Some(search), Some(model)) => {
-            let t = Instant::now();
-            let sf = Similarity::unit_frame(&source.v, &source.f);
-            let tf = Similarity::unit_frame(&target.v, &target.f);
-            let src = Mesh {
-                v: source.v.iter().map(|p| sf.to_unit(*p)).collect(),
-                ..source.clone()
-            };
-            let tgt = Mesh {
-                v: target.v.iter().map(|p| tf.to_unit(*p)).collect(),
-                ..target.clone()
-            };
-            let choice = search_rotation(&src, &tgt, model, cfg, search, infer_device)?;
-            let r = choice.matrix();
-            let mut m = source.clone();
-            for p in &mut m.v {
-                *p = sf.from_unit(r * sf.to_unit(*p));
-            }
-            rotated_source = m;
-            rotation = Some(choice);
-            timings.insert("rotation_search_s".to_string(), t.elapsed().as_secs_f64());
-            &rotated_source
-        }
-        _ => source,
     };
 
     let t0 = Instant::now();
@@ -585,7 +611,7 @@ fn run_stage(
         flows,
         cameras,
         timings,
-        rotation,
+        rotation: None,
         corr3d_matches,
     })
 }

@@ -6,8 +6,11 @@ use glam::DVec3;
 use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
 use stablescore_infer::model::load_default_model;
 use stablescore_mesh::Mesh;
-use stablescore_pipeline::{PipelineConfig, RotationSearch, candidate_rotation, search_rotation};
+use stablescore_pipeline::{
+    Guidance, PipelineConfig, RotationSearch, candidate_rotation, run_pipeline, search_rotation,
+};
 use stablescore_register::frame::Similarity;
+use stablescore_register::{RegisterConfig, RunControl};
 
 fn unit(m: &Mesh) -> Mesh {
     let s = Similarity::unit_frame(&m.v, &m.f);
@@ -56,4 +59,54 @@ fn rotation_search_finds_the_turn_and_keeps_aligned_pairs() {
     // R_y(90) maps +X to -Z.
     let x = choice.matrix() * DVec3::X;
     assert!((x - DVec3::new(0.0, 0.0, -1.0)).length() < 1e-12, "{x}");
+}
+
+#[test]
+fn pipeline_turns_the_target_back_and_returns_vertices_in_its_frame() {
+    // Target = the source itself turned by 270 degrees and moved: after the search and one
+    // (geometry-only) iteration, every source vertex sits on its own turned copy.
+    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let source = model.mesh(&ShapeParams::default(), &Pose::rest());
+    let r = candidate_rotation(270.0, false);
+    let shift = DVec3::new(3.0, -1.0, 0.5);
+    let target = Mesh::new(
+        source.v.iter().map(|p| r * *p + shift).collect(),
+        source.f.clone(),
+    );
+    let device = Device::flex();
+    let net = load_default_model(&device).unwrap();
+    let cfg = PipelineConfig {
+        guidance: Guidance::None,
+        rotation_search: Some(RotationSearch::default()),
+        register: RegisterConfig {
+            iterations: 1,
+            learning_rate: 1e-9,
+            ..RegisterConfig::default()
+        },
+        ..PipelineConfig::default()
+    };
+    let out = run_pipeline(
+        &source,
+        &target,
+        Some(&net),
+        &cfg,
+        device.clone().autodiff(),
+        &device,
+        &RunControl::default(),
+    )
+    .unwrap();
+    let choice = out.rotation.as_ref().expect("searched");
+    assert_eq!(
+        (choice.yaw_deg, choice.flipped),
+        (270.0, false),
+        "{choice:?}"
+    );
+    let worst = out
+        .result
+        .vertices
+        .iter()
+        .zip(&target.v)
+        .map(|(a, b)| (*a - *b).length())
+        .fold(0.0f64, f64::max);
+    assert!(worst < 1e-3, "largest vertex offset {worst}");
 }
