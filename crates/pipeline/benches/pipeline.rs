@@ -56,7 +56,14 @@ fn main() -> anyhow::Result<()> {
     let t = Instant::now();
     let net = stablescore_infer::model::load_default_model(&infer)?;
     let load_s = t.elapsed().as_secs_f64();
-    let pcfg = PipelineConfig::default();
+    // Optional overrides to compare settings: a register TOML and the flow pixel budget.
+    let mut pcfg = PipelineConfig::default();
+    if let Ok(path) = std::env::var("PIPELINE_BENCH_CONFIG") {
+        pcfg.register = stablescore_register::RegisterConfig::load(std::path::Path::new(&path))?;
+    }
+    if let Ok(n) = std::env::var("PIPELINE_BENCH_MAX_PIXELS") {
+        pcfg.max_pixels_per_view = n.parse()?;
+    }
     let control = RunControl {
         stop: None,
         progress: false,
