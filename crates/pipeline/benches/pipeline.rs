@@ -5,7 +5,8 @@
 //!
 //! `cargo bench -p stablescore-pipeline --bench pipeline`
 //! (`PIPELINE_BENCH_ITERS=N` overrides the iteration count, `PIPELINE_BENCH_COLLAPSE=f` the
-//! fraction of template vertices collapsed away.)
+//! fraction of template vertices collapsed away, `PIPELINE_BENCH_CONFIG=FILE` the registration
+//! settings (TOML), `PIPELINE_BENCH_MAX_PIXELS=N` the flow pixels per view.)
 
 use std::time::Instant;
 
