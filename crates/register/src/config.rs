@@ -167,7 +167,7 @@ impl Default for RegisterConfig {
             lambda_identity_end: 0.0001,
             lambda_shear: 0.1,
             lambda_arap: 0.1,
-            rotation_refresh_every: 4,
+            rotation_refresh_every: 8,
             regularizer_norm: RegularizerNorm::Squared,
             optimize_translation: true,
             chamfer: ChamferConfig::default(),
