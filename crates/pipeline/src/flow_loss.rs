@@ -35,29 +35,37 @@ pub struct FlowTarget {
     pub weight: Vec<f32>,
 }
 
-struct ViewTerm {
-    /// Transposed view rotation `R^T` (`[3, 3]`) and translation (`[1, 3]`): `pc = p R^T + t`.
+/// All views' terms stacked, so one pass of tensor ops serves every view (per-view ops on
+/// small tensors cost more in dispatch than in arithmetic on the CPU backends).
+struct Batched {
+    /// `[3, 3K]`: block `k` is the transposed rotation `R_k^T` (`pc = p R^T + t`).
     rot_t: Tensor<2>,
+    /// `[1, 3K]` translations.
     trans: Tensor<2>,
-    focal: f64,
-    cx: f64,
-    cy: f64,
-    perspective: bool,
-    /// Corner vertices of every used pixel, `[3P]`.
+    /// `[1, K, 1]` per view: `focal / width`, principal point / width, and 1 for
+    /// perspective views (0 for orthographic, whose depth divisor is 1).
+    scale: Tensor<3>,
+    cx: Tensor<3>,
+    cy: Tensor<3>,
+    persp: Tensor<3>,
+    /// Corner rows of every used pixel in the stacked projections `[N * K, 2]`
+    /// (`vertex * K + view`), `[3P]`.
     idx: Tensor<1, Int>,
     /// Barycentrics `[P, 3, 1]`.
     bary: Tensor<3>,
     /// Goal `g(p)` in image-width units, `[P, 2]`.
     goal: Tensor<2>,
-    /// Normalised weights (sum 1), `[P, 1]`.
+    /// Weights `[P, 1]`: each view's sum to 1, divided by the number of views.
     weight: Tensor<2>,
-    inv_width: f64,
+    n_vertices: usize,
+    n_views: usize,
     n_pixels: usize,
 }
 
 /// Flow loss over a set of views (see the module docs).
 pub struct FlowLoss {
-    views: Vec<ViewTerm>,
+    batched: Batched,
+    pixels_per_view: Vec<usize>,
 }
 
 impl FlowLoss {
@@ -81,7 +89,19 @@ impl FlowLoss {
             rasters.len(),
             targets.len()
         );
-        let mut views = Vec::new();
+        struct HostView {
+            corners: Vec<u32>,
+            bary: Vec<f32>,
+            goal: Vec<f32>,
+            weight: Vec<f32>,
+            rot_t: [[f32; 3]; 3],
+            trans: [f32; 3],
+            scale: f32,
+            cx: f32,
+            cy: f32,
+            persp: f32,
+        }
+        let mut hosts: Vec<HostView> = Vec::new();
         for ((cam, raster), tgt) in cameras.iter().zip(rasters).zip(targets) {
             anyhow::ensure!(
                 raster.width as usize == tgt.width && raster.height as usize == tgt.height,
@@ -107,7 +127,7 @@ impl FlowLoss {
                 })
                 .collect();
             let inv_w = 1.0 / raster.width as f64;
-            let mut idx = Vec::with_capacity(used.len() * 3);
+            let mut corners = Vec::with_capacity(used.len() * 3);
             let mut bary = Vec::with_capacity(used.len() * 3);
             let mut goal = Vec::with_capacity(used.len() * 2);
             let mut weight = Vec::with_capacity(used.len());
@@ -119,7 +139,7 @@ impl FlowLoss {
                     let (x, y) = projected[face[k] as usize];
                     gx += w[k] as f64 * x;
                     gy += w[k] as f64 * y;
-                    idx.push(face[k] as i64);
+                    corners.push(face[k]);
                     bary.push(w[k]);
                 }
                 goal.push((gx * inv_w) as f32);
@@ -131,67 +151,108 @@ impl FlowLoss {
             let r = cam.rotation();
             let t = cam.view.w_axis.truncate();
             // rot_t[j][i] = R[i][j]: row j of R^T is column j of R.
-            let rt: Vec<f32> = (0..3)
-                .flat_map(|j| (0..3).map(move |i| (j, i)))
-                .map(|(j, i)| r.col(j)[i] as f32)
-                .collect();
-            let n = used.len();
-            views.push(ViewTerm {
-                rot_t: Tensor::from_data(TensorData::new(rt, [3, 3]), device),
-                trans: Tensor::from_data(
-                    TensorData::new(vec![t.x as f32, t.y as f32, t.z as f32], [1, 3]),
-                    device,
-                ),
-                focal: cam.focal_px(),
-                cx: cam.principal_point().0,
-                cy: cam.principal_point().1,
-                perspective: matches!(cam.projection, Projection::Perspective { .. }),
-                idx: Tensor::from_data(TensorData::new(idx, [3 * n]), device),
-                bary: Tensor::from_data(TensorData::new(bary, [n, 3, 1]), device),
-                goal: Tensor::from_data(TensorData::new(goal, [n, 2]), device),
-                weight: Tensor::from_data(TensorData::new(weight, [n, 1]), device),
-                inv_width: inv_w,
-                n_pixels: n,
+            let mut rot_t = [[0.0f32; 3]; 3];
+            for (j, row) in rot_t.iter_mut().enumerate() {
+                for (i, x) in row.iter_mut().enumerate() {
+                    *x = r.col(j)[i] as f32;
+                }
+            }
+            let (cx, cy) = cam.principal_point();
+            hosts.push(HostView {
+                corners,
+                bary,
+                goal,
+                weight,
+                rot_t,
+                trans: [t.x as f32, t.y as f32, t.z as f32],
+                scale: (cam.focal_px() * inv_w) as f32,
+                cx: (cx * inv_w) as f32,
+                cy: (cy * inv_w) as f32,
+                persp: if matches!(cam.projection, Projection::Perspective { .. }) {
+                    1.0
+                } else {
+                    0.0
+                },
             });
         }
         anyhow::ensure!(
-            !views.is_empty(),
+            !hosts.is_empty(),
             "flow loss: no confident flow pixel in any view (the 2D model found no matches)"
         );
-        Ok(Self { views })
+        let k = hosts.len();
+        let n = v.len();
+        // [3, 3K]: entry (j, 3k + i) = R_k^T[j][i].
+        let mut rot = vec![0.0f32; 9 * k];
+        for (vk, h) in hosts.iter().enumerate() {
+            for j in 0..3 {
+                for i in 0..3 {
+                    rot[j * 3 * k + 3 * vk + i] = h.rot_t[j][i];
+                }
+            }
+        }
+        let trans: Vec<f32> = hosts.iter().flat_map(|h| h.trans).collect();
+        let per = |g: fn(&HostView) -> f32| -> Tensor<3> {
+            let d: Vec<f32> = hosts.iter().map(g).collect();
+            Tensor::from_data(TensorData::new(d, [1, k, 1]), device)
+        };
+        let mut idx = Vec::new();
+        let mut bary = Vec::new();
+        let mut goal = Vec::new();
+        let mut weight = Vec::new();
+        for (vk, h) in hosts.iter().enumerate() {
+            idx.extend(h.corners.iter().map(|&c| (c as usize * k + vk) as i64));
+            bary.extend_from_slice(&h.bary);
+            goal.extend_from_slice(&h.goal);
+            weight.extend(h.weight.iter().map(|w| w / k as f32));
+        }
+        let p = weight.len();
+        let batched = Batched {
+            rot_t: Tensor::from_data(TensorData::new(rot, [3, 3 * k]), device),
+            trans: Tensor::from_data(TensorData::new(trans, [1, 3 * k]), device),
+            scale: per(|h| h.scale),
+            cx: per(|h| h.cx),
+            cy: per(|h| h.cy),
+            persp: per(|h| h.persp),
+            idx: Tensor::from_data(TensorData::new(idx, [3 * p]), device),
+            bary: Tensor::from_data(TensorData::new(bary, [p, 3, 1]), device),
+            goal: Tensor::from_data(TensorData::new(goal, [p, 2]), device),
+            weight: Tensor::from_data(TensorData::new(weight, [p, 1]), device),
+            n_vertices: n,
+            n_views: k,
+            n_pixels: p,
+        };
+        Ok(Self {
+            batched,
+            pixels_per_view: hosts.iter().map(|h| h.weight.len()).collect(),
+        })
     }
 
     /// Pixels used per view.
     pub fn pixels_per_view(&self) -> Vec<usize> {
-        self.views.iter().map(|v| v.n_pixels).collect()
+        self.pixels_per_view.clone()
     }
 
-    /// Projection of all vertices to image-width units, `[n, 2]`.
-    fn project(view: &ViewTerm, phi: &Tensor<2>) -> Tensor<2> {
-        let pc = phi.clone().matmul(view.rot_t.clone()) + view.trans.clone();
-        let x = pc.clone().narrow(1, 0, 1);
-        let y = pc.clone().narrow(1, 1, 1);
-        let s = view.focal * view.inv_width;
-        let (cx, cy) = (view.cx * view.inv_width, view.cy * view.inv_width);
-        if view.perspective {
-            let depth = pc.narrow(1, 2, 1).neg();
-            let px = (x / depth.clone()).mul_scalar(s).add_scalar(cx);
-            let py = (y / depth).mul_scalar(-s).add_scalar(cy);
-            Tensor::cat(vec![px, py], 1)
-        } else {
-            let px = x.mul_scalar(s).add_scalar(cx);
-            let py = y.mul_scalar(-s).add_scalar(cy);
-            Tensor::cat(vec![px, py], 1)
-        }
+    /// Projections of all vertices under every view, image-width units, `[N * K, 2]`
+    /// (row `vertex * K + view`).
+    fn project(b: &Batched, phi: &Tensor<2>) -> Tensor<2> {
+        let (n, k) = (b.n_vertices, b.n_views);
+        let pc = (phi.clone().matmul(b.rot_t.clone()) + b.trans.clone()).reshape([n, k, 3]);
+        let x = pc.clone().narrow(2, 0, 1);
+        let y = pc.clone().narrow(2, 1, 1);
+        // Perspective: divide by the depth -z; orthographic: by 1.
+        let depth = pc.narrow(2, 2, 1).neg() * b.persp.clone() - b.persp.clone().sub_scalar(1.0);
+        let px = (x / depth.clone()) * b.scale.clone() + b.cx.clone();
+        let py = (y / depth) * b.scale.clone().neg() + b.cy.clone();
+        Tensor::cat(vec![px, py], 2).reshape([n * k, 2])
     }
 
-    /// Rendered flow residuals of one view, `[P, 2]` (image-width units).
-    fn residual(view: &ViewTerm, phi: &Tensor<2>) -> Tensor<2> {
-        let proj = Self::project(view, phi);
-        let n = view.n_pixels;
-        let corners = proj.select(0, view.idx.clone()).reshape([n, 3, 2]);
-        let interp: Tensor<2> = (corners * view.bary.clone()).sum_dim(1).reshape([n, 2]);
-        interp - view.goal.clone()
+    /// Rendered flow residuals of all used pixels, `[P, 2]` (image-width units).
+    fn residual(b: &Batched, phi: &Tensor<2>) -> Tensor<2> {
+        let proj = Self::project(b, phi);
+        let p = b.n_pixels;
+        let corners = proj.select(0, b.idx.clone()).reshape([p, 3, 2]);
+        let interp: Tensor<2> = (corners * b.bary.clone()).sum_dim(1).reshape([p, 2]);
+        interp - b.goal.clone()
     }
 }
 
@@ -201,18 +262,8 @@ impl Loss for FlowLoss {
     }
 
     fn loss(&self, phi: &Tensor<2>, _iter: usize) -> Tensor<1> {
-        let k = self.views.len() as f64;
-        let mut total: Option<Tensor<1>> = None;
-        for view in &self.views {
-            let r = Self::residual(view, phi).abs().sum_dim(1); // [P, 1] L1 per pixel
-            let term = (r * view.weight.clone()).sum(); // weighted mean
-            total = Some(match total {
-                None => term,
-                Some(t) => t + term,
-            });
-        }
-        total.map(|t| t.div_scalar(k)).unwrap_or_else(|| {
-            Tensor::<1>::from_data(TensorData::new(vec![0.0f32], [1]), &phi.device())
-        })
+        // L1 per pixel, weighted: per-view weighted means averaged over the views.
+        let r = Self::residual(&self.batched, phi).abs().sum_dim(1); // [P, 1]
+        (r * self.batched.weight.clone()).sum()
     }
 }

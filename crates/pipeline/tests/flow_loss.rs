@@ -6,7 +6,7 @@ use glam::DVec3;
 use stablescore_mesh::ops::primitives::icosphere;
 use stablescore_pipeline::{FlowLoss, FlowTarget};
 use stablescore_register::Loss;
-use stablescore_render::{BACKGROUND, Camera, RigConfig, ViewRig, rasterize};
+use stablescore_render::{BACKGROUND, Camera, Projection, RigConfig, ViewRig, rasterize};
 
 fn tensor(p: &[DVec3], device: &Device) -> Tensor<2> {
     let d: Vec<f32> = p
@@ -45,10 +45,27 @@ fn setup() -> Setup {
         ..Default::default()
     };
     let rig = ViewRig::for_meshes(&[&m], &[(0.0, 0.0), (90.0, 20.0)], &cfg).unwrap();
+    // Plus an orthographic view: the loss handles both projections in one batch.
+    let mut cameras = rig.cameras.clone();
+    cameras.push(
+        Camera::look_at(
+            DVec3::new(1.0, 0.8, 4.0),
+            DVec3::ZERO,
+            DVec3::Y,
+            Projection::Orthographic {
+                half_height: 1.6,
+                near: 0.1,
+                far: 10.0,
+            },
+            48,
+            40,
+        )
+        .unwrap(),
+    );
     let moved: Vec<DVec3> = v.iter().map(|&p| deform(p)).collect();
     let mut rasters = Vec::new();
     let mut targets = Vec::new();
-    for cam in &rig.cameras {
+    for cam in &cameras {
         let r = rasterize(&v, &f, cam);
         let n = (r.width * r.height) as usize;
         let mut flow = vec![[0.0f32; 2]; n];
@@ -76,7 +93,7 @@ fn setup() -> Setup {
         });
         rasters.push(r);
     }
-    (v, f, rig.cameras, rasters, targets)
+    (v, f, cameras, rasters, targets)
 }
 
 #[test]
@@ -84,6 +101,7 @@ fn loss_vanishes_at_the_described_deformation_and_not_elsewhere() {
     let device = Device::flex();
     let (v, f, cams, rasters, targets) = setup();
     let loss = FlowLoss::new(&v, &f, &cams, &rasters, &targets, 100_000, &device).unwrap();
+    assert_eq!(loss.pixels_per_view().len(), 3);
     assert!(loss.pixels_per_view().iter().all(|&n| n > 200));
     let moved: Vec<DVec3> = v.iter().map(|&p| deform(p)).collect();
     let at_goal = loss.loss(&tensor(&moved, &device), 0).into_scalar::<f64>();
