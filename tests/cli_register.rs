@@ -261,3 +261,45 @@ fn demo_makes_scores_and_writes_a_template_pair() {
     let mean = report["geodesic_error_x100"]["mean"].as_f64().unwrap();
     assert!(mean.is_finite() && mean > 0.0 && mean < 50.0, "{mean}");
 }
+
+#[test]
+fn bench_accuracy_prints_a_table_and_writes_json() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pairs = tmp.path().join("pairs");
+    ok(&run(&[
+        "gen-pairs",
+        "--out",
+        pairs.to_str().unwrap(),
+        "--n",
+        "1",
+        "--seed",
+        "5",
+    ]));
+    let json = tmp.path().join("bench.json");
+    let table = ok(&run(&[
+        "bench-accuracy",
+        "--pairs",
+        pairs.to_str().unwrap(),
+        "--variants",
+        "none,vertex",
+        "--iters",
+        "20",
+        "--json",
+        json.to_str().unwrap(),
+    ]));
+    assert!(table.contains("| variant | tier |"), "{table}");
+    let rows: Vec<&str> = table
+        .lines()
+        .filter(|l| l.starts_with("| none") || l.starts_with("| vertex"))
+        .collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = j["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        let mean = r["mean"].as_f64().unwrap();
+        assert!(mean.is_finite() && mean > 0.0, "{r}");
+    }
+    assert_eq!(rows[1]["variant"], "vertex");
+}

@@ -36,6 +36,14 @@ pub enum Variant {
     FlowRefine,
 }
 
+/// The variant as spelled on the command line (`flow-rot`, `no-shear`, ...).
+fn variant_name(v: Variant) -> String {
+    use clap::ValueEnum;
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_else(|| format!("{v:?}").to_lowercase())
+}
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Folder written by `stablescore gen-pairs` (several folders: repeat the flag).
@@ -176,10 +184,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let maps = correspondence_maps(&source, &target, &out)?;
                 let seconds = t.elapsed().as_secs_f64();
                 let s = summarize(&geodesic_errors(&target.v, &target.f, &maps.forward, &gt)?);
+                let name = variant_name(variant);
                 let line = format!(
-                    "{} {:?} [{tier}]: mean {:.2}, PCK@5 {:.1}%, {seconds:.1} s",
+                    "{} {name} [{tier}]: mean {:.2}, PCK@5 {:.1}%, {seconds:.1} s",
                     rec.name,
-                    variant,
                     s.mean,
                     100.0 * s.pck5
                 );
@@ -191,7 +199,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
                 bar.inc(1);
                 rows.push(Row {
-                    variant: format!("{variant:?}").to_lowercase(),
+                    variant: name,
                     tier: tier.clone(),
                     pair: format!("{}/{}", dir.display(), rec.name),
                     mean: s.mean,
