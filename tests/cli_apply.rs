@@ -4,8 +4,10 @@
 //! written is re-imported. Needs the template assets (fetched once, then cached).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::OnceLock;
+
+mod common;
+use common::{ok, run};
 
 use glam::{DMat3, DMat4, DVec3};
 use stablescore_apply::rig::{pose_with_rotations, rest_world, skin_vertices};
@@ -17,23 +19,6 @@ use stablescore_mesh::{Mesh, Skin, io};
 
 const TEXTURE: u32 = 512;
 const TILE: u32 = 128;
-
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_stablescore"))
-        .args(args)
-        .output()
-        .expect("spawn stablescore")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")

@@ -1,27 +1,12 @@
 //! End-to-end tests of `register`, `eval` and `demo` through the binary.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use stablescore_mesh::Mesh;
 use stablescore_register::shapes::{bend_stretch, closed_cylinder};
 
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_stablescore"))
-        .args(args)
-        .output()
-        .expect("spawn stablescore")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+mod common;
+use common::{ok, run};
 
 /// A closed cylinder and a bent, stretched copy (same vertex order: gt = identity).
 fn write_pair(dir: &Path) {
@@ -51,19 +36,27 @@ fn eval_mean(dir: &Path, out: &Path) -> f64 {
     j["mean"].as_f64().unwrap()
 }
 
-fn register_none(dir: &Path, out: &Path, iters: &str) {
-    ok(&run(&[
+/// `register DIR/source.obj DIR/target.obj --out OUT --quiet EXTRA...`, which must succeed.
+fn register_with(dir: &Path, out: &Path, extra: &[&str]) {
+    let (src, tgt) = (dir.join("source.obj"), dir.join("target.obj"));
+    let mut args = vec![
         "register",
-        dir.join("source.obj").to_str().unwrap(),
-        dir.join("target.obj").to_str().unwrap(),
+        src.to_str().unwrap(),
+        tgt.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
-        "--guidance",
-        "none",
-        "--iters",
-        iters,
         "--quiet",
-    ]));
+    ];
+    args.extend_from_slice(extra);
+    ok(&run(&args));
+}
+
+fn register_none(dir: &Path, out: &Path, iters: &str) {
+    register_with(dir, out, &["--guidance", "none", "--iters", iters]);
+}
+
+fn report(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
 }
 
 #[test]
@@ -105,20 +98,8 @@ fn flow_guided_registration_runs_with_the_embedded_model() {
     let dir = tmp.path();
     write_pair(dir);
     let out = dir.join("out");
-    ok(&run(&[
-        "register",
-        dir.join("source.obj").to_str().unwrap(),
-        dir.join("target.obj").to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--iters",
-        "50",
-        "--views",
-        "0:0,90:0",
-        "--quiet",
-    ]));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    register_with(dir, &out, &["--iters", "50", "--views", "0:0,90:0"]);
+    let report = report(&out);
     assert_eq!(report["guidance"], "flow");
     assert!(report["final_losses"]["flow"].as_f64().unwrap().is_finite());
     assert!(out.join("flow/view_00_matches.png").exists());
@@ -135,83 +116,50 @@ fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
     let before = eval_mean(dir, &start);
     // Per-vertex displacement baseline (geometry only): reduces the error too.
     let vert = dir.join("vertex");
-    ok(&run(&[
-        "register",
-        dir.join("source.obj").to_str().unwrap(),
-        dir.join("target.obj").to_str().unwrap(),
-        "--out",
-        vert.to_str().unwrap(),
-        "--guidance",
-        "none",
-        "--deform",
-        "vertex",
-        "--iters",
-        "400",
-        "--quiet",
-    ]));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(vert.join("report.json")).unwrap()).unwrap();
-    assert_eq!(report["config"]["deform"], "vertex");
-    assert!(
-        report["final_losses"]["laplacian"]
-            .as_f64()
-            .unwrap()
-            .is_finite()
+    register_with(
+        dir,
+        &vert,
+        &["--guidance", "none", "--deform", "vertex", "--iters", "400"],
     );
-    assert!(report["final_losses"].get("shear").is_none());
+    let r = report(&vert);
+    assert_eq!(r["config"]["deform"], "vertex");
+    assert!(r["final_losses"]["laplacian"].as_f64().unwrap().is_finite());
+    assert!(r["final_losses"].get("shear").is_none());
     let after = eval_mean(dir, &vert);
     assert!(after < 0.8 * before, "vertex mode: {before} -> {after}");
 
     // 3D-correspondence guidance without the shear term.
     let c3 = dir.join("corr3d");
-    ok(&run(&[
-        "register",
-        dir.join("source.obj").to_str().unwrap(),
-        dir.join("target.obj").to_str().unwrap(),
-        "--out",
-        c3.to_str().unwrap(),
-        "--guidance",
-        "corr3d",
-        "--no-shear",
-        "--iters",
-        "30",
-        "--views",
-        "0:0,90:0,180:0",
-        "--quiet",
-    ]));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(c3.join("report.json")).unwrap()).unwrap();
-    assert_eq!(report["guidance"], "corr3d");
-    assert_eq!(report["config"]["lambda_shear"], 0.0);
-    assert!(report["corr3d_matches"].as_u64().unwrap() > 0);
-    assert!(
-        report["final_losses"]["corr3d"]
-            .as_f64()
-            .unwrap()
-            .is_finite()
+    register_with(
+        dir,
+        &c3,
+        &[
+            "--guidance",
+            "corr3d",
+            "--no-shear",
+            "--iters",
+            "30",
+            "--views",
+            "0:0,90:0,180:0",
+        ],
     );
+    let r = report(&c3);
+    assert_eq!(r["guidance"], "corr3d");
+    assert_eq!(r["config"]["lambda_shear"], 0.0);
+    assert!(r["corr3d_matches"].as_u64().unwrap() > 0);
+    assert!(r["final_losses"]["corr3d"].as_f64().unwrap().is_finite());
 
     // One refinement stage: the iterations are split over two flow stages.
     let rf = dir.join("refine");
-    ok(&run(&[
-        "register",
-        dir.join("source.obj").to_str().unwrap(),
-        dir.join("target.obj").to_str().unwrap(),
-        "--out",
-        rf.to_str().unwrap(),
-        "--refine",
-        "1",
-        "--iters",
-        "31",
-        "--views",
-        "0:0,90:0",
-        "--quiet",
-    ]));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(rf.join("report.json")).unwrap()).unwrap();
-    assert_eq!(report["iterations_run"], 31);
-    assert_eq!(report["timings"]["pipeline_s"]["refine_stages"], 2.0);
-    assert!(report["final_losses"]["flow"].as_f64().unwrap().is_finite());
+    register_with(
+        dir,
+        &rf,
+        &["--refine", "1", "--iters", "31", "--views", "0:0,90:0"],
+    );
+    let r = report(&rf);
+    assert_eq!(r["iterations_run"], 31);
+    assert_eq!(r["timings"]["pipeline_s"]["refine_stages"], 2.0);
+    assert!(r["final_losses"]["flow"].as_f64().unwrap().is_finite());
 }
 
 #[test]

@@ -76,6 +76,19 @@ impl Mesh {
         [self.v[a as usize], self.v[b as usize], self.v[c as usize]]
     }
 
+    /// Whether a UV texture can be sampled on every face: a texture, and per-corner UV
+    /// indices for every face that point into `uv`.
+    pub fn has_texture_layout(&self) -> bool {
+        matches!((&self.texture, &self.uv, &self.f_uv), (Some(_), Some(uv), Some(f_uv))
+            if f_uv.len() == self.f.len()
+                && f_uv.iter().flatten().all(|&i| (i as usize) < uv.len()))
+    }
+
+    /// Whether there is one colour per vertex.
+    pub fn has_vertex_colors(&self) -> bool {
+        self.color.as_ref().is_some_and(|c| c.len() == self.v.len())
+    }
+
     /// Total surface area `sum_f |f|`.
     pub fn area(&self) -> f64 {
         crate::ops::face_areas(&self.v, &self.f).iter().sum()

@@ -148,9 +148,7 @@ pub struct PipelineOutput {
 /// Whether `m` carries an appearance the RGB renders can show: a UV texture (with UVs for
 /// every face) or one colour per vertex.
 pub fn has_appearance(m: &Mesh) -> bool {
-    let textured = matches!((&m.texture, &m.uv, &m.f_uv), (Some(_), Some(uv), Some(fuv))
-        if fuv.len() == m.f.len() && fuv.iter().flatten().all(|&i| (i as usize) < uv.len()));
-    textured || m.color.as_ref().is_some_and(|c| c.len() == m.v.len())
+    m.has_texture_layout() || m.has_vertex_colors()
 }
 
 /// Lambert-shaded colour renders of `m` (texture or vertex colours) under every camera, in

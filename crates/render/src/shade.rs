@@ -242,17 +242,14 @@ pub fn rgb(raster: &Raster, mesh: &Mesh, cam: &Camera, light: &Light) -> Vec<[f3
     let mut normals = normal_map(raster, &mesh.v, &mesh.f, cam, true);
     face_camera(&mut normals, raster);
     let albedo = match (&mesh.texture, &mesh.uv, &mesh.f_uv, &mesh.color) {
-        (Some(tex), Some(uv), Some(f_uv), _)
-            if f_uv.len() == mesh.f.len()
-                && f_uv.iter().flatten().all(|&i| (i as usize) < uv.len()) =>
-        {
+        (Some(tex), Some(uv), Some(f_uv), _) if mesh.has_texture_layout() => {
             let mut lut = Box::new([0.0f32; 256]);
             for (i, l) in lut.iter_mut().enumerate() {
                 *l = srgb_to_linear(i as f32 / 255.0);
             }
             Albedo::Texture { uv, f_uv, tex, lut }
         }
-        (_, _, _, Some(c)) if c.len() == mesh.v.len() => Albedo::Vertex(c),
+        (_, _, _, Some(c)) if mesh.has_vertex_colors() => Albedo::Vertex(c),
         _ => Albedo::Constant,
     };
     let l = light.direction.normalize_or_zero();
