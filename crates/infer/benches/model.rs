@@ -115,10 +115,7 @@ fn main() {
         }
         v
     };
-    let loaded = LoadedModel {
-        config: cfg.clone(),
-        model: cfg.init(&base).expect("valid"),
-    };
+    let loaded = LoadedModel::new(cfg.clone(), cfg.init(&base).expect("valid"));
     let views: Vec<(ViewImage, ViewImage)> = (0..8)
         .map(|k| (view(256.0, 60.0 + 5.0 * k as f32), view(250.0, 70.0)))
         .collect();

@@ -154,15 +154,26 @@ pub fn embedding_grids(
     device: &Device,
 ) -> anyhow::Result<Vec<EmbeddingMap>> {
     let c = &model.config;
-    embedding_grids_of(
-        &model.model,
-        c.image_kind,
-        c.input_size,
-        views,
-        match_size,
-        batch,
-        device,
-    )
+    match &model.foundation {
+        Some(f) => embedding_grids_of(
+            &f.net,
+            f.config.image_kind,
+            f.config.input_size,
+            views,
+            match_size,
+            batch,
+            device,
+        ),
+        None => embedding_grids_of(
+            &model.model,
+            c.image_kind,
+            c.input_size,
+            views,
+            match_size,
+            batch,
+            device,
+        ),
+    }
 }
 
 /// [`embedding_grids`] for any backbone: `views` are encoded as `kind` at `input_size`,
@@ -330,10 +341,7 @@ mod tests {
                     .with_decoder_channels(vec![8, 8]),
             )
             .with_adapter(AdapterConfig::new().with_embed_dim(8));
-        let model = LoadedModel {
-            model: config.init(&device).unwrap(),
-            config,
-        };
+        let model = LoadedModel::new(config.clone(), config.init(&device).unwrap());
         let (s, t) = (disc(96, 40.0, 20.0), disc(96, 56.0, 20.0));
         let cfg = FlowConfig {
             match_size: 32,

@@ -5,11 +5,14 @@
 
 pub mod adapter;
 pub mod backbone;
+pub mod dinov2;
 pub mod flow;
+pub mod foundation;
 pub mod input;
 pub mod loss;
 pub mod matcher;
 pub mod model;
+pub mod safetensors;
 pub mod viz;
 
 pub use adapter::{Adapter, AdapterConfig};

@@ -11,6 +11,7 @@ use burn::tensor::{Bytes, DType};
 
 use crate::adapter::{Adapter, AdapterConfig};
 use crate::backbone::{Backbone, UNetBackbone, UNetConfig};
+use crate::foundation::FoundationModel;
 use crate::input::{ImageKind, ViewImage, encode_view};
 
 /// Full model configuration.
@@ -155,7 +156,7 @@ fn downsample_mask(mask: &[bool], size: usize, w: usize, h: usize) -> Vec<bool> 
     out
 }
 
-impl Corr2d {
+impl<B: Module + Backbone> CorrespondenceModel<B> {
     /// Host embedding maps of `views`, run in batches of `batch` on `device`.
     pub fn embed_views(
         &self,
@@ -183,7 +184,7 @@ impl Corr2d {
 }
 
 /// Casts every float parameter to `dtype` (used to store weights in half precision).
-struct CastParams(DType);
+pub(crate) struct CastParams(pub(crate) DType);
 
 impl ModuleMapper for CastParams {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
@@ -195,10 +196,62 @@ impl ModuleMapper for CastParams {
 const MAGIC: &[u8; 8] = b"SSC2DM01";
 
 /// A model together with the configuration that built it.
+///
+/// Either the default kind (`model`, a U-Net backbone + adapter built by `config`), or an
+/// adapter on a frozen foundation backbone (`foundation`; see
+/// [`LoadedModel::from_foundation`]). The flow functions ([`crate::flow`]) embed with
+/// whichever is set; `config.input_size` and `config.image_kind` describe the input of both.
 #[derive(Debug)]
 pub struct LoadedModel {
     pub config: ModelConfig,
+    /// The U-Net model (a minimal unused placeholder when `foundation` is set).
     pub model: Corr2d,
+    /// An adapter on a frozen DINOv2 backbone; when set, embeddings come from it.
+    pub foundation: Option<Box<FoundationModel>>,
+}
+
+impl LoadedModel {
+    /// The default kind of model.
+    pub fn new(config: ModelConfig, model: Corr2d) -> Self {
+        Self {
+            config,
+            model,
+            foundation: None,
+        }
+    }
+
+    /// Wraps an adapter on a frozen foundation backbone. `config` gets its input size,
+    /// image kind and adapter settings; `model` is a minimal U-Net that is never run.
+    pub fn from_foundation(f: FoundationModel, device: &Device) -> anyhow::Result<Self> {
+        let placeholder = UNetConfig::new()
+            .with_encoder_channels(vec![1])
+            .with_decoder_channels(vec![])
+            .with_bottleneck_dilations(vec![])
+            .with_global_context(false);
+        let config = ModelConfig::new()
+            .with_unet(placeholder.clone())
+            .with_adapter(f.config.adapter.clone())
+            .with_input_size(f.config.input_size)
+            .with_image_kind(f.config.image_kind);
+        let backbone = placeholder.init(device);
+        let adapter = AdapterConfig::new()
+            .with_embed_dim(1)
+            .init(&backbone.level_channels(), device);
+        Ok(Self {
+            config,
+            model: CorrespondenceModel { backbone, adapter },
+            foundation: Some(Box::new(f)),
+        })
+    }
+
+    /// Stride of the embeddings (input pixels per embedding cell).
+    pub fn embedding_stride(&self) -> usize {
+        let strides = match &self.foundation {
+            Some(f) => f.net.backbone.level_strides(),
+            None => self.model.backbone.level_strides(),
+        };
+        strides.last().copied().unwrap_or(1).max(1)
+    }
 }
 
 /// Serialises `model` and `config` into one buffer:
@@ -225,6 +278,12 @@ pub fn model_to_bytes(model: &Corr2d, config: &ModelConfig, half: bool) -> anyho
 
 /// Parses a buffer written by [`model_to_bytes`]; `what` names the source in errors.
 pub fn model_from_bytes(bytes: &[u8], what: &str, device: &Device) -> anyhow::Result<LoadedModel> {
+    if crate::foundation::is_adapter_file(bytes) {
+        bail!(
+            "{what}: is an adapter trained on a frozen DINOv2 backbone, not a full model: \
+             load it with the backbone weights (`--backbone-weights DIR` on the command line)"
+        );
+    }
     if bytes.len() < 12 || &bytes[..8] != MAGIC {
         bail!("{what}: not a stablescore 2D model file (bad magic)");
     }
@@ -243,7 +302,7 @@ pub fn model_from_bytes(bytes: &[u8], what: &str, device: &Device) -> anyhow::Re
     let model = model
         .try_load_record(record)
         .map_err(|e| anyhow::anyhow!("{what}: weights do not fit the config: {e}"))?;
-    Ok(LoadedModel { config, model })
+    Ok(LoadedModel::new(config, model))
 }
 
 /// Writes the model file atomically (temp file + rename).

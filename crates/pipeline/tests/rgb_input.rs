@@ -13,7 +13,7 @@ use stablescore_register::{RegisterConfig, RunControl};
 fn rgb_model(device: &Device) -> LoadedModel {
     let config = ModelConfig::new().with_image_kind(ImageKind::Rgb);
     let model = config.init(device).unwrap();
-    LoadedModel { config, model }
+    LoadedModel::new(config, model)
 }
 
 fn red_sphere(scale: DVec3) -> Mesh {

@@ -68,10 +68,7 @@ fn main() -> anyhow::Result<()> {
                 let config = cfg.model.model_config();
                 (
                     "untrained".to_string(),
-                    stablescore_infer::LoadedModel {
-                        model: config.init(&device)?,
-                        config,
-                    },
+                    stablescore_infer::LoadedModel::new(config.clone(), config.init(&device)?),
                 )
             }
         };
