@@ -9,42 +9,11 @@ use std::time::Instant;
 use anyhow::bail;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    Guidance as PipelineGuidance, PipelineConfig, RotationSearch, correspondence_maps,
-    run_pipeline, write_outputs,
+    Guidance, PipelineConfig, RotationSearch, correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
 use super::common::{self, Backend};
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Guidance {
-    /// Multi-view semantic flow from the 2D model (Stable-SCore).
-    Flow,
-    /// The 2D model's embeddings back-projected to the vertices, nearest neighbours as 3D
-    /// correspondences (the paper's Diff3F-style baseline).
-    Corr3d,
-    /// Geometry only: Chamfer, rendered normals and the regularizers.
-    None,
-}
-
-impl Guidance {
-    pub fn pipeline(self) -> PipelineGuidance {
-        match self {
-            Guidance::Flow => PipelineGuidance::Flow,
-            Guidance::Corr3d => PipelineGuidance::Corr3d,
-            Guidance::None => PipelineGuidance::None,
-        }
-    }
-}
-
-/// What the registration optimises.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Deform {
-    /// Per-face Jacobians with the NJF Poisson solve (Stable-SCore).
-    Jacobian,
-    /// Per-vertex displacements with Laplacian smoothing (the paper's baseline).
-    Vertex,
-}
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -66,7 +35,7 @@ pub struct Args {
     pub guidance: Guidance,
     /// Deformation model (overrides the config's `deform`).
     #[arg(long, value_enum)]
-    pub deform: Option<Deform>,
+    pub deform: Option<DeformKind>,
     /// Drop the shear-resistant term (ablation).
     #[arg(long)]
     pub no_shear: bool,
@@ -82,6 +51,10 @@ pub struct Args {
     /// 2D correspondence model (default: the weights embedded in the binary).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// DINOv2 checkpoint directory (config.json + model.safetensors) that the `--model`
+    /// adapter was trained on (docs/dinov2.md).
+    #[arg(long)]
+    pub backbone_weights: Option<PathBuf>,
     /// Views of the semantic flow, "azimuth:elevation,..." in degrees, or "default" / "paper".
     #[arg(long)]
     pub views: Option<String>,
@@ -104,10 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => RegisterConfig::default(),
     };
     if let Some(d) = args.deform {
-        register.deform = match d {
-            Deform::Jacobian => DeformKind::Jacobian,
-            Deform::Vertex => DeformKind::Vertex,
-        };
+        register.deform = d;
     }
     if args.no_shear {
         register.lambda_shear = 0.0;
@@ -119,13 +89,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let target = load(&args.target)?;
     let infer = common::device(args.backend)?;
     let model = if args.guidance != Guidance::None || args.search_rotation {
-        Some(common::model(args.model.as_deref(), &infer)?)
+        Some(common::model_with_backbone(
+            args.model.as_deref(),
+            args.backbone_weights.as_deref(),
+            &infer,
+        )?)
     } else {
         None
     };
     let mut cfg = PipelineConfig {
         register,
-        guidance: args.guidance.pipeline(),
+        guidance: args.guidance,
         rotation_search: args.search_rotation.then(RotationSearch::default),
         refine_rounds: args.refine,
         ..Default::default()

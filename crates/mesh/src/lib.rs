@@ -12,9 +12,11 @@ pub mod error;
 pub mod geodesic;
 pub mod io;
 pub mod knn;
+pub mod linalg;
 pub mod mesh;
 pub mod ops;
 pub mod sample;
+pub mod spectral;
 
 pub use error::{MeshError, MeshErrorKind};
 pub use mesh::{Mesh, Skin};

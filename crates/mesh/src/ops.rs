@@ -143,24 +143,37 @@ pub fn mass_matrix(v: &[DVec3], f: &[[u32; 3]]) -> Vec<f64> {
 pub fn grad_operator(v: &[DVec3], f: &[[u32; 3]]) -> SparseMatrix {
     let mut trip = Vec::with_capacity(f.len() * 9);
     for (fi, t) in f.iter().enumerate() {
-        let p = corners(v, t);
-        let n2a = (p[1] - p[0]).cross(p[2] - p[0]);
-        let dbl_area_sq = n2a.length_squared();
-        if dbl_area_sq <= f64::MIN_POSITIVE {
+        let (g, area) = hat_gradients(corners(v, t));
+        if area == 0.0 {
             continue;
         }
-        // n / (2A) = n2a / |n2a|^2.
-        let n_over_2a = n2a / dbl_area_sq;
         for k in 0..3 {
-            let e = p[(k + 2) % 3] - p[(k + 1) % 3];
-            let g = n_over_2a.cross(e);
             let col = t[k] as usize;
-            for (d, gd) in g.to_array().into_iter().enumerate() {
+            for (d, gd) in g[k].to_array().into_iter().enumerate() {
                 trip.push(Triplet::new(3 * fi + d, col, gd));
             }
         }
     }
     build(3 * f.len(), v.len(), &trip)
+}
+
+/// Hat-function gradients of the corners of the triangle `p` and its area (the kernel of
+/// [`grad_operator`] and of the NJF Poisson system):
+/// `∇φ_i = n^ x (p_{i+2} - p_{i+1}) / (2 |t|)` (the edge opposite corner `i`, turned a
+/// quarter in the face plane, so it points towards corner `i` with length `1/h_i`).
+/// A degenerate or non-finite triangle gives zero gradients and area 0.
+pub fn hat_gradients(p: [DVec3; 3]) -> ([DVec3; 3], f64) {
+    let n = (p[1] - p[0]).cross(p[2] - p[0]);
+    let twice_area = n.length();
+    if twice_area == 0.0 || !twice_area.is_finite() {
+        return ([DVec3::ZERO; 3], 0.0);
+    }
+    let nh = n / twice_area;
+    let g = |a: DVec3, b: DVec3| nh.cross(b - a) / twice_area;
+    (
+        [g(p[1], p[2]), g(p[2], p[0]), g(p[0], p[1])],
+        0.5 * twice_area,
+    )
 }
 
 /// Diagonal of the per-face mass matrix matching [`grad_operator`]'s rows: length `3m`,

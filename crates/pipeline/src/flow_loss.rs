@@ -35,6 +35,24 @@ pub struct FlowTarget {
     pub weight: Vec<f32>,
 }
 
+impl FlowTarget {
+    /// The target of a semantic flow: weight 1 where the flow is valid and its confidence
+    /// is at least `min_confidence`, 0 elsewhere.
+    pub fn from_flow(fl: &stablescore_infer::flow::SemanticFlow, min_confidence: f32) -> Self {
+        Self {
+            width: fl.width,
+            height: fl.height,
+            flow: fl.flow.clone(),
+            weight: fl
+                .valid
+                .iter()
+                .zip(&fl.confidence)
+                .map(|(&ok, &c)| f32::from(u8::from(ok && c >= min_confidence)))
+                .collect(),
+        }
+    }
+}
+
 /// All views' terms stacked, so one pass of tensor ops serves every view (per-view ops on
 /// small tensors cost more in dispatch than in arithmetic on the CPU backends).
 struct Batched {

@@ -137,6 +137,7 @@ pub fn write_outputs(
         "target_faces": target.f.len(),
         "iterations_run": out.result.iterations_run,
         "stopped_early": out.result.stopped_early,
+        "converged_at": out.result.converged_at,
         "final_losses": out.result.final_losses,
         "history": out.result.history,
         "source_frame": out.result.source_frame,

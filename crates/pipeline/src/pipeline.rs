@@ -20,6 +20,7 @@ use crate::flow_loss::{FlowLoss, FlowTarget};
 
 /// What guides the registration besides geometry.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Guidance {
     /// Multi-view semantic flow from the 2D model (the paper's method).
     Flow,
@@ -346,270 +347,349 @@ pub fn run_pipeline(
     infer_device: &Device,
     control: &RunControl,
 ) -> anyhow::Result<PipelineOutput> {
-    let Some(search) = &cfg.rotation_search else {
-        return run_stages(source, target, model, cfg, device, infer_device, control);
-    };
-    let model = model.ok_or_else(|| anyhow::anyhow!("the rotation search needs a 2D model"))?;
-    // The candidate R turns the source to face like the target. The *target* is turned by
-    // R^T instead (about its centre), so the camera rig keeps seeing the source (the mesh
-    // the user supplies as the reference, usually facing the front view) as it is; the
-    // registered vertices are turned back by R at the end. Correspondences are barycentric
-    // on the target's faces, which the rotation does not change.
-    let t = Instant::now();
-    let sf = Similarity::unit_frame(&source.v, &source.f);
-    let tf = Similarity::unit_frame(&target.v, &target.f);
-    let src = Mesh {
-        v: source.v.iter().map(|p| sf.to_unit(*p)).collect(),
-        ..source.clone()
-    };
-    let tgt = Mesh {
-        v: target.v.iter().map(|p| tf.to_unit(*p)).collect(),
-        ..target.clone()
-    };
-    let choice = search_rotation(&src, &tgt, model, cfg, search, infer_device)?;
-    let search_s = t.elapsed().as_secs_f64();
-    let r = choice.matrix();
-    let turned = Mesh {
-        v: target
-            .v
-            .iter()
-            .map(|p| tf.from_unit(r.transpose() * tf.to_unit(*p)))
-            .collect(),
-        ..target.clone()
-    };
-    let inner = PipelineConfig {
-        rotation_search: None,
-        ..cfg.clone()
-    };
-    let mut out = run_stages(
-        source,
-        &turned,
-        Some(model),
-        &inner,
+    let job = Job {
+        model,
+        cfg,
         device,
         infer_device,
         control,
-    )?;
-    let tf_turned = Similarity::unit_frame(&turned.v, &turned.f);
-    for p in &mut out.result.vertices {
-        *p = tf.from_unit(r * tf_turned.to_unit(*p));
-    }
-    out.result.target_frame = tf;
-    out.timings
-        .insert("rotation_search_s".to_string(), search_s);
-    out.rotation = Some(choice);
-    Ok(out)
-}
-
-/// [`run_pipeline`] without the rotation search: the refinement stages.
-fn run_stages(
-    source: &Mesh,
-    target: &Mesh,
-    model: Option<&LoadedModel>,
-    cfg: &PipelineConfig,
-    device: Device,
-    infer_device: &Device,
-    control: &RunControl,
-) -> anyhow::Result<PipelineOutput> {
-    let stages = cfg.refine_rounds + 1;
-    if stages == 1 || cfg.guidance == Guidance::None {
-        return run_stage(source, target, model, cfg, device, infer_device, control);
-    }
-    let total = control.iterations.unwrap_or(cfg.register.iterations);
-    anyhow::ensure!(
-        total >= stages,
-        "{total} iterations cannot be split into {stages} refinement stages"
-    );
-    let mut current = source.clone();
-    let mut timings = BTreeMap::new();
-    let mut iterations_run = 0;
-    for stage in 0..stages {
-        let iters = total / stages + usize::from(stage < total % stages);
-        let ctl = RunControl {
-            iterations: Some(iters),
-            ..control.clone()
-        };
-        let mut out = run_stage(
-            &current,
-            target,
-            model,
-            cfg,
-            device.clone(),
-            infer_device,
-            &ctl,
-        )?;
-        for (k, v) in &out.timings {
-            *timings.entry(k.clone()).or_insert(0.0) += v;
-        }
-        iterations_run += out.result.iterations_run;
-        let stopped = out.result.stopped_early;
-        if stage + 1 == stages || stopped {
-            out.result.iterations_run = iterations_run;
-            out.timings = timings;
-            out.timings
-                .insert("refine_stages".to_string(), (stage + 1) as f64);
-            return Ok(out);
-        }
-        current = Mesh {
-            v: out.result.vertices.clone(),
-            ..source.clone()
-        };
-    }
-    unreachable!("the last stage returns")
-}
-
-/// One registration stage of [`run_pipeline`].
-fn run_stage(
-    source: &Mesh,
-    target: &Mesh,
-    model: Option<&LoadedModel>,
-    cfg: &PipelineConfig,
-    device: Device,
-    infer_device: &Device,
-    control: &RunControl,
-) -> anyhow::Result<PipelineOutput> {
-    let mut timings = BTreeMap::new();
-    let model = match (cfg.guidance != Guidance::None, model) {
-        (true, None) => anyhow::bail!("semantic guidance needs a 2D model"),
-        (_, m) => m,
     };
+    match &cfg.rotation_search {
+        None => job.stages(source, target),
+        Some(search) => job.with_rotation_search(source, target, search),
+    }
+}
 
-    let t0 = Instant::now();
-    let mut reg = Registrar::new(
-        source,
-        target,
-        cfg.register.clone(),
-        device.clone(),
-        ("source", "target"),
-    )?;
-    timings.insert("setup_s".to_string(), t0.elapsed().as_secs_f64());
+/// What every stage of one [`run_pipeline`] call shares.
+struct Job<'a> {
+    model: Option<&'a LoadedModel>,
+    cfg: &'a PipelineConfig,
+    device: Device,
+    infer_device: &'a Device,
+    control: &'a RunControl,
+}
 
-    let mut source_views = Vec::new();
-    let mut target_views = Vec::new();
-    let mut flows = Vec::new();
-    let mut cameras = Vec::new();
-    let mut corr3d_matches = 0;
-    if let (Some(model), true) = (model, cfg.guidance != Guidance::None) {
+/// The semantic guidance of one stage: the loss term and what it was made from.
+struct Guide {
+    loss: Box<dyn stablescore_register::Loss>,
+    record: GuideRecord,
+}
+
+/// What a guidance term was made from (reported in [`PipelineOutput`]).
+#[derive(Default)]
+struct GuideRecord {
+    source_views: Vec<ViewImage>,
+    target_views: Vec<ViewImage>,
+    flows: Vec<SemanticFlow>,
+    cameras: Vec<Camera>,
+    corr3d_matches: usize,
+}
+
+/// Both meshes rendered under the shared rig (unit frames) for the 2D model.
+struct Renders {
+    cameras: Vec<Camera>,
+    source_rasters: Vec<Raster>,
+    source_images: Vec<ViewImage>,
+    target_rasters: Vec<Raster>,
+    target_images: Vec<ViewImage>,
+}
+
+impl Job<'_> {
+    /// The 2D model, required for semantic guidance and the rotation search.
+    fn model(&self, what: &str) -> anyhow::Result<&LoadedModel> {
+        self.model
+            .ok_or_else(|| anyhow::anyhow!("{what} needs a 2D model"))
+    }
+
+    /// The candidate rotation R turns the source to face like the target. The *target* is
+    /// turned by R^T instead (about its centre), so the camera rig keeps seeing the source
+    /// (the mesh the user supplies as the reference, usually facing the front view) as it
+    /// is; the registered vertices are turned back by R at the end. Correspondences are
+    /// barycentric on the target's faces, which the rotation does not change.
+    fn with_rotation_search(
+        &self,
+        source: &Mesh,
+        target: &Mesh,
+        search: &RotationSearch,
+    ) -> anyhow::Result<PipelineOutput> {
+        let model = self.model("the rotation search")?;
         let t = Instant::now();
+        let sf = Similarity::unit_frame(&source.v, &source.f);
+        let tf = Similarity::unit_frame(&target.v, &target.f);
+        let choice = search_rotation(
+            &sf.map_mesh(source),
+            &tf.map_mesh(target),
+            model,
+            self.cfg,
+            search,
+            self.infer_device,
+        )?;
+        let search_s = t.elapsed().as_secs_f64();
+        let r = choice.matrix();
+        let turned = Mesh {
+            v: target
+                .v
+                .iter()
+                .map(|p| tf.from_unit(r.transpose() * tf.to_unit(*p)))
+                .collect(),
+            ..target.clone()
+        };
+        let mut out = self.stages(source, &turned)?;
+        let tf_turned = Similarity::unit_frame(&turned.v, &turned.f);
+        for p in &mut out.result.vertices {
+            *p = tf.from_unit(r * tf_turned.to_unit(*p));
+        }
+        out.result.target_frame = tf;
+        out.timings
+            .insert("rotation_search_s".to_string(), search_s);
+        out.rotation = Some(choice);
+        Ok(out)
+    }
+
+    /// The refinement stages (one without `refine_rounds`).
+    fn stages(&self, source: &Mesh, target: &Mesh) -> anyhow::Result<PipelineOutput> {
+        let cfg = self.cfg;
+        let stages = cfg.refine_rounds + 1;
+        if stages == 1 || cfg.guidance == Guidance::None {
+            return self.stage(source, target, self.control);
+        }
+        let total = self.control.iterations.unwrap_or(cfg.register.iterations);
+        anyhow::ensure!(
+            total >= stages,
+            "{total} iterations cannot be split into {stages} refinement stages"
+        );
+        let mut current = source.clone();
+        let mut timings = BTreeMap::new();
+        let mut iterations_run = 0;
+        for stage in 0..stages {
+            let iters = total / stages + usize::from(stage < total % stages);
+            let ctl = RunControl {
+                iterations: Some(iters),
+                ..self.control.clone()
+            };
+            let mut out = self.stage(&current, target, &ctl)?;
+            for (k, v) in &out.timings {
+                *timings.entry(k.clone()).or_insert(0.0) += v;
+            }
+            iterations_run += out.result.iterations_run;
+            if stage + 1 == stages || out.result.stopped_early {
+                out.result.iterations_run = iterations_run;
+                out.timings = timings;
+                out.timings
+                    .insert("refine_stages".to_string(), (stage + 1) as f64);
+                return Ok(out);
+            }
+            current = Mesh {
+                v: out.result.vertices.clone(),
+                ..source.clone()
+            };
+        }
+        unreachable!("the last stage returns")
+    }
+
+    /// One registration: set-up, the guidance term, the run.
+    fn stage(
+        &self,
+        source: &Mesh,
+        target: &Mesh,
+        control: &RunControl,
+    ) -> anyhow::Result<PipelineOutput> {
+        let mut timings = BTreeMap::new();
+        let t = Instant::now();
+        let mut reg = Registrar::new(
+            source,
+            target,
+            self.cfg.register.clone(),
+            self.device.clone(),
+            ("source", "target"),
+        )?;
+        timings.insert("setup_s".to_string(), t.elapsed().as_secs_f64());
+        let guide = match self.cfg.guidance {
+            Guidance::None => None,
+            Guidance::Flow | Guidance::Corr3d => {
+                Some(self.guidance(&reg, source, target, &mut timings)?)
+            }
+        };
+        let record = match guide {
+            Some(g) => {
+                reg.add_loss(self.cfg.register.lambda_flow, g.loss);
+                g.record
+            }
+            None => GuideRecord::default(),
+        };
+        let t = Instant::now();
+        let result = reg.run(control)?;
+        timings.insert("register_s".to_string(), t.elapsed().as_secs_f64());
+        Ok(PipelineOutput {
+            result,
+            source_views: record.source_views,
+            target_views: record.target_views,
+            flows: record.flows,
+            cameras: record.cameras,
+            timings,
+            rotation: None,
+            corr3d_matches: record.corr3d_matches,
+        })
+    }
+
+    /// Renders both meshes (unit frames of `reg`) for the 2D model: normal maps, or colour
+    /// renders of the input meshes' appearance for an RGB model.
+    fn render(
+        &self,
+        model: &LoadedModel,
+        reg: &Registrar,
+        source: &Mesh,
+        target: &Mesh,
+    ) -> anyhow::Result<Renders> {
+        let kind = model.config.image_kind;
+        check_input(kind, source, target)?;
         let src = Mesh::new(reg.source_vertices().to_vec(), reg.source_faces().to_vec());
         let tgt = Mesh::new(reg.target_vertices().to_vec(), reg.target_faces().to_vec());
-        check_input(model.config.image_kind, source, target)?;
-        let appearance = (model.config.image_kind == ImageKind::Rgb).then(|| {
-            let (sf, tf) = (reg.source_frame(), reg.target_frame());
+        let appearance = (kind == ImageKind::Rgb).then(|| {
             (
-                Mesh {
-                    v: source.v.iter().map(|p| sf.to_unit(*p)).collect(),
-                    ..source.clone()
-                },
-                Mesh {
-                    v: target.v.iter().map(|p| tf.to_unit(*p)).collect(),
-                    ..target.clone()
-                },
+                reg.source_frame().map_mesh(source),
+                reg.target_frame().map_mesh(target),
             )
         });
         let input = match &appearance {
             Some((a, b)) => Input::Rgb(a, b),
             None => Input::Normal,
         };
-        let (cams, s, tv) = render_pair(&src, &tgt, &cfg.views, cfg.render_size, input)?;
-        cameras = cams;
-        let (src_rasters, src_imgs): (Vec<Raster>, Vec<ViewImage>) = s.into_iter().unzip();
-        let (tgt_rasters, tgt_imgs): (Vec<Raster>, Vec<ViewImage>) = tv.into_iter().unzip();
+        let (cameras, s, t) =
+            render_pair(&src, &tgt, &self.cfg.views, self.cfg.render_size, input)?;
+        let (source_rasters, source_images) = s.into_iter().unzip();
+        let (target_rasters, target_images) = t.into_iter().unzip();
+        Ok(Renders {
+            cameras,
+            source_rasters,
+            source_images,
+            target_rasters,
+            target_images,
+        })
+    }
+
+    /// The guidance term of the configured kind (semantic flow, or 3D matches).
+    fn guidance(
+        &self,
+        reg: &Registrar,
+        source: &Mesh,
+        target: &Mesh,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<Guide> {
+        let model = self.model("semantic guidance")?;
+        let t = Instant::now();
+        let renders = self.render(model, reg, source, target)?;
         timings.insert("render_s".to_string(), t.elapsed().as_secs_f64());
-
-        if cfg.guidance == Guidance::Corr3d {
-            let t = Instant::now();
-            let views: Vec<&ViewImage> = src_imgs.iter().chain(&tgt_imgs).collect();
-            let grids = embedding_grids(
-                model,
-                &views,
-                cfg.flow.match_size,
-                cfg.flow.batch,
-                infer_device,
-            )?;
-            let k = src_imgs.len();
-            let (se, te) = rayon::join(
-                || back_project(src.v.len(), &src.f, &src_rasters, &grids[..k]),
-                || back_project(tgt.v.len(), &tgt.f, &tgt_rasters, &grids[k..]),
-            );
-            let matches =
-                match_vertices(&se?, &src.v, &te?, cfg.corr3d_cycle_tolerance, infer_device);
-            corr3d_matches = matches.len();
-            let loss = Corr3dLoss::new(&matches, &tgt.v, cfg.register.chamfer.eps, &device)?;
-            reg.add_loss(cfg.register.lambda_flow, Box::new(loss));
-            timings.insert("corr3d_s".to_string(), t.elapsed().as_secs_f64());
-            source_views = src_imgs;
-            target_views = tgt_imgs;
-        } else {
-            let t = Instant::now();
-            let pairs: Vec<(&ViewImage, &ViewImage)> = src_imgs.iter().zip(&tgt_imgs).collect();
-            flows = semantic_flows(model, &pairs, &cfg.flow, infer_device)?;
-            timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
-
-            if let Some(c) = &cfg.consensus {
-                let t = Instant::now();
-                let keep = multiview_consensus(
-                    &src_rasters,
-                    &src.v,
-                    &src.f,
-                    &tgt_rasters,
-                    &tgt.v,
-                    &tgt.f,
-                    &flows,
-                    c,
-                );
-                for (fl, k) in flows.iter_mut().zip(&keep) {
-                    for (valid, &ok) in fl.valid.iter_mut().zip(k) {
-                        *valid &= ok;
-                    }
-                }
-                timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
-            }
-            let targets: Vec<FlowTarget> = flows
-                .par_iter()
-                .map(|fl| FlowTarget {
-                    width: fl.width,
-                    height: fl.height,
-                    flow: fl.flow.clone(),
-                    weight: fl
-                        .valid
-                        .iter()
-                        .zip(&fl.confidence)
-                        .map(|(&ok, &c)| {
-                            if ok && c >= cfg.min_confidence {
-                                1.0
-                            } else {
-                                0.0
-                            }
-                        })
-                        .collect(),
-                })
-                .collect();
-            let loss = FlowLoss::new(
-                &src.v,
-                &src.f,
-                &cameras,
-                &src_rasters,
-                &targets,
-                cfg.max_pixels_per_view,
-                &device,
-            )?;
-            reg.add_loss(cfg.register.lambda_flow, Box::new(loss));
-            source_views = src_imgs;
-            target_views = tgt_imgs;
+        match self.cfg.guidance {
+            Guidance::Corr3d => self.corr3d_guidance(model, reg, renders, timings),
+            _ => self.flow_guidance(model, reg, renders, timings),
         }
     }
-    let t = Instant::now();
-    let result = reg.run(control)?;
-    timings.insert("register_s".to_string(), t.elapsed().as_secs_f64());
-    Ok(PipelineOutput {
-        result,
-        source_views,
-        target_views,
-        flows,
-        cameras,
-        timings,
-        rotation: None,
-        corr3d_matches,
-    })
+
+    /// The paper's Diff3F-style baseline: embeddings back-projected to the vertices and
+    /// matched in 3D.
+    fn corr3d_guidance(
+        &self,
+        model: &LoadedModel,
+        reg: &Registrar,
+        r: Renders,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<Guide> {
+        let cfg = self.cfg;
+        let t = Instant::now();
+        let views: Vec<&ViewImage> = r.source_images.iter().chain(&r.target_images).collect();
+        let grids = embedding_grids(
+            model,
+            &views,
+            cfg.flow.match_size,
+            cfg.flow.batch,
+            self.infer_device,
+        )?;
+        let k = r.source_images.len();
+        let (sv, sf) = (reg.source_vertices(), reg.source_faces());
+        let (tv, tf) = (reg.target_vertices(), reg.target_faces());
+        let (se, te) = rayon::join(
+            || back_project(sv.len(), sf, &r.source_rasters, &grids[..k]),
+            || back_project(tv.len(), tf, &r.target_rasters, &grids[k..]),
+        );
+        let matches = match_vertices(
+            &se?,
+            sv,
+            &te?,
+            cfg.corr3d_cycle_tolerance,
+            self.infer_device,
+        );
+        let loss = Corr3dLoss::new(&matches, tv, cfg.register.chamfer.eps, &self.device)?;
+        timings.insert("corr3d_s".to_string(), t.elapsed().as_secs_f64());
+        Ok(Guide {
+            loss: Box::new(loss),
+            record: GuideRecord {
+                source_views: r.source_images,
+                target_views: r.target_images,
+                flows: Vec::new(),
+                cameras: r.cameras,
+                corr3d_matches: matches.len(),
+            },
+        })
+    }
+
+    /// The paper's method: multi-view semantic flow (optionally filtered by the multi-view
+    /// consensus) as a 2D flow loss.
+    fn flow_guidance(
+        &self,
+        model: &LoadedModel,
+        reg: &Registrar,
+        r: Renders,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<Guide> {
+        let cfg = self.cfg;
+        let t = Instant::now();
+        let pairs: Vec<(&ViewImage, &ViewImage)> =
+            r.source_images.iter().zip(&r.target_images).collect();
+        let mut flows = semantic_flows(model, &pairs, &cfg.flow, self.infer_device)?;
+        timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
+        let (sv, sf) = (reg.source_vertices(), reg.source_faces());
+        if let Some(c) = &cfg.consensus {
+            let t = Instant::now();
+            let keep = multiview_consensus(
+                &r.source_rasters,
+                sv,
+                sf,
+                &r.target_rasters,
+                reg.target_vertices(),
+                reg.target_faces(),
+                &flows,
+                c,
+            );
+            for (fl, k) in flows.iter_mut().zip(&keep) {
+                for (valid, &ok) in fl.valid.iter_mut().zip(k) {
+                    *valid &= ok;
+                }
+            }
+            timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
+        }
+        let targets: Vec<FlowTarget> = flows
+            .par_iter()
+            .map(|fl| FlowTarget::from_flow(fl, cfg.min_confidence))
+            .collect();
+        let loss = FlowLoss::new(
+            sv,
+            sf,
+            &r.cameras,
+            &r.source_rasters,
+            &targets,
+            cfg.max_pixels_per_view,
+            &self.device,
+        )?;
+        Ok(Guide {
+            loss: Box::new(loss),
+            record: GuideRecord {
+                source_views: r.source_images,
+                target_views: r.target_images,
+                flows,
+                cameras: r.cameras,
+                corr3d_matches: 0,
+            },
+        })
+    }
 }

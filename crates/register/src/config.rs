@@ -39,6 +39,7 @@ pub enum SourceMatchKind {
 
 /// What the registration optimises.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum DeformKind {
     /// Per-face Jacobians `J~_f` and the NJF Poisson solve (the paper's method).
@@ -76,6 +77,30 @@ impl Default for ChamferConfig {
             seed: 7,
             refresh_every: 4,
             target_to_source: SourceMatchKind::Vertex,
+        }
+    }
+}
+
+/// Stopping when the objective has converged.
+///
+/// Every `window` iterations (after `min_fraction` of the schedule) the mean total loss of
+/// the last window `m_k` is compared with that of the window before, `m_{k-1}`; the run stops
+/// when `(m_{k-1} - m_k) / |m_{k-1}| < tolerance`. `tolerance = 0` disables it (the paper
+/// runs the whole schedule).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ConvergenceConfig {
+    pub tolerance: f64,
+    pub window: usize,
+    pub min_fraction: f64,
+}
+
+impl Default for ConvergenceConfig {
+    fn default() -> Self {
+        Self {
+            tolerance: 0.0,
+            window: 100,
+            min_fraction: 0.3,
         }
     }
 }
@@ -147,6 +172,8 @@ pub struct RegisterConfig {
     /// translations free; without this, disconnected parts cannot move relative to each
     /// other).
     pub optimize_translation: bool,
+    /// Early stop on convergence (off by default).
+    pub convergence: ConvergenceConfig,
     pub chamfer: ChamferConfig,
     pub normal: NormalConfig,
 }
@@ -170,6 +197,7 @@ impl Default for RegisterConfig {
             rotation_refresh_every: 8,
             regularizer_norm: RegularizerNorm::Squared,
             optimize_translation: true,
+            convergence: ConvergenceConfig::default(),
             chamfer: ChamferConfig::default(),
             normal: NormalConfig::default(),
         }
@@ -229,6 +257,19 @@ impl RegisterConfig {
             return bad(format!(
                 "geometry_warmup must be in [0, 1], got {}",
                 self.geometry_warmup
+            ));
+        }
+        let c = &self.convergence;
+        if !(c.tolerance >= 0.0 && c.tolerance.is_finite()) {
+            return bad(format!(
+                "convergence.tolerance must be a finite number >= 0, got {}",
+                c.tolerance
+            ));
+        }
+        if c.window == 0 || !(0.0..=1.0).contains(&c.min_fraction) {
+            return bad(format!(
+                "convergence.window must be >= 1 and convergence.min_fraction in [0, 1], got {} and {}",
+                c.window, c.min_fraction
             ));
         }
         if !(0.0..=1.0).contains(&self.lr_final_fraction) {

@@ -17,6 +17,7 @@ use stablescore_mesh::knn::PointKnn;
 use stablescore_render::{BACKGROUND, Camera, rasterize};
 
 use crate::config::ChamferMetric;
+use crate::tensor;
 
 /// A loss term on the current deformed source vertices `phi` (`[n, 3]`, unit frame of the
 /// target). Returns a one-element tensor, *unweighted*; the registration multiplies it by
@@ -25,29 +26,6 @@ pub trait Loss: Send {
     /// Short name for logs and the report (e.g. "chamfer").
     fn name(&self) -> &str;
     fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1>;
-}
-
-/// Host copy of an `[n, 3]` tensor.
-pub fn to_points(t: &Tensor<2>) -> Vec<DVec3> {
-    let d: Vec<f64> = t.to_data().iter::<f64>().collect();
-    d.chunks_exact(3)
-        .map(|c| DVec3::new(c[0], c[1], c[2]))
-        .collect()
-}
-
-/// Constant `[n, 3]` tensor from host points, on the device of `like`.
-pub fn points_tensor(p: &[DVec3], like: &Tensor<2>) -> Tensor<2> {
-    let data: Vec<f32> = p
-        .iter()
-        .flat_map(|q| [q.x as f32, q.y as f32, q.z as f32])
-        .collect();
-    Tensor::<2>::from_data(TensorData::new(data, [p.len(), 3]), &like.device())
-}
-
-/// Constant index tensor on the device of `like`.
-pub fn index_tensor(idx: &[u32], like: &Tensor<2>) -> Tensor<1, Int> {
-    let data: Vec<i64> = idx.iter().map(|&i| i as i64).collect();
-    Tensor::<1, Int>::from_data(TensorData::new(data, [idx.len()]), &like.device())
 }
 
 /// Per-row Euclidean length of `[m, 3]` differences under `metric`, averaged: `[1]`.
@@ -150,7 +128,7 @@ impl ChamferLoss {
     }
 
     fn compute_matches(&self, phi: &Tensor<2>, iter: usize) -> ChamferMatches {
-        let host = to_points(phi);
+        let host = tensor::to_points(phi);
         let closest: Vec<DVec3> = self
             .target_bvh
             .closest_points(&host)
@@ -164,7 +142,7 @@ impl ChamferLoss {
             .map(|&(i, _)| i as u32)
             .collect();
         let nearest = match &self.source_faces {
-            None => SourceMatch::Vertex(index_tensor(&nn, phi)),
+            None => SourceMatch::Vertex(tensor::indices(&nn, &phi.device())),
             Some((faces, around)) => {
                 let hits: Vec<([u32; 3], [f64; 3])> = nn
                     .par_iter()
@@ -187,14 +165,14 @@ impl ChamferLoss {
                     .collect();
                 let corner = |k: usize| -> Vec<u32> { hits.iter().map(|h| h.0[k]).collect() };
                 let weight = |k: usize| -> Tensor<2> {
-                    let w: Vec<f32> = hits.iter().map(|h| h.1[k] as f32).collect();
-                    Tensor::<2>::from_data(TensorData::new(w, [hits.len(), 1]), &phi.device())
+                    let w: Vec<f64> = hits.iter().map(|h| h.1[k]).collect();
+                    tensor::floats(&w, [hits.len(), 1], &phi.device())
                 };
                 SourceMatch::Surface(Box::new((
                     [
-                        index_tensor(&corner(0), phi),
-                        index_tensor(&corner(1), phi),
-                        index_tensor(&corner(2), phi),
+                        tensor::indices(&corner(0), &phi.device()),
+                        tensor::indices(&corner(1), &phi.device()),
+                        tensor::indices(&corner(2), &phi.device()),
                     ],
                     [weight(0), weight(1), weight(2)],
                 )))
@@ -202,7 +180,7 @@ impl ChamferLoss {
         };
         ChamferMatches {
             built_at: iter,
-            closest: points_tensor(&closest, phi),
+            closest: tensor::points(&closest, &phi.device()),
             nearest,
         }
     }
@@ -226,7 +204,7 @@ impl ChamferLoss {
         let q = {
             let mut cache = self.target_tensor.lock().expect("chamfer cache poisoned");
             cache
-                .get_or_insert_with(|| points_tensor(&self.target_points, phi))
+                .get_or_insert_with(|| tensor::points(&self.target_points, &phi.device()))
                 .clone()
         };
         let gathered = match nearest {
@@ -330,7 +308,7 @@ impl NormalLoss {
     }
 
     fn refresh(&self, phi: &Tensor<2>, iter: usize) -> NormalPixels {
-        let host = to_points(phi);
+        let host = tensor::to_points(phi);
         let mut face_slot = vec![u32::MAX; self.faces.len()];
         let mut distinct: Vec<u32> = Vec::new();
         let mut pixel_face = Vec::new();
@@ -360,11 +338,11 @@ impl NormalLoss {
         NormalPixels {
             built_at: iter,
             corners: [
-                index_tensor(&corner(0), phi),
-                index_tensor(&corner(1), phi),
-                index_tensor(&corner(2), phi),
+                tensor::indices(&corner(0), &phi.device()),
+                tensor::indices(&corner(1), &phi.device()),
+                tensor::indices(&corner(2), &phi.device()),
             ],
-            pixel_face: index_tensor(&pixel_face, phi),
+            pixel_face: tensor::indices(&pixel_face, &phi.device()),
             target_normal: Tensor::<2>::from_data(
                 TensorData::new(target_normal, [n_pixels, 3]),
                 &phi.device(),

@@ -74,57 +74,12 @@ impl std::fmt::Debug for PoissonSolver {
     }
 }
 
-/// Hat-function gradients of the corners of triangle `p` and its area:
-/// `grad phi_i = n^ x (p_{i+2} - p_{i+1}) / (2 |t|)` (edge opposite corner `i`, rotated
-/// a quarter turn in the face plane, so it points towards corner `i` with length `1/h_i`).
-pub fn hat_gradients(p: [DVec3; 3]) -> ([DVec3; 3], f64) {
-    let n = (p[1] - p[0]).cross(p[2] - p[0]);
-    let twice_area = n.length();
-    if twice_area == 0.0 || !twice_area.is_finite() {
-        return ([DVec3::ZERO; 3], 0.0);
-    }
-    let nh = n / twice_area;
-    let g = |a: DVec3, b: DVec3| nh.cross(b - a) / twice_area;
-    (
-        [g(p[1], p[2]), g(p[2], p[0]), g(p[0], p[1])],
-        0.5 * twice_area,
-    )
-}
+pub use stablescore_mesh::ops::hat_gradients;
 
-fn find(parent: &mut [u32], mut x: u32) -> u32 {
-    while parent[x as usize] != x {
-        let p = parent[x as usize];
-        parent[x as usize] = parent[p as usize];
-        x = p;
-    }
-    x
-}
-
-/// Connected components of the vertices (two vertices are connected when a face uses both).
-/// Returns the component of each vertex, numbered in order of first appearance.
+/// Connected components of the vertices (two vertices are connected when a face uses both),
+/// numbered in order of their lowest vertex ([`stablescore_mesh::clean::connected_components`]).
 pub fn vertex_components(n: usize, faces: &[[u32; 3]]) -> Vec<u32> {
-    let mut parent: Vec<u32> = (0..n as u32).collect();
-    for f in faces {
-        let a = find(&mut parent, f[0]);
-        for &v in &f[1..] {
-            let b = find(&mut parent, v);
-            if a != b {
-                parent[b as usize] = a;
-            }
-        }
-    }
-    let mut label = vec![u32::MAX; n];
-    let mut comp = vec![0u32; n];
-    let mut next = 0u32;
-    for (v, c) in comp.iter_mut().enumerate() {
-        let r = find(&mut parent, v as u32) as usize;
-        if label[r] == u32::MAX {
-            label[r] = next;
-            next += 1;
-        }
-        *c = label[r];
-    }
-    comp
+    stablescore_mesh::clean::connected_components(n, faces).1
 }
 
 impl PoissonSolver {

@@ -55,23 +55,11 @@ pub fn bend_stretch(p: DVec3, stretch: f64, bend: f64) -> DVec3 {
     DVec3::new(r - (r - x) * c, y, (r - x) * s)
 }
 
-/// A grid of `(nx+1) x (ny+1)` vertices on `[0,1]^2` at z = 0, two triangles per cell.
+/// A grid of `nx x ny` cells on `[0,1]^2` at z = 0, two triangles per cell: the mesh
+/// crate's [`primitives::grid`](stablescore_mesh::ops::primitives::grid) with `(nx+1) x (ny+1)`
+/// vertices.
 pub fn grid(nx: usize, ny: usize) -> (Vec<DVec3>, Vec<[u32; 3]>) {
-    let mut v = Vec::new();
-    for j in 0..=ny {
-        for i in 0..=nx {
-            v.push(DVec3::new(i as f64 / nx as f64, j as f64 / ny as f64, 0.0));
-        }
-    }
-    let id = |i: usize, j: usize| (j * (nx + 1) + i) as u32;
-    let mut f = Vec::new();
-    for j in 0..ny {
-        for i in 0..nx {
-            f.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
-            f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
-        }
-    }
-    (v, f)
+    stablescore_mesh::ops::primitives::grid(nx + 1, ny + 1, 1.0 / nx as f64, 1.0 / ny as f64)
 }
 
 #[cfg(test)]

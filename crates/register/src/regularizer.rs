@@ -1,0 +1,452 @@
+//! Regularizers of the deformation (paper Sec. 3.3, and two terms beyond it), each a
+//! [`Regularizer`]: a term that sees the optimised variables (Jacobians or displacements)
+//! as well as the solved vertices `phi`, and returns its *unweighted* value. Their weights
+//! and schedules are the registration loop's business ([`crate::register`]).
+//!
+//! All Jacobian terms are area-weighted means over the source faces,
+//! `sum_f |t_f| / A rho(J~_f - X_f)`, so the paper's weights mean the same at any face
+//! count; `rho` is the squared or plain Frobenius norm ([`RegularizerNorm`]).
+
+use burn::tensor::{Device, Int, Tensor};
+use glam::{DMat3, DVec3};
+use rayon::prelude::*;
+use stablescore_mesh::linalg::closest_rotation;
+use stablescore_mesh::ops;
+
+use crate::config::RegularizerNorm;
+use crate::poisson::PoissonSolver;
+use crate::tensor;
+
+/// What a regularizer sees of the current deformation.
+pub struct DeformedState<'a> {
+    /// Solved vertices `[N, 3]` (unit frame).
+    pub phi: &'a Tensor<2>,
+    /// Host copy of `phi`.
+    pub phi_host: &'a [DVec3],
+    /// `J~`, `[F, 3, 3]` (NJF deformation).
+    pub jacobians: Option<&'a Tensor<3>>,
+    /// `D`, `[N, 3]` (per-vertex deformation).
+    pub displacements: Option<&'a Tensor<2>>,
+}
+
+/// A regularizer term. `loss` returns the unweighted value; terms whose variables are
+/// absent from the state (e.g. a Jacobian term in vertex mode) are never built.
+pub trait Regularizer: Send {
+    fn name(&self) -> &str;
+    fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1>;
+}
+
+/// `sum_f w_f rho(d_f)` for per-face 3x3 residuals `d` (`[F, 3, 3]`) and area weights `w`.
+pub fn area_weighted_norm(d: Tensor<3>, area_w: &Tensor<1>, norm: RegularizerNorm) -> Tensor<1> {
+    let nf = d.dims()[0];
+    let sq = d.powi_scalar(2).sum_dim(2).sum_dim(1).reshape([nf]);
+    let per_face = match norm {
+        RegularizerNorm::Frobenius => sq.add_scalar(1e-12).sqrt(),
+        RegularizerNorm::Squared => sq,
+    };
+    (per_face * area_w.clone()).sum()
+}
+
+/// Area weights `|t_f| / A` of the solver's faces (sum 1), `[F]`.
+pub fn area_weights(solver: &PoissonSolver, device: &Device) -> Tensor<1> {
+    let total = solver.total_area();
+    let w: Vec<f64> = solver.face_areas().iter().map(|a| a / total).collect();
+    tensor::floats(&w, [w.len()], device)
+}
+
+fn jacobians<'a>(state: &'a DeformedState, what: &str) -> &'a Tensor<3> {
+    state
+        .jacobians
+        .unwrap_or_else(|| panic!("the {what} term is built for the NJF deformation only"))
+}
+
+/// Identity term `L_id = sum_f |t_f|/A rho(J~_f - I)` (its weight decays over the run).
+pub struct IdentityTerm {
+    eye: Tensor<3>,
+    area_w: Tensor<1>,
+    norm: RegularizerNorm,
+}
+
+impl IdentityTerm {
+    pub fn new(n_faces: usize, area_w: Tensor<1>, norm: RegularizerNorm, device: &Device) -> Self {
+        Self {
+            eye: tensor::identity_jacobians(n_faces, device),
+            area_w,
+            norm,
+        }
+    }
+}
+
+impl Regularizer for IdentityTerm {
+    fn name(&self) -> &str {
+        "identity"
+    }
+    fn loss(&mut self, state: &DeformedState, _iter: usize) -> Tensor<1> {
+        let jac = jacobians(state, "identity");
+        area_weighted_norm(jac.clone() - self.eye.clone(), &self.area_w, self.norm)
+    }
+}
+
+/// Shear-resistant term `L_shear = sum_f |t_f|/A rho(J~_f - R_f)`, `R_f` the closest
+/// rotation (polar factor) of `J~_f`.
+///
+/// `R_f` enters as a constant: by the envelope theorem the gradient of `min_R ||J - R||` is
+/// that of `||J - R*||` with `R*` fixed. It moves slowly, so it is recomputed every
+/// `refresh_every` iterations.
+pub struct ShearTerm {
+    area_w: Tensor<1>,
+    norm: RegularizerNorm,
+    refresh_every: usize,
+    rotations: Option<Tensor<3>>,
+}
+
+impl ShearTerm {
+    pub fn new(area_w: Tensor<1>, norm: RegularizerNorm, refresh_every: usize) -> Self {
+        Self {
+            area_w,
+            norm,
+            refresh_every: refresh_every.max(1),
+            rotations: None,
+        }
+    }
+
+    /// `R_f` of every row-major 3x3 in `jac`, as a tensor.
+    fn closest_rotations(jac: &Tensor<3>) -> Tensor<3> {
+        let jh: Vec<f64> = jac.to_data().iter::<f64>().collect();
+        let rot: Vec<f64> = jh
+            .par_chunks_exact(9)
+            .flat_map_iter(|m| {
+                // Row-major J[c][k] -> glam column-major, and back (transpose).
+                let mm =
+                    DMat3::from_cols_array(&[m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8]]);
+                closest_rotation(mm).transpose().to_cols_array()
+            })
+            .collect();
+        tensor::mat3s(&rot, &jac.device())
+    }
+}
+
+impl Regularizer for ShearTerm {
+    fn name(&self) -> &str {
+        "shear"
+    }
+    fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1> {
+        let jac = jacobians(state, "shear");
+        if self.rotations.is_none() || iter.is_multiple_of(self.refresh_every) {
+            self.rotations = Some(Self::closest_rotations(jac));
+        }
+        let rot = self.rotations.clone().expect("just computed");
+        area_weighted_norm(jac.clone() - rot, &self.area_w, self.norm)
+    }
+}
+
+/// Laplacian smoothing of per-vertex displacements (the vertex baseline's regularizer):
+///
+/// ```text
+/// L_lap = (1/N) sum_i || D_i - (1/|N(i)|) sum_{j in N(i)} D_j ||^2 / h^2
+/// ```
+///
+/// with the uniform (graph) Laplacian and `h` the mean source edge length, so the value is
+/// a squared fraction of an edge whatever the resolution. Neighbour lists are padded to the
+/// largest degree (padding weight 0), so the operator is one gather and one weighted sum.
+pub struct UniformLaplacian {
+    /// `[N * K]` neighbour indices (padded with the vertex itself).
+    neighbours: Tensor<1, Int>,
+    /// `[N, K, 1]` weights `1/|N(i)|` (0 for padding).
+    weights: Tensor<3>,
+    n: usize,
+    k: usize,
+    inv_h2: f64,
+}
+
+impl UniformLaplacian {
+    pub fn new(v: &[DVec3], f: &[[u32; 3]], device: &Device) -> Self {
+        let n = v.len();
+        let edges = ops::edges(f);
+        let adj = ops::vertex_adjacency(n, f);
+        let edge_len: f64 = edges
+            .iter()
+            .map(|[a, b]| (v[*a as usize] - v[*b as usize]).length())
+            .sum();
+        let k = adj.iter().map(Vec::len).max().unwrap_or(0).max(1);
+        let mut idx = Vec::with_capacity(n * k);
+        let mut w = Vec::with_capacity(n * k);
+        for (i, nb) in adj.iter().enumerate() {
+            for s in 0..k {
+                match nb.get(s) {
+                    Some(&j) => {
+                        idx.push(j);
+                        w.push(1.0 / nb.len() as f64);
+                    }
+                    None => {
+                        idx.push(i as u32);
+                        w.push(0.0);
+                    }
+                }
+            }
+        }
+        let h = if edges.is_empty() {
+            1.0
+        } else {
+            edge_len / edges.len() as f64
+        };
+        Self {
+            neighbours: tensor::indices(&idx, device),
+            weights: tensor::floats(&w, [n, k, 1], device),
+            n,
+            k,
+            inv_h2: 1.0 / (h * h).max(1e-30),
+        }
+    }
+
+    /// `L_lap(D)` for `d` of shape `[N, 3]`.
+    pub fn value(&self, d: Tensor<2>) -> Tensor<1> {
+        let mean_nb = (d.clone().select(0, self.neighbours.clone()).reshape([
+            self.n as i64,
+            self.k as i64,
+            3,
+        ]) * self.weights.clone())
+        .sum_dim(1)
+        .reshape([self.n, 3]);
+        (d - mean_nb)
+            .powi_scalar(2)
+            .sum()
+            .mul_scalar(self.inv_h2 / self.n as f64)
+    }
+}
+
+impl Regularizer for UniformLaplacian {
+    fn name(&self) -> &str {
+        "laplacian"
+    }
+    fn loss(&mut self, state: &DeformedState, _iter: usize) -> Tensor<1> {
+        let d = state
+            .displacements
+            .expect("the Laplacian term is built for the vertex deformation only");
+        self.value(d.clone())
+    }
+}
+
+/// As-rigid-as-possible energy of the *realised* deformation (an optional term beyond the
+/// paper; off by default):
+///
+/// ```text
+/// L_arap = sum_f |t_f|/A || D_f - R_f P_f ||_F^2,   D_f = sum_{i in f} phi_i (grad phi_i)^T
+/// ```
+///
+/// `D_f` is the deformation gradient of `phi` on face `f` (a Burn expression), `P_f = I -
+/// n_f n_f^T` the source tangent projector and `R_f` the closest rotation of `D_f + n'_f
+/// n_f^T` (`n'_f` the deformed unit normal), computed on the host without gradient every
+/// `refresh_every` iterations. The paper's regularizers act on `J~`, which the Poisson
+/// solve only approximates; this one penalises the distortion the mesh actually undergoes,
+/// so tangential sliding costs energy.
+pub struct RealizedArap {
+    corners: [Tensor<1, Int>; 3],
+    grads: [Tensor<3>; 3],
+    faces: Vec<[u32; 3]>,
+    hat: Vec<[DVec3; 3]>,
+    normals: Vec<DVec3>,
+    area_w: Tensor<1>,
+    refresh_every: usize,
+    /// `R_f P_f` of the last refresh, `[F, 3, 3]`.
+    target: Option<Tensor<3>>,
+}
+
+impl RealizedArap {
+    pub fn new(
+        solver: &PoissonSolver,
+        source_v: &[DVec3],
+        area_w: Tensor<1>,
+        refresh_every: usize,
+        device: &Device,
+    ) -> Self {
+        let faces = solver.faces().to_vec();
+        let nf = faces.len();
+        let hat = solver.face_gradients().to_vec();
+        let corner = |k: usize| {
+            let c: Vec<u32> = faces.iter().map(|t| t[k]).collect();
+            tensor::indices(&c, device)
+        };
+        let grad = |k: usize| {
+            let d: Vec<f64> = hat.iter().flat_map(|g| g[k].to_array()).collect();
+            tensor::floats(&d, [nf, 1, 3], device)
+        };
+        Self {
+            corners: [corner(0), corner(1), corner(2)],
+            grads: [grad(0), grad(1), grad(2)],
+            normals: ops::face_normals(source_v, &faces),
+            faces,
+            hat,
+            area_w,
+            refresh_every: refresh_every.max(1),
+            target: None,
+        }
+    }
+
+    /// The energy at `phi`; the rotations are recomputed when `refresh` (or on first use).
+    pub fn value(&mut self, phi: &Tensor<2>, phi_host: &[DVec3], refresh: bool) -> Tensor<1> {
+        let nf = self.faces.len();
+        let mut d: Option<Tensor<3>> = None;
+        for k in 0..3 {
+            let pk: Tensor<3> = phi
+                .clone()
+                .select(0, self.corners[k].clone())
+                .unsqueeze_dim(2);
+            let term = pk * self.grads[k].clone();
+            d = Some(match d {
+                None => term,
+                Some(acc) => acc + term,
+            });
+        }
+        let d = d.expect("three corners");
+        if refresh || self.target.is_none() {
+            self.target = Some(self.rotations(phi_host, &phi.device()));
+        }
+        let target = self.target.clone().expect("just computed");
+        let sq = (d - target)
+            .powi_scalar(2)
+            .sum_dim(2)
+            .sum_dim(1)
+            .reshape([nf]);
+        (sq * self.area_w.clone()).sum()
+    }
+
+    /// `R_f P_f` per face for the deformed positions `phi_host` (host, no gradient).
+    fn rotations(&self, phi_host: &[DVec3], device: &Device) -> Tensor<3> {
+        let deformed_normals = ops::face_normals(phi_host, &self.faces);
+        let targets: Vec<f64> = (0..self.faces.len())
+            .into_par_iter()
+            .flat_map_iter(|f| {
+                let t = self.faces[f];
+                let mut df = DMat3::ZERO;
+                for k in 0..3 {
+                    let p = phi_host[t[k] as usize];
+                    let g = self.hat[f][k];
+                    // Column j of D is d phi / d x_j = sum_k p_k g_k[j].
+                    df += DMat3::from_cols(p * g.x, p * g.y, p * g.z);
+                }
+                let n = self.normals[f];
+                let n2 = deformed_normals[f];
+                let full = df + DMat3::from_cols(n2 * n.x, n2 * n.y, n2 * n.z);
+                let r = closest_rotation(full);
+                let proj = DMat3::IDENTITY - DMat3::from_cols(n * n.x, n * n.y, n * n.z);
+                // Row-major [c][k] for the tensor: transpose of glam's column-major.
+                (r * proj).transpose().to_cols_array()
+            })
+            .collect();
+        tensor::mat3s(&targets, device)
+    }
+}
+
+impl Regularizer for RealizedArap {
+    fn name(&self) -> &str {
+        "arap"
+    }
+    fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1> {
+        let refresh = iter.is_multiple_of(self.refresh_every);
+        self.value(state.phi, state.phi_host, refresh)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tensor;
+
+    fn arap_value(phi_host: &[DVec3], arap: &mut RealizedArap) -> f64 {
+        let device = Device::flex();
+        let phi = tensor::points(phi_host, &device);
+        arap.value(&phi, phi_host, true).into_scalar::<f64>()
+    }
+
+    #[test]
+    fn uniform_laplacian_zero_on_translation_and_hand_value_on_a_bump() {
+        // A 2x2-cell grid (spacing 1/2): the centre vertex has 6 neighbours in grid()'s
+        // triangulation; lifting it by 1 gives (L D)_4 = 1, each neighbour j gets
+        // -1/|N(j)|, everyone else 0.
+        let (v, f) = crate::shapes::grid(2, 2);
+        let device = Device::flex();
+        let lap = UniformLaplacian::new(&v, &f, &device);
+        let n = v.len();
+        let shift = Tensor::<2>::ones([n, 3], &device).mul_scalar(0.7);
+        assert!(lap.value(shift).into_scalar::<f64>().abs() < 1e-10);
+
+        let mut adj: Vec<std::collections::BTreeSet<u32>> = vec![Default::default(); n];
+        for t in &f {
+            for k in 0..3 {
+                adj[t[k] as usize].insert(t[(k + 1) % 3]);
+                adj[t[(k + 1) % 3] as usize].insert(t[k]);
+            }
+        }
+        let centre = (0..n)
+            .find(|&i| (v[i] - DVec3::new(0.5, 0.5, 0.0)).length() < 1e-9)
+            .expect("grid has a centre vertex");
+        let mut d = vec![0.0f64; n * 3];
+        d[centre * 3 + 2] = 1.0;
+        let mut expect = 1.0;
+        for &j in &adj[centre] {
+            expect += (1.0 / adj[j as usize].len() as f64).powi(2);
+        }
+        let mut h = 0.0;
+        let mut ne = 0.0;
+        for (i, nb) in adj.iter().enumerate() {
+            for &j in nb {
+                h += (v[i] - v[j as usize]).length();
+                ne += 1.0;
+            }
+        }
+        let h = h / ne;
+        expect /= n as f64 * h * h;
+        let got = lap
+            .value(tensor::floats(&d, [n, 3], &device))
+            .into_scalar::<f64>();
+        assert!((got - expect).abs() < 1e-5 * expect, "{got} vs {expect}");
+    }
+
+    #[test]
+    fn realized_arap_vanishes_on_rigid_motion_and_measures_stretch() {
+        let (v, f) = crate::shapes::icosphere(2);
+        let solver = PoissonSolver::new(&v, &f, "sphere").unwrap();
+        let device = Device::flex();
+        let mut arap = RealizedArap::new(&solver, &v, area_weights(&solver, &device), 8, &device);
+        let r = DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 0.5).normalize(), 1.1);
+        let moved: Vec<DVec3> = v
+            .iter()
+            .map(|p| r * *p + DVec3::new(3.0, -1.0, 2.0))
+            .collect();
+        assert!(arap_value(&moved, &mut arap) < 1e-9);
+        // Uniform scale s: D_f = s P_f, R_f = I, residual (s - 1)^2 ||P_f||^2 = 2 (s - 1)^2.
+        let scaled: Vec<DVec3> = v.iter().map(|p| *p * 1.5).collect();
+        let e = arap_value(&scaled, &mut arap);
+        assert!((e - 2.0 * 0.25).abs() < 1e-4, "{e}");
+    }
+
+    #[test]
+    fn identity_and_shear_hand_values() {
+        // Two faces of equal area (weights 1/2): J_0 = 2 I, J_1 = R (a rotation).
+        // Identity (squared): 1/2 ||I||^2 + 1/2 ||R - I||^2; shear: 1/2 ||2I - I||^2 + 0.
+        let (v, f) = crate::shapes::grid(1, 1);
+        let solver = PoissonSolver::new(&v, &f, "grid").unwrap();
+        let device = Device::flex();
+        let w = area_weights(&solver, &device);
+        let r = DMat3::from_rotation_z(0.3);
+        let mut m: Vec<f64> = (DMat3::IDENTITY * 2.0).transpose().to_cols_array().to_vec();
+        m.extend(r.transpose().to_cols_array());
+        let jac = tensor::mat3s(&m, &device);
+        let phi = tensor::points(&v, &device);
+        let state = DeformedState {
+            phi: &phi,
+            phi_host: &v,
+            jacobians: Some(&jac),
+            displacements: None,
+        };
+        let mut id = IdentityTerm::new(2, w.clone(), RegularizerNorm::Squared, &device);
+        let rd = r - DMat3::IDENTITY;
+        let expect = 0.5 * 3.0 + 0.5 * stablescore_mesh::linalg::frobenius(&rd).powi(2);
+        let got = id.loss(&state, 0).into_scalar::<f64>();
+        assert!((got - expect).abs() < 1e-6, "{got} vs {expect}");
+        let mut shear = ShearTerm::new(w, RegularizerNorm::Frobenius, 4);
+        let got = shear.loss(&state, 0).into_scalar::<f64>();
+        assert!((got - 0.5 * 3f64.sqrt()).abs() < 1e-5, "{got}");
+    }
+}
