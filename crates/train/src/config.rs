@@ -1,18 +1,40 @@
 //! Training configuration (TOML, every field optional with a default).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use stablescore_infer::loss::{NegativeMining, NegativePenalty};
 use stablescore_infer::{AdapterConfig, ImageKind, ModelConfig, UNetConfig};
 
+/// Backbone names in the TOML file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackboneName {
+    /// The compact U-Net, trained from scratch with the adapter (the default).
+    #[default]
+    Unet,
+    /// A frozen DINOv2 loaded from `backbone_weights`; only the adapter trains.
+    Dinov2,
+}
+
 /// Model architecture.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ModelSection {
+    /// Square input size; a multiple of 16 for the U-Net, of 14 for DINOv2.
     pub input_size: usize,
     pub embed_dim: usize,
+    pub backbone: BackboneName,
+    /// DINOv2 checkpoint: a directory with `config.json` and `model.safetensors` (as
+    /// downloaded from `facebook/dinov2-small|base|large`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub backbone_weights: Option<PathBuf>,
+    /// DINOv2 blocks whose patch tokens feed the adapter (1-based; empty = the last 4).
+    pub backbone_layers: Vec<usize>,
+    /// Apply DINOv2's final LayerNorm to each selected block's tokens.
+    pub backbone_final_norm: bool,
+    /// U-Net only.
     pub encoder_channels: Vec<usize>,
     pub decoder_channels: Vec<usize>,
     pub bottleneck_dilations: Vec<usize>,
@@ -26,6 +48,10 @@ impl Default for ModelSection {
         Self {
             input_size: m.input_size,
             embed_dim: m.adapter.embed_dim,
+            backbone: BackboneName::Unet,
+            backbone_weights: None,
+            backbone_layers: Vec::new(),
+            backbone_final_norm: true,
             encoder_channels: m.unet.encoder_channels,
             decoder_channels: m.unet.decoder_channels,
             bottleneck_dilations: m.unet.bottleneck_dilations,
@@ -255,10 +281,27 @@ impl TrainConfig {
     }
 
     pub fn validate(&self) -> anyhow::Result<()> {
-        self.model
-            .model_config()
-            .validate()
-            .map_err(anyhow::Error::msg)?;
+        match self.model.backbone {
+            BackboneName::Unet => self
+                .model
+                .model_config()
+                .validate()
+                .map_err(anyhow::Error::msg)?,
+            BackboneName::Dinov2 => {
+                let m = &self.model;
+                anyhow::ensure!(
+                    m.backbone_weights.is_some(),
+                    "model.backbone = \"dinov2\" needs model.backbone_weights (a directory \
+                     with config.json and model.safetensors)"
+                );
+                anyhow::ensure!(
+                    m.input_size > 0 && m.input_size.is_multiple_of(14),
+                    "model.input_size {} must be a positive multiple of 14 (the DINOv2 patch)",
+                    m.input_size
+                );
+                anyhow::ensure!(m.embed_dim > 0, "model.embed_dim must be positive");
+            }
+        }
         let t = &self.train;
         anyhow::ensure!(t.batch_pairs > 0, "train.batch_pairs must be positive");
         anyhow::ensure!(
@@ -309,6 +352,29 @@ mod tests {
             err.contains("c.toml") && err.contains("input_size"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn dinov2_section_parses_and_is_checked() {
+        let cfg: TrainConfig = toml::from_str(
+            "[model]\nbackbone = \"dinov2\"\nbackbone_weights = \"w/dinov2-small\"\n\
+             backbone_layers = [9, 12]\ninput_size = 448\n",
+        )
+        .unwrap();
+        assert_eq!(cfg.model.backbone, BackboneName::Dinov2);
+        assert_eq!(cfg.model.backbone_layers, vec![9, 12]);
+        assert!(cfg.validate().is_ok());
+        let back: TrainConfig = toml::from_str(&cfg.to_toml().unwrap()).unwrap();
+        assert_eq!(back, cfg);
+        let mut bad = cfg.clone();
+        bad.model.input_size = 448 + 2;
+        assert!(format!("{:#}", bad.validate().unwrap_err()).contains("14"));
+        bad.model.input_size = 448;
+        bad.model.backbone_weights = None;
+        assert!(format!("{:#}", bad.validate().unwrap_err()).contains("backbone_weights"));
+        // The default (U-Net) config serialises without the DINOv2 path.
+        let text = TrainConfig::default().to_toml().unwrap();
+        assert!(!text.contains("backbone_weights") && text.contains("backbone = \"unet\""));
     }
 
     #[test]

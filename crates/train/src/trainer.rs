@@ -22,12 +22,16 @@ use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use burn::tensor::Bytes;
 use serde::{Deserialize, Serialize};
+use stablescore_infer::foundation::{
+    FoundationConfig, FoundationModel, FrozenBackbone, adapter_from_bytes, adapter_to_bytes,
+    load_frozen_dinov2,
+};
 use stablescore_infer::loss::{gather_points, total_loss};
-use stablescore_infer::model::{Corr2d, load_model, save_model, write_atomic};
-use stablescore_infer::{ImageKind, ModelConfig, ViewImage};
+use stablescore_infer::model::{Corr2d, CorrespondenceModel, load_model, save_model, write_atomic};
+use stablescore_infer::{Backbone, ImageKind, ModelConfig, ViewImage};
 
 use crate::batch::{point_batch, step_tensors};
-use crate::config::{SourceName, TrainConfig};
+use crate::config::{BackboneName, SourceName, TrainConfig};
 use crate::data::{PairSource, SyntheticPairs, TemplatePairs, TrainPair};
 use crate::plot::training_plot;
 use crate::validate::{ValMetrics, evaluate_maps, raw_feature_maps};
@@ -130,22 +134,208 @@ pub fn validate_model(
     max_points: usize,
     device: &Device,
 ) -> anyhow::Result<ValMetrics> {
-    let views: Vec<&ViewImage> = pairs.iter().flat_map(|p| [&p.src, &p.tgt]).collect();
-    let maps = model.embed_views(
-        &views,
+    validate_net(
+        model,
         model_cfg.image_kind,
         model_cfg.input_size,
-        8,
+        pairs,
+        source,
+        max_points,
         device,
-    )?;
+    )
+}
+
+/// [`validate_model`] for any backbone.
+pub fn validate_net<B: Backbone>(
+    net: &CorrespondenceModel<B>,
+    kind: ImageKind,
+    input_size: usize,
+    pairs: &[TrainPair],
+    source: &dyn PairSource,
+    max_points: usize,
+    device: &Device,
+) -> anyhow::Result<ValMetrics> {
+    let views: Vec<&ViewImage> = pairs.iter().flat_map(|p| [&p.src, &p.tgt]).collect();
+    let maps = net.embed_views(&views, kind, input_size, 8, device)?;
     Ok(evaluate_maps(pairs, &maps, source, max_points))
 }
 
 /// The raw-colour baseline on the embedding grid of the model (stride 2).
 pub fn validate_raw(cfg: &TrainConfig, pairs: &[TrainPair], source: &dyn PairSource) -> ValMetrics {
+    validate_raw_on(cfg.model.input_size / 2, cfg, pairs, source)
+}
+
+/// The raw-colour baseline on a `grid x grid` grid.
+pub fn validate_raw_on(
+    grid: usize,
+    cfg: &TrainConfig,
+    pairs: &[TrainPair],
+    source: &dyn PairSource,
+) -> ValMetrics {
     let views: Vec<&ViewImage> = pairs.iter().flat_map(|p| [&p.src, &p.tgt]).collect();
-    let maps = raw_feature_maps(&views, ImageKind::Normal, cfg.model.input_size / 2);
+    let maps = raw_feature_maps(&views, ImageKind::Normal, grid);
     evaluate_maps(pairs, &maps, source, cfg.val.max_points)
+}
+
+/// What the training loop needs to know about a kind of model: how to build, save and load
+/// it, and which parameters the optimiser steps.
+pub trait NetKind {
+    type Backbone: Backbone;
+    fn image_kind(&self) -> ImageKind;
+    fn input_size(&self) -> usize;
+    /// A fresh model (on an autodiff `device` for training).
+    fn init(&self, device: &Device) -> anyhow::Result<CorrespondenceModel<Self::Backbone>>;
+    /// Writes the model file (`half`: f16 weights).
+    fn save(
+        &self,
+        path: &Path,
+        net: &CorrespondenceModel<Self::Backbone>,
+        half: bool,
+    ) -> anyhow::Result<()>;
+    /// Reads a file written by [`save`](NetKind::save).
+    fn load(
+        &self,
+        path: &Path,
+        device: &Device,
+    ) -> anyhow::Result<CorrespondenceModel<Self::Backbone>>;
+    /// One optimiser step on the trainable parameters.
+    fn step(
+        &self,
+        optim: &mut ModuleOptimizer,
+        lr: f64,
+        net: CorrespondenceModel<Self::Backbone>,
+        grads: burn::tensor::Gradients,
+    ) -> CorrespondenceModel<Self::Backbone>;
+}
+
+/// The default model: U-Net + adapter, everything trains.
+pub struct UNetKind(pub ModelConfig);
+
+impl NetKind for UNetKind {
+    type Backbone = stablescore_infer::UNetBackbone;
+    fn image_kind(&self) -> ImageKind {
+        self.0.image_kind
+    }
+    fn input_size(&self) -> usize {
+        self.0.input_size
+    }
+    fn init(&self, device: &Device) -> anyhow::Result<Corr2d> {
+        self.0.init(device)
+    }
+    fn save(&self, path: &Path, net: &Corr2d, half: bool) -> anyhow::Result<()> {
+        save_model(path, net, &self.0, half)
+    }
+    fn load(&self, path: &Path, device: &Device) -> anyhow::Result<Corr2d> {
+        Ok(load_model(path, device)?.model)
+    }
+    fn step(
+        &self,
+        optim: &mut ModuleOptimizer,
+        lr: f64,
+        net: Corr2d,
+        grads: burn::tensor::Gradients,
+    ) -> Corr2d {
+        let grads = GradientsParams::from_grads(grads, &net);
+        optim.step(lr, net, grads)
+    }
+}
+
+/// An adapter on a frozen DINOv2 backbone: only the adapter trains; files hold only the
+/// adapter (and the backbone's identity).
+pub struct Dinov2Kind {
+    pub frozen: FrozenBackbone,
+    pub config: FoundationConfig,
+    /// The weights directory (for error messages).
+    pub weights: String,
+}
+
+impl Dinov2Kind {
+    /// Loads the backbone named by `cfg.model` (frozen, on `device` without autodiff).
+    pub fn load(cfg: &TrainConfig, device: &Device) -> anyhow::Result<Self> {
+        let m = &cfg.model;
+        let dir = m
+            .backbone_weights
+            .as_ref()
+            .context("model.backbone = \"dinov2\" needs model.backbone_weights")?;
+        let frozen = load_frozen_dinov2(dir, &m.backbone_layers, m.backbone_final_norm, device)?;
+        let config = FoundationConfig {
+            backbone: frozen.spec.clone(),
+            adapter: m.model_config().adapter,
+            input_size: m.input_size,
+            image_kind: ImageKind::Normal,
+        };
+        config
+            .validate()
+            .context("[model] of the training config")?;
+        Ok(Self {
+            frozen,
+            config,
+            weights: dir.display().to_string(),
+        })
+    }
+
+    fn frozen(&self) -> FrozenBackbone {
+        FrozenBackbone {
+            backbone: self.frozen.backbone.clone(),
+            spec: self.frozen.spec.clone(),
+        }
+    }
+}
+
+impl NetKind for Dinov2Kind {
+    type Backbone = stablescore_infer::dinov2::Dinov2Backbone;
+    fn image_kind(&self) -> ImageKind {
+        self.config.image_kind
+    }
+    fn input_size(&self) -> usize {
+        self.config.input_size
+    }
+    fn init(&self, device: &Device) -> anyhow::Result<CorrespondenceModel<Self::Backbone>> {
+        let c = &self.config;
+        Ok(FoundationModel::init(
+            self.frozen(),
+            c.adapter.clone(),
+            c.input_size,
+            c.image_kind,
+            device,
+        )?
+        .net)
+    }
+    fn save(
+        &self,
+        path: &Path,
+        net: &CorrespondenceModel<Self::Backbone>,
+        half: bool,
+    ) -> anyhow::Result<()> {
+        write_atomic(path, &adapter_to_bytes(net, &self.config, half)?)
+    }
+    fn load(
+        &self,
+        path: &Path,
+        device: &Device,
+    ) -> anyhow::Result<CorrespondenceModel<Self::Backbone>> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Ok(adapter_from_bytes(
+            &bytes,
+            &path.display().to_string(),
+            self.frozen(),
+            &self.weights,
+            device,
+        )?
+        .net)
+    }
+    fn step(
+        &self,
+        optim: &mut ModuleOptimizer,
+        lr: f64,
+        mut net: CorrespondenceModel<Self::Backbone>,
+        grads: burn::tensor::Gradients,
+    ) -> CorrespondenceModel<Self::Backbone> {
+        let grads = GradientsParams::from_grads(grads, &net.adapter);
+        net.adapter = optim.step(lr, net.adapter, grads);
+        net
+    }
 }
 
 /// Spawns the loader thread: batches for steps `start..end`, `prefetch` ahead.
@@ -181,20 +371,16 @@ fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
 }
 
 /// Saves a resumable checkpoint into `dir` (each file atomically; `state.json` last).
-pub fn save_checkpoint(
+pub fn save_checkpoint<K: NetKind>(
+    kind: &K,
     dir: &Path,
-    model: &Corr2d,
+    model: &CorrespondenceModel<K::Backbone>,
     optim: &ModuleOptimizer,
     cfg: &TrainConfig,
     next_step: usize,
 ) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    save_model(
-        &dir.join("model.ssc"),
-        model,
-        &cfg.model.model_config(),
-        false,
-    )?;
+    kind.save(&dir.join("model.ssc"), model, false)?;
     let bytes = optim
         .into_bytes()
         .map_err(|e| anyhow::anyhow!("cannot serialise the optimizer state: {e}"))?;
@@ -209,12 +395,16 @@ pub fn save_checkpoint(
     )
 }
 
+/// The model, optimiser and state of a checkpoint written by [`save_checkpoint`].
+pub type Checkpoint<B> = (CorrespondenceModel<B>, ModuleOptimizer, CheckpointState);
+
 /// Loads a checkpoint written by [`save_checkpoint`] onto `device` (autodiff for training).
-pub fn load_checkpoint(
+pub fn load_checkpoint<K: NetKind>(
+    kind: &K,
     path: &Path,
     cfg: &TrainConfig,
     device: &Device,
-) -> anyhow::Result<(Corr2d, ModuleOptimizer, CheckpointState)> {
+) -> anyhow::Result<Checkpoint<K::Backbone>> {
     let dir = if path.is_dir() {
         path.to_path_buf()
     } else {
@@ -231,14 +421,14 @@ pub fn load_checkpoint(
             state_path.display()
         );
     }
-    let loaded = load_model(&dir.join("model.ssc"), device)?;
+    let model = kind.load(&dir.join("model.ssc"), device)?;
     let optim_path = dir.join("optim.bpk");
     let bytes = std::fs::read(&optim_path)
         .with_context(|| format!("cannot read {}", optim_path.display()))?;
     let optim = optimizer(cfg)
         .from_bytes(Bytes::from_bytes_vec(bytes))
         .map_err(|e| anyhow::anyhow!("{}: bad optimizer state: {e}", optim_path.display()))?;
-    Ok((loaded.model, optim, state))
+    Ok((model, optim, state))
 }
 
 /// Appends a line to a CSV file, writing `header` first when the file is new.
@@ -293,8 +483,23 @@ pub fn write_plot(out: &Path, lambda_neg: f64) -> anyhow::Result<()> {
     write_atomic(&out.join("loss.png"), &png)
 }
 
-/// Runs (or continues) a training run.
+/// Runs (or continues) a training run: the U-Net model, or an adapter on a frozen DINOv2
+/// backbone when `model.backbone = "dinov2"`.
 pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result<TrainReport> {
+    let cfg = &opts.config;
+    cfg.validate()?;
+    match cfg.model.backbone {
+        BackboneName::Unet => train_with(&UNetKind(cfg.model.model_config()), opts, source),
+        BackboneName::Dinov2 => train_with(&Dinov2Kind::load(cfg, &opts.device)?, opts, source),
+    }
+}
+
+/// [`train`] for one kind of model.
+pub fn train_with<K: NetKind>(
+    kind: &K,
+    opts: &TrainOptions,
+    source: Arc<dyn PairSource>,
+) -> anyhow::Result<TrainReport> {
     let cfg = &opts.config;
     cfg.validate()?;
     let out = &opts.out;
@@ -302,52 +507,60 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
     write_atomic(&out.join("config.toml"), cfg.to_toml()?.as_bytes())?;
     let base = opts.device.clone();
     let device = base.clone().autodiff();
-    let model_cfg = cfg.model.model_config();
+    let (image_kind, input_size) = (kind.image_kind(), kind.input_size());
 
     let (mut model, mut optim, start) = match &opts.resume {
         Some(p) => {
-            let (m, o, s) = load_checkpoint(p, cfg, &device)?;
+            let (m, o, s) = load_checkpoint(kind, p, cfg, &device)?;
             (m, o, s.step)
         }
-        None => (model_cfg.init(&device)?, optimizer(cfg), 0),
+        None => (kind.init(&device)?, optimizer(cfg), 0),
     };
+    // Points are sampled on the embedding grid (stride 2 for the U-Net, 14 for DINOv2).
+    let stride = model
+        .backbone
+        .level_strides()
+        .last()
+        .copied()
+        .unwrap_or(1)
+        .max(1);
+    let grid = input_size / stride;
     let total = cfg.train.steps;
     let t0 = Instant::now();
     let val_pairs = validation_pairs(cfg, source.as_ref())?;
     let mut report = TrainReport {
         start_step: start,
         steps: start,
-        baseline: validate_raw(cfg, &val_pairs, source.as_ref()),
-        identity: crate::validate::evaluate_identity(
-            &val_pairs,
-            cfg.model.input_size / 2,
-            cfg.val.max_points,
-        ),
+        baseline: validate_raw_on(grid, cfg, &val_pairs, source.as_ref()),
+        identity: crate::validate::evaluate_identity(&val_pairs, grid, cfg.val.max_points),
         ..Default::default()
     };
     let val_csv = out.join("val.csv");
     let val_header = "step,pck05,pck10,flip_rate,mean_error,n_points";
-    let run_val =
-        |model: &Corr2d, step: usize, report: &mut TrainReport| -> anyhow::Result<ValMetrics> {
-            let m = validate_model(
-                &model.valid(),
-                &model_cfg,
-                &val_pairs,
-                source.as_ref(),
-                cfg.val.max_points,
-                &base,
-            )?;
-            append_csv(
-                &val_csv,
-                val_header,
-                &format!(
-                    "{step},{:.5},{:.5},{:.5},{:.5},{}",
-                    m.pck05, m.pck10, m.flip_rate, m.mean_error, m.n_points
-                ),
-            )?;
-            report.val.push((step, m));
-            Ok(m)
-        };
+    let run_val = |model: &CorrespondenceModel<K::Backbone>,
+                   step: usize,
+                   report: &mut TrainReport|
+     -> anyhow::Result<ValMetrics> {
+        let m = validate_net(
+            &model.valid(),
+            image_kind,
+            input_size,
+            &val_pairs,
+            source.as_ref(),
+            cfg.val.max_points,
+            &base,
+        )?;
+        append_csv(
+            &val_csv,
+            val_header,
+            &format!(
+                "{step},{:.5},{:.5},{:.5},{:.5},{}",
+                m.pck05, m.pck10, m.flip_rate, m.mean_error, m.n_points
+            ),
+        )?;
+        report.val.push((step, m));
+        Ok(m)
+    };
     if start == 0 {
         run_val(&model, 0, &mut report)?;
     }
@@ -365,7 +578,6 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
         indicatif::ProgressBar::hidden()
     };
     let rx = spawn_loader(cfg, source.clone(), start, total);
-    let grid = cfg.model.input_size / 2;
     let log_csv = out.join("log.csv");
     let ckpt_dir = out.join("checkpoint");
     let t_run = Instant::now();
@@ -389,13 +601,7 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
             cfg.train.neg_threshold,
             mix_seed(cfg.train.seed ^ 0xABCD, step as u64),
         );
-        let (images, valid, far) = step_tensors(
-            &pairs,
-            &points,
-            model_cfg.image_kind,
-            model_cfg.input_size,
-            &device,
-        );
+        let (images, valid, far) = step_tensors(&pairs, &points, image_kind, input_size, &device);
         let emb = model.embed(images);
         let src = gather_points(emb.clone().narrow(0, 0, b), &points.src_cells);
         let tgt = gather_points(emb.narrow(0, b, b), &points.tgt_cells);
@@ -411,9 +617,8 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
             vec![loss.clone().detach(), l_con.detach(), l_neg.detach()],
             0,
         ));
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
         let lr = cfg.train.lr_at(step);
-        model = optim.step(lr, model, grads);
+        model = kind.step(&mut optim, lr, model, loss.backward());
         if !values.iter().all(|v| v.is_finite()) {
             bail!("non-finite loss at step {step}: {values:?}");
         }
@@ -455,7 +660,7 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
             write_plot(out, cfg.train.lambda_neg)?;
         }
         if (cfg.checkpoint.every > 0 && step.is_multiple_of(cfg.checkpoint.every)) || last || stop {
-            save_checkpoint(&ckpt_dir, &model, &optim, cfg, step)?;
+            save_checkpoint(kind, &ckpt_dir, &model, &optim, cfg, step)?;
         }
         if stop && !last {
             report.interrupted = true;
@@ -468,7 +673,7 @@ pub fn train(opts: &TrainOptions, source: Arc<dyn PairSource>) -> anyhow::Result
     }
     bar.finish_and_clear();
     drop(rx);
-    save_model(&out.join("model.ssc"), &model.valid(), &model_cfg, true)?;
+    kind.save(&out.join("model.ssc"), &model.valid(), true)?;
     write_plot(out, cfg.train.lambda_neg)?;
     report.steps = step;
     report.wall_s = t0.elapsed().as_secs_f64();

@@ -1,0 +1,141 @@
+//! Training an adapter on the frozen tiny DINOv2 fixture (random weights, the released
+//! checkpoints' format): the loss falls, only the adapter is written and it loads back with
+//! the backbone (same embeddings from the full-precision checkpoint and the f16 final file),
+//! resume works, and another backbone is refused.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use burn::prelude::*;
+use stablescore_infer::ViewImage;
+use stablescore_infer::foundation::load_adapter;
+use stablescore_train::config::{BackboneName, SourceName};
+use stablescore_train::{TrainConfig, TrainOptions, build_source, train};
+
+fn weights() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../infer/tests/fixtures/dinov2-tiny")
+}
+
+fn config(steps: usize) -> TrainConfig {
+    let mut c = TrainConfig::default();
+    c.data.source = SourceName::Synthetic;
+    c.model.backbone = BackboneName::Dinov2;
+    c.model.backbone_weights = Some(weights());
+    c.model.backbone_layers = vec![2, 3];
+    c.model.input_size = 112; // 8 x 8 patches
+    c.model.embed_dim = 16;
+    c.train.steps = steps;
+    c.train.batch_pairs = 4;
+    c.train.points_per_pair = 32;
+    c.train.lr = 3e-3;
+    c.train.warmup_steps = 5;
+    c.train.neg_threshold = 0.3;
+    c.val.every = 0;
+    c.val.pairs = 4;
+    c.checkpoint.every = 0;
+    c
+}
+
+fn options(cfg: TrainConfig, out: &std::path::Path) -> TrainOptions {
+    TrainOptions {
+        config: cfg,
+        out: out.to_path_buf(),
+        resume: None,
+        device: Device::flex(),
+        stop: Arc::new(AtomicBool::new(false)),
+        progress: false,
+    }
+}
+
+fn losses(out: &std::path::Path) -> Vec<f64> {
+    std::fs::read_to_string(out.join("log.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect()
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn adapter_trains_on_the_frozen_backbone_and_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(80);
+    let source = build_source(&cfg).unwrap();
+    let report = train(&options(cfg.clone(), dir.path()), source.clone()).unwrap();
+    assert_eq!(report.steps, 80);
+    let l = losses(dir.path());
+    assert_eq!(l.len(), 80);
+    let (first, last) = (mean(&l[..10]), mean(&l[l.len() - 10..]));
+    assert!(last < 0.85 * first, "loss {first:.3} -> {last:.3}");
+    eprintln!(
+        "dinov2-tiny adapter: loss {first:.3} -> {last:.3}, {:.3} s/step",
+        report.mean_step_s
+    );
+
+    // Both files are adapters (small: no backbone weights inside) that load with the
+    // backbone and agree: checkpoint (f32) vs final (f16).
+    let device = Device::flex();
+    let ckpt = load_adapter(
+        &dir.path().join("checkpoint/model.ssc"),
+        &weights(),
+        &device,
+    )
+    .unwrap();
+    let fin = load_adapter(&dir.path().join("model.ssc"), &weights(), &device).unwrap();
+    assert_eq!(ckpt.config.backbone.layers, vec![2, 3]);
+    assert_eq!(ckpt.config.input_size, 112);
+    let pair = source.sample(12345).unwrap();
+    let views: Vec<&ViewImage> = vec![&pair.src, &pair.tgt];
+    let a = ckpt
+        .net
+        .embed_views(&views, ckpt.config.image_kind, 112, 2, &device)
+        .unwrap();
+    let b = fin
+        .net
+        .embed_views(&views, fin.config.image_kind, 112, 2, &device)
+        .unwrap();
+    let err = a
+        .iter()
+        .zip(&b)
+        .flat_map(|(x, y)| x.data.iter().zip(&y.data).map(|(p, q)| (p - q).abs()))
+        .fold(0.0f32, f32::max);
+    assert!(err < 2e-2, "f16 vs f32 adapter: {err}");
+
+    // Resume continues from the checkpoint.
+    let mut more = cfg.clone();
+    more.train.steps = 84;
+    let mut opts = options(more, dir.path());
+    opts.resume = Some(dir.path().join("checkpoint"));
+    let report = train(&opts, source.clone()).unwrap();
+    assert_eq!((report.start_step, report.steps), (80, 84));
+    assert_eq!(losses(dir.path()).len(), 84);
+
+    // The same run on other backbone layers is refused at resume.
+    let mut other = cfg;
+    other.model.backbone_layers = vec![3];
+    let mut opts = options(other, dir.path());
+    opts.resume = Some(dir.path().join("checkpoint"));
+    let err = format!("{:#}", train(&opts, source).unwrap_err());
+    assert!(err.contains("architecture"), "{err}");
+}
+
+#[test]
+fn dinov2_config_without_weights_is_refused() {
+    let mut cfg = config(1);
+    cfg.model.backbone_weights = Some(PathBuf::from("/nonexistent/dinov2"));
+    let dir = tempfile::tempdir().unwrap();
+    let source = build_source(&cfg).unwrap();
+    let err = format!(
+        "{:#}",
+        train(&options(cfg, dir.path()), source).unwrap_err()
+    );
+    assert!(
+        err.contains("config.json") && err.contains("not found"),
+        "{err}"
+    );
+}
