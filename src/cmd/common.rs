@@ -40,6 +40,26 @@ pub fn model(path: Option<&std::path::Path>, device: &Device) -> anyhow::Result<
     }
 }
 
+/// The 2D model as `--model PATH [--backbone-weights DIR]` name it: with `backbone` set,
+/// `path` is an adapter trained on the frozen DINOv2 checkpoint in that directory (see
+/// docs/dinov2.md); otherwise as [`model`].
+pub fn model_with_backbone(
+    path: Option<&std::path::Path>,
+    backbone: Option<&std::path::Path>,
+    device: &Device,
+) -> anyhow::Result<LoadedModel> {
+    match (path, backbone) {
+        (Some(p), Some(dir)) => LoadedModel::from_foundation(
+            stablescore_infer::foundation::load_adapter(p, dir, device)?,
+            device,
+        ),
+        (None, Some(_)) => anyhow::bail!(
+            "--backbone-weights needs --model ADAPTER (an adapter trained on those weights)"
+        ),
+        (p, None) => model(p, device),
+    }
+}
+
 /// A stop flag set by Ctrl-C (a second Ctrl-C exits at once).
 pub fn stop_flag() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));

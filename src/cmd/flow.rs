@@ -14,7 +14,7 @@ use std::time::Instant;
 use anyhow::Context;
 use burn::prelude::Device;
 use stablescore_infer::flow::{FlowConfig, semantic_flows};
-use stablescore_infer::model::{LoadedModel, load_default_model, load_model};
+use stablescore_infer::model::LoadedModel;
 use stablescore_infer::viz::{flow_color_image, matches_image, write_flow_npy};
 use stablescore_infer::{MatchFilter, ViewImage};
 use stablescore_mesh::io;
@@ -32,6 +32,10 @@ pub struct Args {
     /// Model file (default: the weights embedded at build time from models/corr2d.ssc).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// DINOv2 checkpoint directory (config.json + model.safetensors) that the `--model`
+    /// adapter was trained on (docs/dinov2.md).
+    #[arg(long)]
+    pub backbone_weights: Option<PathBuf>,
     /// Views as "azimuth:elevation" in degrees, comma separated, or "default" / "paper".
     #[arg(long)]
     pub views: Option<String>,
@@ -59,10 +63,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let device = Device::flex();
     let t_load = Instant::now();
-    let model: LoadedModel = match &args.model {
-        Some(p) => load_model(p, &device)?,
-        None => load_default_model(&device)?,
-    };
+    let model: LoadedModel = super::common::model_with_backbone(
+        args.model.as_deref(),
+        args.backbone_weights.as_deref(),
+        &device,
+    )?;
     let src =
         io::load(&args.source).with_context(|| format!("cannot load {}", args.source.display()))?;
     let tgt =
