@@ -25,6 +25,8 @@ pub enum MeshErrorKind {
     NonManifold(usize),
     #[error("{0}")]
     Invalid(String),
+    #[error("iterative solver did not converge: {0}")]
+    NotConverged(String),
     #[error("I/O error: {0}")]
     Io(String),
 }
