@@ -17,6 +17,7 @@ pub mod mesh;
 pub mod ops;
 pub mod sample;
 pub mod spectral;
+pub mod zoomout;
 
 pub use error::{MeshError, MeshErrorKind};
 pub use mesh::{Mesh, Skin};

@@ -1,0 +1,281 @@
+//! ZoomOut: a noisy map on a near-isometric pair (a bent trapezoid with shuffled
+//! vertices) gets much better in both directions; the identity stays the identity; bad
+//! input is an error.
+
+use faer::Mat;
+use glam::DVec3;
+use stablescore_mesh::MeshErrorKind;
+use stablescore_mesh::ops::primitives;
+use stablescore_mesh::sample::{self, SplitMix64};
+use stablescore_mesh::spectral::{LbOptions, LbSpectrum, lb_eigen};
+use stablescore_mesh::zoomout::{
+    ZoomOutOptions, functional_map, nearest_rows, pointwise_map, surface_points, zoomout,
+};
+
+type Tri = (Vec<DVec3>, Vec<[u32; 3]>);
+
+/// A flat trapezoid (no reflection symmetry): the 1.7 x 1 grid with heights growing
+/// from 0.7 to 1.2 along x.
+fn trapezoid(nx: usize, ny: usize) -> Tri {
+    let (v, f) = primitives::grid(nx, ny, 1.7 / (nx - 1) as f64, 1.0 / (ny - 1) as f64);
+    let v = v
+        .into_iter()
+        .map(|p| DVec3::new(p.x, p.y * (0.7 + 0.5 * p.x / 1.7), 0.0))
+        .collect();
+    (v, f)
+}
+
+/// Bends the plane z = 0 around a cylinder of radius `r` (an isometry of the plane).
+fn bend(v: &[DVec3], r: f64) -> Vec<DVec3> {
+    v.iter()
+        .map(|p| DVec3::new(r * (p.x / r).sin(), p.y, r * (1.0 - (p.x / r).cos())))
+        .collect()
+}
+
+/// Fisher-Yates: `perm[i]` is the new index of vertex `i`.
+fn shuffle(n: usize, seed: u64) -> Vec<u32> {
+    let mut perm: Vec<u32> = (0..n as u32).collect();
+    let mut rng = SplitMix64::new(seed);
+    for i in (1..n).rev() {
+        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+        perm.swap(i, j);
+    }
+    perm
+}
+
+/// `(source, target)`, target = source bent and with vertices shuffled; ground truth
+/// `perm` (source vertex i is target vertex perm[i]).
+fn pair() -> (Tri, Tri, Vec<u32>) {
+    let (vs, fs) = trapezoid(50, 30);
+    let perm = shuffle(vs.len(), 7);
+    let bent = bend(&vs, 0.8);
+    let mut vt = vec![DVec3::ZERO; vs.len()];
+    for (i, p) in bent.into_iter().enumerate() {
+        vt[perm[i] as usize] = p;
+    }
+    let ft = fs
+        .iter()
+        .map(|t| {
+            [
+                perm[t[0] as usize],
+                perm[t[1] as usize],
+                perm[t[2] as usize],
+            ]
+        })
+        .collect();
+    ((vs, fs), (vt, ft), perm)
+}
+
+/// `truth` with a fraction of the entries replaced by a random vertex of `v` within
+/// `radius` of the true image.
+fn noisy(truth: &[u32], v: &[DVec3], frac: f64, radius: f64, seed: u64) -> Vec<u32> {
+    let mut rng = SplitMix64::new(seed);
+    truth
+        .iter()
+        .map(|&j| {
+            if rng.next_f64() >= frac {
+                return j;
+            }
+            let c = v[j as usize];
+            let near: Vec<u32> = (0..v.len() as u32)
+                .filter(|&k| k != j && v[k as usize].distance(c) <= radius)
+                .collect();
+            near[(rng.next_u64() % near.len() as u64) as usize]
+        })
+        .collect()
+}
+
+/// Mean Euclidean distance on the codomain between mapped and true vertices.
+fn mean_error(map: &[u32], truth: &[u32], v: &[DVec3]) -> f64 {
+    map.iter()
+        .zip(truth)
+        .map(|(&a, &b)| v[a as usize].distance(v[b as usize]))
+        .sum::<f64>()
+        / map.len() as f64
+}
+
+fn spectrum(t: &Tri, k: usize) -> LbSpectrum {
+    lb_eigen(&t.0, &t.1, k, &LbOptions::default()).unwrap()
+}
+
+fn opts() -> ZoomOutOptions {
+    ZoomOutOptions {
+        k0: 15,
+        k_max: 50,
+        step: 5,
+        adjoint: false,
+    }
+}
+
+#[test]
+fn refines_a_noisy_map_on_a_near_isometric_pair_both_ways() {
+    let (src, tgt, perm) = pair();
+    let (ss, st) = (spectrum(&src, 50), spectrum(&tgt, 50));
+    let mut back = vec![0u32; perm.len()];
+    for (i, &j) in perm.iter().enumerate() {
+        back[j as usize] = i as u32;
+    }
+    let init = noisy(&perm, &tgt.0, 0.3, 0.12, 11);
+    let e0 = mean_error(&init, &perm, &tgt.0);
+    assert!(e0 > 0.01, "the initial map should be noisy: {e0}");
+    for adjoint in [false, true] {
+        let o = ZoomOutOptions { adjoint, ..opts() };
+        let r = zoomout(&ss, &st, &init, None, &o).unwrap();
+        let e_fwd = mean_error(&r.source_to_target, &perm, &tgt.0);
+        let e_back = mean_error(&r.target_to_source, &back, &src.0);
+        assert!(
+            e_fwd < e0 / 10.0,
+            "adjoint {adjoint}: forward error {e_fwd} vs initial {e0}"
+        );
+        assert!(
+            e_back < e0 / 10.0,
+            "adjoint {adjoint}: back error {e_back} vs initial {e0}"
+        );
+        assert_eq!(r.fmap_s2t.nrows(), 50);
+        // Surface points: valid barycentrics on faces, close to the true images.
+        let sp = surface_points(
+            &ss,
+            &st,
+            &tgt.1,
+            r.fmap_s2t.as_ref(),
+            &r.source_to_target,
+            adjoint,
+        )
+        .unwrap();
+        for (fi, b) in &sp {
+            assert!((*fi as usize) < tgt.1.len());
+            assert!(
+                b.iter().all(|&x| (-1e-12..=1.0 + 1e-12).contains(&x)),
+                "{b:?}"
+            );
+            assert!((b.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        }
+        let pts = sample::eval_points(&tgt.0, &tgt.1, &sp);
+        let e_pts = pts
+            .iter()
+            .zip(&perm)
+            .map(|(p, &j)| p.distance(tgt.0[j as usize]))
+            .sum::<f64>()
+            / pts.len() as f64;
+        assert!(
+            e_pts < e0 / 10.0,
+            "adjoint {adjoint}: surface points error {e_pts}"
+        );
+    }
+    // A given back map is used (here: the noisy truth), and refined as well.
+    let init_back = noisy(&back, &src.0, 0.3, 0.12, 12);
+    let eb0 = mean_error(&init_back, &back, &src.0);
+    let r = zoomout(&ss, &st, &init, Some(&init_back), &opts()).unwrap();
+    assert!(mean_error(&r.target_to_source, &back, &src.0) < eb0 / 10.0);
+}
+
+#[test]
+fn identity_map_stays_identity() {
+    let (src, _, _) = pair();
+    let sp = spectrum(&src, 40);
+    let id: Vec<u32> = (0..sp.n() as u32).collect();
+    for adjoint in [false, true] {
+        let o = ZoomOutOptions {
+            k0: 10,
+            k_max: 40,
+            step: 10,
+            adjoint,
+        };
+        let r = zoomout(&sp, &sp, &id, None, &o).unwrap();
+        assert_eq!(r.source_to_target, id);
+        assert_eq!(r.target_to_source, id);
+        // C = Φ^T M Φ = I.
+        let c = &r.fmap_s2t;
+        let dev = (0..40)
+            .flat_map(|p| (0..40).map(move |q| (p, q)))
+            .map(|(p, q)| (c[(p, q)] - if p == q { 1.0 } else { 0.0 }).abs())
+            .fold(0.0f64, f64::max);
+        assert!(dev < 1e-8, "C - I = {dev:e}");
+        let pts = surface_points(&sp, &sp, &src.1, c.as_ref(), &id, adjoint).unwrap();
+        let pos = sample::eval_points(&src.0, &src.1, &pts);
+        for (p, q) in pos.iter().zip(&src.0) {
+            assert!(p.distance(*q) < 1e-6, "{p} vs {q}");
+        }
+    }
+}
+
+#[test]
+fn nearest_rows_matches_a_naive_search() {
+    let mut rng = SplitMix64::new(3);
+    let db = Mat::<f64>::from_fn(3000, 17, |_, _| rng.next_f64());
+    let q = Mat::<f64>::from_fn(500, 17, |_, _| rng.next_f64());
+    let nn = nearest_rows(db.as_ref(), q.as_ref());
+    for (i, &j) in nn.iter().enumerate() {
+        let d = |k: usize| {
+            (0..17)
+                .map(|c| (db[(k, c)] - q[(i, c)]).powi(2))
+                .sum::<f64>()
+        };
+        let best = (0..3000).min_by(|&a, &b| d(a).total_cmp(&d(b))).unwrap();
+        assert!(d(j as usize) <= d(best) + 1e-12, "query {i}: {j} vs {best}");
+    }
+}
+
+#[test]
+fn bad_input_is_an_error_not_a_panic() {
+    let (src, tgt, perm) = pair();
+    let (ss, st) = (spectrum(&src, 30), spectrum(&tgt, 20));
+    let is_invalid = |e: stablescore_mesh::MeshError| matches!(e.kind, MeshErrorKind::Invalid(_));
+    let o = ZoomOutOptions {
+        k0: 10,
+        k_max: 20,
+        step: 5,
+        adjoint: false,
+    };
+    // Wrong length, index out of range, in either map.
+    assert!(is_invalid(
+        zoomout(&ss, &st, &perm[1..], None, &o).unwrap_err()
+    ));
+    let mut bad = perm.clone();
+    bad[5] = st.n() as u32;
+    assert!(is_invalid(zoomout(&ss, &st, &bad, None, &o).unwrap_err()));
+    assert!(is_invalid(
+        zoomout(&ss, &st, &perm, Some(&perm[2..]), &o).unwrap_err()
+    ));
+    assert!(is_invalid(
+        zoomout(&ss, &st, &perm, Some(&bad), &o).unwrap_err()
+    ));
+    // k beyond the eigenpairs of either spectrum; bad schedules.
+    for (k0, k_max, step) in [
+        (10, 21, 5),
+        (10, 31, 5),
+        (0, 20, 5),
+        (10, 20, 0),
+        (21, 20, 5),
+    ] {
+        let o = ZoomOutOptions {
+            k0,
+            k_max,
+            step,
+            adjoint: false,
+        };
+        assert!(
+            is_invalid(zoomout(&ss, &st, &perm, None, &o).unwrap_err()),
+            "{k0} {k_max} {step}"
+        );
+    }
+    assert!(is_invalid(functional_map(&ss, &st, &perm, 21).unwrap_err()));
+    assert!(is_invalid(functional_map(&ss, &st, &bad, 10).unwrap_err()));
+    let rect = Mat::<f64>::zeros(10, 12);
+    assert!(is_invalid(
+        pointwise_map(&ss, &st, rect.as_ref(), false).unwrap_err()
+    ));
+    let c = functional_map(&ss, &st, &perm, 10).unwrap();
+    assert!(is_invalid(
+        surface_points(&ss, &st, &tgt.1, c.as_ref(), &bad, false).unwrap_err()
+    ));
+    let bad_faces = vec![[0, 1, st.n() as u32]];
+    let e = surface_points(&ss, &st, &bad_faces, c.as_ref(), &perm, false).unwrap_err();
+    assert!(
+        matches!(e.kind, MeshErrorKind::IndexOutOfRange { .. }),
+        "{e}"
+    );
+    // A target vertex no face uses.
+    let e = surface_points(&ss, &st, &tgt.1[..10], c.as_ref(), &perm, false).unwrap_err();
+    assert!(is_invalid(e));
+}
