@@ -8,6 +8,7 @@
 
 pub mod bvh;
 pub mod clean;
+pub mod decimate;
 pub mod error;
 pub mod geodesic;
 pub mod io;

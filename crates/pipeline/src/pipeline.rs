@@ -10,7 +10,10 @@ use stablescore_infer::flow::{FlowConfig, SemanticFlow, embedding_grids, semanti
 use stablescore_infer::model::LoadedModel;
 use stablescore_infer::{ImageKind, ViewImage};
 use stablescore_mesh::Mesh;
+use stablescore_mesh::clean::{CleanOptions, clean};
+use stablescore_mesh::decimate::{DecimateOptions, decimate};
 use stablescore_register::frame::Similarity;
+use stablescore_register::multires::{ProxyDeformation, carry_over};
 use stablescore_register::{RegisterConfig, Registrar, RegistrationResult, RunControl};
 use stablescore_render::{self as render, BACKGROUND, Camera, Raster, RigConfig, ViewRig};
 
@@ -355,7 +358,7 @@ pub fn run_pipeline(
         control,
     };
     match &cfg.rotation_search {
-        None => job.stages(source, target),
+        None => job.resolutions(source, target),
         Some(search) => job.with_rotation_search(source, target, search),
     }
 }
@@ -434,7 +437,7 @@ impl Job<'_> {
                 .collect(),
             ..target.clone()
         };
-        let mut out = self.stages(source, &turned)?;
+        let mut out = self.resolutions(source, &turned)?;
         let tf_turned = Similarity::unit_frame(&turned.v, &turned.f);
         for p in &mut out.result.vertices {
             *p = tf.from_unit(r * tf_turned.to_unit(*p));
@@ -451,7 +454,7 @@ impl Job<'_> {
         let cfg = self.cfg;
         let stages = cfg.refine_rounds + 1;
         if stages == 1 || cfg.guidance == Guidance::None {
-            return self.stage(source, target, self.control);
+            return self.stage(source, target, self.control, None);
         }
         let total = self.control.iterations.unwrap_or(cfg.register.iterations);
         anyhow::ensure!(
@@ -467,7 +470,7 @@ impl Job<'_> {
                 iterations: Some(iters),
                 ..self.control.clone()
             };
-            let mut out = self.stage(&current, target, &ctl)?;
+            let mut out = self.stage(&current, target, &ctl, None)?;
             for (k, v) in &out.timings {
                 *timings.entry(k.clone()).or_insert(0.0) += v;
             }
@@ -487,12 +490,132 @@ impl Job<'_> {
         unreachable!("the last stage returns")
     }
 
-    /// One registration: set-up, the guidance term, the run.
+    /// The coarse-to-fine schedule ([`MultiresConfig`]): the refinement stages on a
+    /// decimated proxy of the source, its deformation carried to the full source, and a
+    /// short full-resolution stage. Plain [`stages`](Self::stages) when it is off or the
+    /// source is small.
+    fn resolutions(&self, source: &Mesh, target: &Mesh) -> anyhow::Result<PipelineOutput> {
+        let mr = &self.cfg.register.multires;
+        let total = self
+            .control
+            .iterations
+            .unwrap_or(self.cfg.register.iterations);
+        if mr.proxy_faces == 0
+            || source.f.len() * 2 < mr.proxy_faces * 3
+            || self.cfg.register.deform != stablescore_register::DeformKind::Jacobian
+            || total < 2 * mr.fine_iterations.max(1)
+        {
+            return self.stages(source, target);
+        }
+        let t = Instant::now();
+        let cleaned = clean(source, &CleanOptions::default());
+        let d = decimate(
+            &cleaned.mesh.v,
+            &cleaned.mesh.f,
+            &DecimateOptions {
+                target_faces: mr.proxy_faces,
+                ..Default::default()
+            },
+        )?;
+        let proxy = Mesh::new(d.vertices(&cleaned.mesh.v), d.faces);
+        let decimate_s = t.elapsed().as_secs_f64();
+
+        let coarse_iters = total - mr.fine_iterations;
+        let coarse_ctl = RunControl {
+            iterations: Some(coarse_iters),
+            ..self.control.clone()
+        };
+        let coarse_job = Job {
+            control: &coarse_ctl,
+            ..self.clone_ref()
+        };
+        let coarse = coarse_job.stages(&proxy, target)?;
+        let field = coarse
+            .result
+            .field
+            .clone()
+            .ok_or_else(|| anyhow::anyhow!("the proxy registration returned no Jacobians"))?;
+        let frame = coarse.result.source_frame;
+        let tf = coarse.result.target_frame;
+        let carry = ProxyDeformation {
+            vertices: proxy.v.iter().map(|&p| frame.to_unit(p)).collect(),
+            faces: proxy.f.clone(),
+            frame,
+            field,
+            deformed: coarse
+                .result
+                .vertices
+                .iter()
+                .map(|&p| tf.to_unit(p))
+                .collect(),
+        };
+        // Stopped during the proxy stage: the full stage sees the stop at once and returns
+        // the carried deformation.
+
+        let fine_cfg = PipelineConfig {
+            register: RegisterConfig {
+                learning_rate: self.cfg.register.learning_rate * mr.fine_lr_scale,
+                lambda_identity_start: self.cfg.register.lambda_identity_end,
+                ..self.cfg.register.clone()
+            },
+            ..self.cfg.clone()
+        };
+        let fine_ctl = RunControl {
+            iterations: Some(mr.fine_iterations),
+            ..self.control.clone()
+        };
+        let fine_job = Job {
+            cfg: &fine_cfg,
+            control: &fine_ctl,
+            ..self.clone_ref()
+        };
+        let mut out = fine_job.stage(source, target, &fine_ctl, Some(&carry))?;
+        let mut timings = BTreeMap::new();
+        timings.insert("decimate_s".to_string(), decimate_s);
+        timings.insert("proxy_faces".to_string(), proxy.f.len() as f64);
+        for (k, v) in &coarse.timings {
+            timings.insert(format!("proxy_{k}"), *v);
+        }
+        let rt = &coarse.result.timings;
+        timings.insert("proxy_iteration_ms".to_string(), rt.iteration_ms);
+        for (k, v) in [
+            ("solve", rt.solve_ms),
+            ("regularizers", rt.regularizers_ms),
+            ("backward", rt.backward_ms),
+            ("optimizer", rt.optimizer_ms),
+        ]
+        .into_iter()
+        .chain(rt.losses_ms.iter().map(|(k, v)| (k.as_str(), *v)))
+        {
+            timings.insert(format!("proxy_{k}_ms"), v);
+        }
+        for (k, v) in &out.timings {
+            timings.insert(format!("fine_{k}"), *v);
+        }
+        out.timings = timings;
+        out.result.iterations_run += coarse.result.iterations_run;
+        Ok(out)
+    }
+
+    /// A copy of the shared references (for a job with other settings).
+    fn clone_ref(&self) -> Job<'_> {
+        Job {
+            model: self.model,
+            cfg: self.cfg,
+            device: self.device.clone(),
+            infer_device: self.infer_device,
+            control: self.control,
+        }
+    }
+
+    /// One registration: set-up (started from `carry` when given), the guidance term, the
+    /// run.
     fn stage(
         &self,
         source: &Mesh,
         target: &Mesh,
         control: &RunControl,
+        carry: Option<&ProxyDeformation>,
     ) -> anyhow::Result<PipelineOutput> {
         let mut timings = BTreeMap::new();
         let t = Instant::now();
@@ -503,6 +626,10 @@ impl Job<'_> {
             self.device.clone(),
             ("source", "target"),
         )?;
+        if let Some(c) = carry {
+            let field = carry_over(c, &reg)?;
+            reg.start_from(field)?;
+        }
         timings.insert("setup_s".to_string(), t.elapsed().as_secs_f64());
         let guide = match self.cfg.guidance {
             Guidance::None => None,

@@ -105,6 +105,31 @@ impl Default for ConvergenceConfig {
     }
 }
 
+/// Multi-resolution registration (run by the pipeline): most of the schedule on a decimated
+/// proxy of the source, the result carried to the full source
+/// ([`crate::multires::carry_over`]) for a short full-resolution stage.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MultiresConfig {
+    /// Faces of the proxy (0 = off; also off when the source has fewer than
+    /// `1.5 * proxy_faces` faces).
+    pub proxy_faces: usize,
+    /// Iterations of the full-resolution stage (taken from the schedule's total).
+    pub fine_iterations: usize,
+    /// Learning rate of the full-resolution stage, as a fraction of `learning_rate`.
+    pub fine_lr_scale: f64,
+}
+
+impl Default for MultiresConfig {
+    fn default() -> Self {
+        Self {
+            proxy_faces: 0,
+            fine_iterations: 300,
+            fine_lr_scale: 0.3,
+        }
+    }
+}
+
 /// Rendered-normal term settings.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
@@ -174,6 +199,8 @@ pub struct RegisterConfig {
     pub optimize_translation: bool,
     /// Early stop on convergence (off by default).
     pub convergence: ConvergenceConfig,
+    /// Coarse-to-fine schedule on a decimated proxy (run by the pipeline).
+    pub multires: MultiresConfig,
     pub chamfer: ChamferConfig,
     pub normal: NormalConfig,
 }
@@ -198,6 +225,7 @@ impl Default for RegisterConfig {
             regularizer_norm: RegularizerNorm::Squared,
             optimize_translation: true,
             convergence: ConvergenceConfig::default(),
+            multires: MultiresConfig::default(),
             chamfer: ChamferConfig::default(),
             normal: NormalConfig::default(),
         }
@@ -270,6 +298,13 @@ impl RegisterConfig {
             return bad(format!(
                 "convergence.window must be >= 1 and convergence.min_fraction in [0, 1], got {} and {}",
                 c.window, c.min_fraction
+            ));
+        }
+        let m = &self.multires;
+        if !(m.fine_lr_scale > 0.0 && m.fine_lr_scale <= 1.0) {
+            return bad(format!(
+                "multires.fine_lr_scale must be in (0, 1], got {}",
+                m.fine_lr_scale
             ));
         }
         if !(0.0..=1.0).contains(&self.lr_final_fraction) {

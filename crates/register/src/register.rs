@@ -49,6 +49,15 @@ pub struct Deformation {
     pub displacements: Option<Param<Tensor<2>>>,
 }
 
+/// The optimised variables on the host, to start a run from (multi-resolution) or read
+/// back after one: `J~` as `F x 3 x 3` row-major (cleaned source faces) and one translation
+/// per connected component.
+#[derive(Clone, Debug, Default)]
+pub struct JacobianField {
+    pub jacobians: Vec<f64>,
+    pub translations: Vec<DVec3>,
+}
+
 /// How a term's weight evolves over the `n_iter` iterations.
 #[derive(Clone, Copy, Debug)]
 enum Weight {
@@ -160,6 +169,9 @@ pub struct RegistrationResult {
     pub timings: Timings,
     pub source_frame: Similarity,
     pub target_frame: Similarity,
+    /// The final Jacobians and translations (NJF deformation only).
+    #[serde(skip)]
+    pub field: Option<JacobianField>,
 }
 
 /// A prepared registration of one source onto one target.
@@ -183,6 +195,8 @@ pub struct Registrar {
     cameras: Vec<Camera>,
     /// Seconds spent in [`Registrar::new`].
     setup_s: f64,
+    /// Where the NJF deformation starts (identity Jacobians, zero translations if `None`).
+    initial: Option<JacobianField>,
 }
 
 fn check_mesh(m: &Mesh, what: &str) -> Result<()> {
@@ -339,7 +353,37 @@ impl Registrar {
             losses,
             cameras,
             setup_s: start.elapsed().as_secs_f64(),
+            initial: None,
         })
+    }
+
+    /// Starts the NJF deformation from `field` instead of the identity (e.g. Jacobians
+    /// carried over from a coarser proxy). Errors when the sizes do not match the cleaned
+    /// source (`9 F` Jacobian entries, one translation per component) or a value is not
+    /// finite.
+    pub fn start_from(&mut self, field: JacobianField) -> Result<()> {
+        let (nf, nc) = (self.source_f.len(), self.solver.n_components());
+        if field.jacobians.len() != 9 * nf || field.translations.len() != nc {
+            return Err(RegisterError::BadMesh {
+                what: "initial deformation".into(),
+                msg: format!(
+                    "{} Jacobian entries and {} translations given, the source needs {} and {nc}",
+                    field.jacobians.len(),
+                    field.translations.len(),
+                    9 * nf
+                ),
+            });
+        }
+        if field.jacobians.iter().any(|x| !x.is_finite())
+            || field.translations.iter().any(|t| !t.is_finite())
+        {
+            return Err(RegisterError::BadMesh {
+                what: "initial deformation".into(),
+                msg: "a Jacobian or translation is not finite".into(),
+            });
+        }
+        self.initial = Some(field);
+        Ok(())
     }
 
     /// Attaches a further loss term (e.g. the semantic flow, with `cfg.lambda_flow`). It
@@ -438,8 +482,16 @@ impl Registrar {
                 displacements: Some(Param::from_tensor(d)),
             };
         }
-        let jac = tensor::identity_jacobians(self.source_f.len(), &self.device);
-        let t = Tensor::<2>::zeros([self.solver.n_components(), 3], &self.device);
+        let (jac, t) = match &self.initial {
+            None => (
+                tensor::identity_jacobians(self.source_f.len(), &self.device),
+                Tensor::<2>::zeros([self.solver.n_components(), 3], &self.device),
+            ),
+            Some(init) => (
+                tensor::mat3s(&init.jacobians, &self.device),
+                tensor::points(&init.translations, &self.device),
+            ),
+        };
         Deformation {
             jacobians: Some(Param::from_tensor(jac)),
             translations: Some(Param::from_tensor(t)),
@@ -575,6 +627,17 @@ impl Registrar {
         // ---- The result --------------------------------------------------------------
         let phi = tensor::to_points(&self.realize(&model, &source_t, &component));
         let timings = clock.timings(self.setup_s, t_opt.elapsed(), iters_run);
+        let field = match (&model.jacobians, &model.translations) {
+            (Some(j), Some(t)) => Some(JacobianField {
+                jacobians: j.val().to_data().iter::<f64>().collect(),
+                translations: if cfg.optimize_translation {
+                    tensor::to_points(&t.val())
+                } else {
+                    vec![DVec3::ZERO; self.solver.n_components()]
+                },
+            }),
+            _ => None,
+        };
         Ok(RegistrationResult {
             vertices: self.to_input_topology(&phi),
             iterations_run: iters_run,
@@ -585,6 +648,7 @@ impl Registrar {
             timings,
             source_frame: self.source_frame,
             target_frame: self.target_frame,
+            field,
         })
     }
 
