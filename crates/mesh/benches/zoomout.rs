@@ -1,7 +1,8 @@
 //! ZoomOut benchmark: two ~13k-vertex meshes (a bent trapezoid and the same surface bent
 //! further, vertices shuffled), k = 20..100 by 5, both directions, from a map with 30%
 //! of the vertices sent to a random vertex nearby. Run with
-//! `cargo bench -p stablescore-mesh --bench zoomout`; prints seconds and the mean error.
+//! `cargo bench -p stablescore-mesh --bench zoomout`; prints seconds and the mean error,
+//! for exact ZoomOut and the sub-sampled variant (2000 samples).
 //! Threads: rayon's default pool (set RAYON_NUM_THREADS to pin it).
 
 use std::time::Instant;
@@ -68,21 +69,31 @@ fn main() {
     let t_spec = t.elapsed().as_secs_f64();
     let q = Mat::<f64>::from_fn(n, 100, |i, j| ss.eigenvectors[(i, j)]);
     let t = Instant::now();
-    let nn = nearest_rows(st.eigenvectors.as_ref(), q.as_ref());
+    let nn = nearest_rows(st.eigenvectors.as_ref(), q.as_ref()).expect("nearest_rows");
     let t_nn = t.elapsed().as_secs_f64();
     std::hint::black_box(nn);
     let t = Instant::now();
     let r = zoomout(&ss, &st, &init, None, &ZoomOutOptions::default()).expect("zoomout");
     let t_zo = t.elapsed().as_secs_f64();
+    let fast = ZoomOutOptions {
+        n_samples: Some(2000),
+        ..Default::default()
+    };
+    let t = Instant::now();
+    let rf = zoomout(&ss, &st, &init, None, &fast).expect("zoomout, sub-sampled");
+    let t_fast = t.elapsed().as_secs_f64();
     println!("| step | vertices | seconds |");
     println!("|---|---|---|");
     println!("| 2 spectra, k = 100 | {n} + {n} | {t_spec:.2} |");
     println!("| one nearest_rows, k = 100 | {n} x {n} | {t_nn:.2} |");
     println!("| ZoomOut k = 20..100 by 5, both directions | {n} + {n} | {t_zo:.2} |");
+    println!("| same, 2000 samples (fast variant) | {n} + {n} | {t_fast:.2} |");
     println!(
-        "\nmean error (target units, surface 1.7 x ~0.95): initial {:.4}, refined {:.4}",
+        "\nmean error (target units, surface 1.7 x ~0.95): initial {:.4}, refined {:.4}, \
+         refined with 2000 samples {:.4}",
         err(&init),
-        err(&r.source_to_target)
+        err(&r.source_to_target),
+        err(&rf.source_to_target)
     );
     println!("(rayon threads: {threads})");
 }

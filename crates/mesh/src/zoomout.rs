@@ -26,10 +26,15 @@
 //! source's eigenbasis may come from another embedding of its connectivity (e.g. the
 //! registered mesh).
 //!
+//! [`ZoomOutOptions::n_samples`] selects the paper's fast variant: the iterations run on
+//! farthest-point samples of the domain and only the last map is computed for all
+//! vertices.
+//!
 //! Nearest neighbours are exact, by blocked brute force: `||q - d||² = |d|² - 2 q·d + |q|²`
 //! with the products as matrix multiplications, in parallel over query blocks.
 
 use faer::linalg::matmul::matmul;
+use faer::linalg::solvers::Solve;
 use faer::{Accum, Mat, MatRef, Par};
 use rayon::prelude::*;
 
@@ -49,6 +54,13 @@ pub struct ZoomOutOptions {
     /// Pointwise step `argmin_j ||Φ_t[j] C^T - Φ_s[i]||` (the paper's form) instead of
     /// the least-squares `argmin_j ||Φ_t[j] - Φ_s[i] C||`.
     pub adjoint: bool,
+    /// Fast ZoomOut (the paper's sub-sampled variant): iterate on this many vertices of
+    /// the map's domain (farthest-point samples in the spectral embedding of the first
+    /// `min(k0, 16)` eigenfunctions, at least `2 k_max`), fitting each `C` by
+    /// mass-weighted least squares on them,
+    /// `C = (Φ_S^T W Φ_S)^{-1} Φ_S^T W Φ_b[T(S)]`, and compute the full map once, at
+    /// `k_max`. `None` (default): all vertices, exact ZoomOut.
+    pub n_samples: Option<usize>,
 }
 
 impl Default for ZoomOutOptions {
@@ -59,6 +71,7 @@ impl Default for ZoomOutOptions {
             k_max: 100,
             step: 5,
             adjoint: false,
+            n_samples: None,
         }
     }
 }
@@ -136,15 +149,19 @@ fn functional_map_unchecked(a: &LbSpectrum, b: &LbSpectrum, map: &[u32], k: usiz
 }
 
 /// Query and database embeddings of the pointwise step for `C` (k x k) and `a -> b`:
-/// `(Φ_a C, Φ_b)` or, adjoint, `(Φ_a, Φ_b C^T)`.
+/// `(Φ_a C, Φ_b)` or, adjoint, `(Φ_a, Φ_b C^T)`; queries only for `rows` if given.
 fn embeddings(
     a: &LbSpectrum,
     b: &LbSpectrum,
     c: MatRef<'_, f64>,
     adjoint: bool,
+    rows: Option<&[u32]>,
 ) -> (Mat<f64>, Mat<f64>) {
     let k = c.nrows();
-    let phi_a = a.eigenvectors.subcols(0, k);
+    let phi_a = match rows {
+        None => a.eigenvectors.subcols(0, k).to_owned(),
+        Some(r) => Mat::<f64>::from_fn(r.len(), k, |i, p| a.eigenvectors[(r[i] as usize, p)]),
+    };
     let phi_b = b.eigenvectors.subcols(0, k);
     if adjoint {
         let mut db = Mat::<f64>::zeros(b.n(), k);
@@ -156,12 +173,95 @@ fn embeddings(
             1.0,
             Par::rayon(0),
         );
-        (phi_a.to_owned(), db)
+        (phi_a, db)
     } else {
-        let mut q = Mat::<f64>::zeros(a.n(), k);
-        matmul(q.as_mut(), Accum::Replace, phi_a, c, 1.0, Par::rayon(0));
+        let mut q = Mat::<f64>::zeros(phi_a.nrows(), k);
+        matmul(
+            q.as_mut(),
+            Accum::Replace,
+            phi_a.as_ref(),
+            c,
+            1.0,
+            Par::rayon(0),
+        );
         (q, phi_b.to_owned())
     }
+}
+
+/// Mass-weighted least-squares functional map on the sampled rows `s` of `a` with images
+/// `map_s`: `C = (Φ_S^T W Φ_S)^{-1} Φ_S^T W Φ_b[map_s]` (k x k).
+fn fit_subsampled(
+    a: &LbSpectrum,
+    b: &LbSpectrum,
+    s: &[u32],
+    map_s: &[u32],
+    k: usize,
+) -> Result<Mat<f64>> {
+    let phi = Mat::<f64>::from_fn(s.len(), k, |i, p| a.eigenvectors[(s[i] as usize, p)]);
+    let wphi = Mat::<f64>::from_fn(s.len(), k, |i, p| a.mass[s[i] as usize] * phi[(i, p)]);
+    let img = Mat::<f64>::from_fn(s.len(), k, |i, q| b.eigenvectors[(map_s[i] as usize, q)]);
+    let mut gram = Mat::<f64>::zeros(k, k);
+    let mut rhs = Mat::<f64>::zeros(k, k);
+    matmul(
+        gram.as_mut(),
+        Accum::Replace,
+        wphi.transpose(),
+        phi.as_ref(),
+        1.0,
+        Par::Seq,
+    );
+    matmul(
+        rhs.as_mut(),
+        Accum::Replace,
+        wphi.transpose(),
+        img.as_ref(),
+        1.0,
+        Par::Seq,
+    );
+    let llt = gram.llt(faer::Side::Lower).map_err(|e| {
+        MeshError::new(MeshErrorKind::Invalid(format!(
+            "ZoomOut: the {} samples do not determine a {k}x{k} functional map ({e:?}); use more",
+            s.len()
+        )))
+    })?;
+    Ok(llt.solve(rhs))
+}
+
+/// `count` farthest-point samples (starting at vertex 0) in the embedding `x` (n x d).
+fn farthest_point_samples(x: MatRef<'_, f64>, count: usize) -> Vec<u32> {
+    const CHUNK: usize = 4096;
+    let (n, d) = (x.nrows(), x.ncols());
+    let rows: Vec<f64> = (0..n)
+        .flat_map(|i| (0..d).map(move |c| x[(i, c)]))
+        .collect();
+    let mut dist = vec![f64::INFINITY; n];
+    let mut out = Vec::with_capacity(count.min(n));
+    let mut cur = 0usize;
+    while out.len() < count.min(n) {
+        out.push(cur as u32);
+        let p = &rows[cur * d..cur * d + d];
+        let (far, _) = dist
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .map(|(ci, ch)| {
+                let mut best = (0usize, -1.0f64);
+                for (o, di) in ch.iter_mut().enumerate() {
+                    let i = ci * CHUNK + o;
+                    let r = &rows[i * d..i * d + d];
+                    let e: f64 = p.iter().zip(r).map(|(u, v)| (u - v) * (u - v)).sum();
+                    if e < *di {
+                        *di = e;
+                    }
+                    if *di > best.1 {
+                        best = (i, *di);
+                    }
+                }
+                best
+            })
+            .reduce(|| (0, -1.0), |u, v| if v.1 > u.1 { v } else { u });
+        cur = far;
+    }
+    out
 }
 
 /// Vertex map `a -> b` from a functional map `C` (k x k, `b` coefficients to `a`
@@ -180,20 +280,31 @@ pub fn pointwise_map(
         ));
     }
     check_k(c.nrows(), a, b)?;
-    let (q, d) = embeddings(a, b, c, adjoint);
-    Ok(nearest_rows(d.as_ref(), q.as_ref()))
+    let (q, d) = embeddings(a, b, c, adjoint, None);
+    Ok(nearest_rows_unchecked(d.as_ref(), q.as_ref()))
 }
 
 /// For each row of `queries` (n_q x k), the index of the nearest row of `database`
 /// (n_d x k, n_d >= 1) in Euclidean distance; ties go to the lowest index. Exact blocked
 /// brute force: `argmin_j |d_j|² - 2 q·d_j`, the products by matrix multiplication,
 /// query blocks in parallel.
-pub fn nearest_rows(database: MatRef<'_, f64>, queries: MatRef<'_, f64>) -> Vec<u32> {
-    assert_eq!(
-        database.ncols(),
-        queries.ncols(),
-        "nearest_rows: dimension mismatch"
-    );
+///
+/// Errors when the dimensions differ or the database is empty (and there are queries).
+pub fn nearest_rows(database: MatRef<'_, f64>, queries: MatRef<'_, f64>) -> Result<Vec<u32>> {
+    if database.ncols() != queries.ncols() {
+        return invalid(format!(
+            "nearest_rows: database has {} columns, queries {}",
+            database.ncols(),
+            queries.ncols()
+        ));
+    }
+    if database.nrows() == 0 && queries.nrows() > 0 {
+        return invalid("nearest_rows: empty database".into());
+    }
+    Ok(nearest_rows_unchecked(database, queries))
+}
+
+fn nearest_rows_unchecked(database: MatRef<'_, f64>, queries: MatRef<'_, f64>) -> Vec<u32> {
     const QB: usize = 64;
     const DB: usize = 2048;
     let (nd, nq) = (database.nrows(), queries.nrows());
@@ -249,14 +360,31 @@ fn refine(
     b: &LbSpectrum,
     mut map: Vec<u32>,
     opts: &ZoomOutOptions,
-) -> (Vec<u32>, Mat<f64>) {
+) -> Result<(Vec<u32>, Mat<f64>)> {
     let mut c = Mat::<f64>::zeros(0, 0);
-    for k in schedule(opts) {
-        c = functional_map_unchecked(a, b, &map, k);
-        let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint);
-        map = nearest_rows(d.as_ref(), q.as_ref());
+    let n_samples = opts.n_samples.map(|s| s.max(2 * opts.k_max));
+    match n_samples {
+        Some(ns) if ns < a.n() => {
+            let emb = a.eigenvectors.subcols(0, opts.k0.min(16));
+            let s = farthest_point_samples(emb, ns);
+            let mut map_s: Vec<u32> = s.iter().map(|&i| map[i as usize]).collect();
+            for k in schedule(opts) {
+                c = fit_subsampled(a, b, &s, &map_s, k)?;
+                let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, Some(&s));
+                map_s = nearest_rows_unchecked(d.as_ref(), q.as_ref());
+            }
+            let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, None);
+            map = nearest_rows_unchecked(d.as_ref(), q.as_ref());
+        }
+        _ => {
+            for k in schedule(opts) {
+                c = functional_map_unchecked(a, b, &map, k);
+                let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, None);
+                map = nearest_rows_unchecked(d.as_ref(), q.as_ref());
+            }
+        }
     }
-    (map, c)
+    Ok((map, c))
 }
 
 /// ZoomOut in both directions from `source_to_target` (one target vertex per source
@@ -289,15 +417,16 @@ pub fn zoomout(
         }
         None => {
             let c = functional_map_unchecked(source, target, source_to_target, opts.k0);
-            let (q, d) = embeddings(source, target, c.as_ref(), false);
+            let (q, d) = embeddings(source, target, c.as_ref(), false, None);
             // Database: the source rows mapped into target coordinates; queries: target.
-            nearest_rows(q.as_ref(), d.as_ref())
+            nearest_rows_unchecked(q.as_ref(), d.as_ref())
         }
     };
-    let ((s2t, fmap_s2t), (t2s, fmap_t2s)) = rayon::join(
+    let (fwd, back) = rayon::join(
         || refine(source, target, source_to_target.to_vec(), opts),
         || refine(target, source, t2s, opts),
     );
+    let ((s2t, fmap_s2t), (t2s, fmap_t2s)) = (fwd?, back?);
     Ok(ZoomOutResult {
         source_to_target: s2t,
         target_to_source: t2s,
@@ -422,7 +551,7 @@ pub fn surface_points(
             "surface_points: vertex {i} maps to vertex {j}, which no face uses"
         ));
     }
-    let (q, d) = embeddings(a, b, c, adjoint);
+    let (q, d) = embeddings(a, b, c, adjoint, None);
     let k = c.nrows();
     let row = |m: &Mat<f64>, i: usize| -> Vec<f64> { (0..k).map(|c| m[(i, c)]).collect() };
     Ok((0..a.n())

@@ -104,6 +104,7 @@ fn opts() -> ZoomOutOptions {
         k_max: 50,
         step: 5,
         adjoint: false,
+        n_samples: None,
     }
 }
 
@@ -118,18 +119,23 @@ fn refines_a_noisy_map_on_a_near_isometric_pair_both_ways() {
     let init = noisy(&perm, &tgt.0, 0.3, 0.12, 11);
     let e0 = mean_error(&init, &perm, &tgt.0);
     assert!(e0 > 0.01, "the initial map should be noisy: {e0}");
-    for adjoint in [false, true] {
-        let o = ZoomOutOptions { adjoint, ..opts() };
+    // Exact ZoomOut, its adjoint form, and the sub-sampled variant (300 of 1500).
+    for (adjoint, n_samples) in [(false, None), (true, None), (false, Some(300))] {
+        let o = ZoomOutOptions {
+            adjoint,
+            n_samples,
+            ..opts()
+        };
         let r = zoomout(&ss, &st, &init, None, &o).unwrap();
         let e_fwd = mean_error(&r.source_to_target, &perm, &tgt.0);
         let e_back = mean_error(&r.target_to_source, &back, &src.0);
         assert!(
             e_fwd < e0 / 10.0,
-            "adjoint {adjoint}: forward error {e_fwd} vs initial {e0}"
+            "adjoint {adjoint}, samples {n_samples:?}: forward error {e_fwd} vs initial {e0}"
         );
         assert!(
             e_back < e0 / 10.0,
-            "adjoint {adjoint}: back error {e_back} vs initial {e0}"
+            "adjoint {adjoint}, samples {n_samples:?}: back error {e_back} vs initial {e0}"
         );
         assert_eq!(r.fmap_s2t.nrows(), 50);
         // Surface points: valid barycentrics on faces, close to the true images.
@@ -159,7 +165,7 @@ fn refines_a_noisy_map_on_a_near_isometric_pair_both_ways() {
             / pts.len() as f64;
         assert!(
             e_pts < e0 / 10.0,
-            "adjoint {adjoint}: surface points error {e_pts}"
+            "adjoint {adjoint}, samples {n_samples:?}: surface points error {e_pts}"
         );
     }
     // A given back map is used (here: the noisy truth), and refined as well.
@@ -180,6 +186,7 @@ fn identity_map_stays_identity() {
             k_max: 40,
             step: 10,
             adjoint,
+            n_samples: None,
         };
         let r = zoomout(&sp, &sp, &id, None, &o).unwrap();
         assert_eq!(r.source_to_target, id);
@@ -204,7 +211,7 @@ fn nearest_rows_matches_a_naive_search() {
     let mut rng = SplitMix64::new(3);
     let db = Mat::<f64>::from_fn(3000, 17, |_, _| rng.next_f64());
     let q = Mat::<f64>::from_fn(500, 17, |_, _| rng.next_f64());
-    let nn = nearest_rows(db.as_ref(), q.as_ref());
+    let nn = nearest_rows(db.as_ref(), q.as_ref()).unwrap();
     for (i, &j) in nn.iter().enumerate() {
         let d = |k: usize| {
             (0..17)
@@ -225,7 +232,7 @@ fn bad_input_is_an_error_not_a_panic() {
         k0: 10,
         k_max: 20,
         step: 5,
-        adjoint: false,
+        ..Default::default()
     };
     // Wrong length, index out of range, in either map.
     assert!(is_invalid(
@@ -252,7 +259,7 @@ fn bad_input_is_an_error_not_a_panic() {
             k0,
             k_max,
             step,
-            adjoint: false,
+            ..Default::default()
         };
         assert!(
             is_invalid(zoomout(&ss, &st, &perm, None, &o).unwrap_err()),
@@ -261,6 +268,14 @@ fn bad_input_is_an_error_not_a_panic() {
     }
     assert!(is_invalid(functional_map(&ss, &st, &perm, 21).unwrap_err()));
     assert!(is_invalid(functional_map(&ss, &st, &bad, 10).unwrap_err()));
+    let (a, b) = (Mat::<f64>::zeros(5, 3), Mat::<f64>::zeros(4, 2));
+    assert!(is_invalid(
+        nearest_rows(a.as_ref(), b.as_ref()).unwrap_err()
+    ));
+    let empty = Mat::<f64>::zeros(0, 2);
+    assert!(is_invalid(
+        nearest_rows(empty.as_ref(), b.as_ref()).unwrap_err()
+    ));
     let rect = Mat::<f64>::zeros(10, 12);
     assert!(is_invalid(
         pointwise_map(&ss, &st, rect.as_ref(), false).unwrap_err()
