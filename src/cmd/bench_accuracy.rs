@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::Context;
 use stablescore_data_gen::pairs::PairsIndex;
 use stablescore_pipeline::{
-    Guidance, PipelineConfig, RotationSearch, correspondence_maps, run_pipeline,
+    Guidance, PipelineConfig, RotationSearch, SpectralConfig, correspondence_maps, run_pipeline,
 };
 use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::eval::{geodesic_errors, summarize};
@@ -34,6 +34,10 @@ pub enum Variant {
     FlowRot,
     /// Semantic flow with one re-render / re-match refinement stage.
     FlowRefine,
+    /// Semantic flow, then the spectral (ZoomOut) refinement of the map.
+    FlowSpectral,
+    /// Geometry only, then the spectral refinement.
+    NoneSpectral,
 }
 
 /// The variant as spelled on the command line (`flow-rot`, `no-shear`, ...).
@@ -138,6 +142,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let mut register = base.clone();
                 let mut rotation_search = None;
                 let mut refine_rounds = 0;
+                let mut spectral = None;
                 let guidance = match variant {
                     Variant::Flow => Guidance::Flow,
                     Variant::None => Guidance::None,
@@ -158,12 +163,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         refine_rounds = 1;
                         Guidance::Flow
                     }
+                    Variant::FlowSpectral => {
+                        spectral = Some(SpectralConfig::default());
+                        Guidance::Flow
+                    }
+                    Variant::NoneSpectral => {
+                        spectral = Some(SpectralConfig::default());
+                        Guidance::None
+                    }
                 };
                 let cfg = PipelineConfig {
                     register,
                     guidance,
                     rotation_search,
                     refine_rounds,
+                    spectral,
                     ..Default::default()
                 };
                 let control = RunControl {

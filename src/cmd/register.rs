@@ -9,7 +9,8 @@ use std::time::Instant;
 use anyhow::bail;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    Guidance, PipelineConfig, RotationSearch, correspondence_maps, run_pipeline, write_outputs,
+    Guidance, PipelineConfig, RotationSearch, SpectralConfig, correspondence_maps, run_pipeline,
+    write_outputs,
 };
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
@@ -44,6 +45,10 @@ pub struct Args {
     /// are not facing the same way).
     #[arg(long)]
     pub search_rotation: bool,
+    /// Refine the map spectrally (ZoomOut from the registration's map, both directions),
+    /// then pull the registered mesh onto the refined map with a short NJF stage.
+    #[arg(long)]
+    pub refine_spectral: bool,
     /// Re-render the deformed source and match it to the target again this many times
     /// (the iterations are split evenly between the stages).
     #[arg(long, default_value_t = 0)]
@@ -102,6 +107,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         guidance: args.guidance,
         rotation_search: args.search_rotation.then(RotationSearch::default),
         refine_rounds: args.refine,
+        spectral: args.refine_spectral.then(SpectralConfig::default),
         ..Default::default()
     };
     if let Some(v) = &args.views {

@@ -13,6 +13,7 @@ pub mod corr3d;
 pub mod flow_loss;
 pub mod outputs;
 pub mod pipeline;
+pub mod spectral;
 
 pub use consensus::{ConsensusConfig, multiview_consensus};
 pub use flow_loss::{FlowLoss, FlowTarget};
@@ -21,3 +22,4 @@ pub use pipeline::{
     Guidance, PipelineConfig, PipelineOutput, RotationChoice, RotationSearch, candidate_rotation,
     has_appearance, render_rgb_views, render_views, run_pipeline, search_rotation,
 };
+pub use spectral::{SourceBasis, SpectralConfig, SpectralRefinement, refine_spectral};

@@ -41,8 +41,13 @@ pub fn correspondence_maps(
 ) -> anyhow::Result<Maps> {
     let mut registered = source.clone();
     registered.v = out.result.vertices.clone();
-    let forward = project_onto(&target.v, &target.f, &registered.v, "target")?;
-    let backward = project_onto(&registered.v, &registered.f, &target.v, "registered mesh")?;
+    let (forward, backward) = match &out.refined_maps {
+        Some((f, b)) => (f.clone(), b.clone()),
+        None => (
+            project_onto(&target.v, &target.f, &registered.v, "target")?,
+            project_onto(&registered.v, &registered.f, &target.v, "registered mesh")?,
+        ),
+    };
     Ok(Maps {
         forward,
         backward,

@@ -20,6 +20,8 @@ use stablescore_render::{self as render, BACKGROUND, Camera, Raster, RigConfig, 
 use crate::consensus::{ConsensusConfig, multiview_consensus};
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
+use crate::spectral::{SpectralConfig, refine_spectral};
+use stablescore_mesh::geodesic::SurfacePoint;
 
 /// What guides the registration besides geometry.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -112,6 +114,8 @@ pub struct PipelineConfig {
     pub corr3d_cycle_tolerance: Option<f64>,
     /// Re-render and re-match the deformed source this many times (see [`run_pipeline`]).
     pub refine_rounds: usize,
+    /// Spectral (ZoomOut) refinement of the final map (`None`: the registration's map).
+    pub spectral: Option<SpectralConfig>,
 }
 
 impl Default for PipelineConfig {
@@ -128,6 +132,7 @@ impl Default for PipelineConfig {
             rotation_search: None,
             corr3d_cycle_tolerance: Some(0.1),
             refine_rounds: 0,
+            spectral: None,
         }
     }
 }
@@ -147,6 +152,9 @@ pub struct PipelineOutput {
     pub rotation: Option<RotationChoice>,
     /// Number of 3D vertex matches (`corr3d` guidance).
     pub corr3d_matches: usize,
+    /// The spectrally refined maps (forward: per source vertex a target point; backward:
+    /// per target vertex a source point), when [`PipelineConfig::spectral`] is set.
+    pub refined_maps: Option<(Vec<SurfacePoint>, Vec<SurfacePoint>)>,
 }
 
 /// Whether `m` carries an appearance the RGB renders can show: a UV texture (with UVs for
@@ -357,10 +365,41 @@ pub fn run_pipeline(
         infer_device,
         control,
     };
-    match &cfg.rotation_search {
-        None => job.resolutions(source, target),
-        Some(search) => job.with_rotation_search(source, target, search),
+    let mut out = match &cfg.rotation_search {
+        None => job.resolutions(source, target)?,
+        Some(search) => job.with_rotation_search(source, target, search)?,
+    };
+    if let Some(sc) = &cfg.spectral {
+        let t = Instant::now();
+        // The final stage continues the registration's own Jacobians, which describe a map
+        // of the input source onto the input target only without rotation search and
+        // refinement stages; otherwise only the maps are refined.
+        let sc = SpectralConfig {
+            final_iterations: if cfg.rotation_search.is_none() && cfg.refine_rounds == 0 {
+                sc.final_iterations
+            } else {
+                0
+            },
+            ..sc.clone()
+        };
+        let r = refine_spectral(
+            source,
+            target,
+            &out.result,
+            &cfg.register,
+            &sc,
+            job.device.clone(),
+            control,
+        )?;
+        for (k, v) in r.timings {
+            out.timings.insert(format!("spectral_{k}"), v);
+        }
+        out.timings
+            .insert("spectral_s".to_string(), t.elapsed().as_secs_f64());
+        out.result.vertices = r.vertices;
+        out.refined_maps = Some((r.forward, r.backward));
     }
+    Ok(out)
 }
 
 /// What every stage of one [`run_pipeline`] call shares.
@@ -656,6 +695,7 @@ impl Job<'_> {
             timings,
             rotation: None,
             corr3d_matches: record.corr3d_matches,
+            refined_maps: None,
         })
     }
 

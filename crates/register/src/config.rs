@@ -123,7 +123,7 @@ pub struct MultiresConfig {
 impl Default for MultiresConfig {
     fn default() -> Self {
         Self {
-            proxy_faces: 0,
+            proxy_faces: 5000,
             fine_iterations: 300,
             fine_lr_scale: 0.3,
         }

@@ -1,0 +1,66 @@
+//! Spectral refinement of an existing registration, scored against the ground truth, for
+//! comparing refinement settings without registering again:
+//! `cargo run --release -p stablescore-pipeline --example spectral_refine -- PAIR_DIR REG_DIR`
+//! (PAIR_DIR from `gen-pairs`, REG_DIR a `register` output of that pair).
+
+use std::path::PathBuf;
+
+use burn::prelude::Device;
+use stablescore_pipeline::{SourceBasis, SpectralConfig, refine_spectral};
+use stablescore_register::correspond::{project_onto, read_ground_truth};
+use stablescore_register::eval::{geodesic_errors, summarize};
+use stablescore_register::{RegisterConfig, RegistrationResult, RunControl};
+
+fn main() -> anyhow::Result<()> {
+    let a: Vec<String> = std::env::args().collect();
+    anyhow::ensure!(a.len() >= 3, "usage: spectral_refine PAIR_DIR REG_DIR");
+    let (pair, reg) = (PathBuf::from(&a[1]), PathBuf::from(&a[2]));
+    let src = stablescore_mesh::io::load(&pair.join("source.obj"))?;
+    let tgt = stablescore_mesh::io::load(&pair.join("target.obj"))?;
+    let gt = read_ground_truth(&pair.join("gt.txt"), tgt.v.len())?;
+    let registered = stablescore_mesh::io::load(&reg.join("registered.obj"))?;
+    let frame = stablescore_register::frame::Similarity::unit_frame(&tgt.v, &tgt.f);
+    let result = RegistrationResult {
+        vertices: registered.v.clone(),
+        iterations_run: 0,
+        stopped_early: false,
+        converged_at: None,
+        final_losses: Default::default(),
+        history: Vec::new(),
+        timings: Default::default(),
+        source_frame: frame,
+        target_frame: frame,
+        field: None,
+    };
+    let base = project_onto(&tgt.v, &tgt.f, &registered.v, "target")?;
+    let e = summarize(&geodesic_errors(&tgt.v, &tgt.f, &base, &gt)?);
+    println!("registration: mean {:.3} median {:.3}", e.mean, e.median);
+    for basis in [SourceBasis::Source, SourceBasis::Registered] {
+        for k_max in [50, 100] {
+            let cfg = SpectralConfig {
+                basis,
+                k_max,
+                final_iterations: 0,
+                ..Default::default()
+            };
+            let t = std::time::Instant::now();
+            let r = refine_spectral(
+                &src,
+                &tgt,
+                &result,
+                &RegisterConfig::default(),
+                &cfg,
+                Device::flex().autodiff(),
+                &RunControl::default(),
+            )?;
+            let e = summarize(&geodesic_errors(&tgt.v, &tgt.f, &r.forward, &gt)?);
+            println!(
+                "{basis:?} k_max {k_max}: mean {:.3} median {:.3} ({:.1} s)",
+                e.mean,
+                e.median,
+                t.elapsed().as_secs_f64()
+            );
+        }
+    }
+    Ok(())
+}
