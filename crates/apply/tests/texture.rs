@@ -365,3 +365,64 @@ fn corners_on_one_donor_face_use_exact_barycentrics() {
     }
     assert!(worst <= 1.0, "worst channel error {worst}");
 }
+
+/// `transfer texture` (the job the CLI runs) with a donor whose texture is a JPEG
+/// (`map_Kd donor.jpg`): the donor's appearance is baked into the receiver's UVs.
+#[test]
+fn texture_job_with_a_jpeg_donor() {
+    use stablescore_apply::correspondence::write_correspondence;
+    use stablescore_apply::jobs::{Direction, TextureJob};
+
+    let dir = tempfile::tempdir().unwrap();
+    let mesh = common::arm(16, 6);
+    let donor_tex = common::gradient(128);
+    let mut jpeg = std::io::Cursor::new(Vec::new());
+    image::DynamicImage::ImageRgba8(donor_tex.clone())
+        .to_rgb8()
+        .write_to(&mut jpeg, image::ImageFormat::Jpeg)
+        .unwrap();
+    std::fs::write(dir.path().join("donor.jpg"), jpeg.into_inner()).unwrap();
+    std::fs::write(
+        dir.path().join("donor.mtl"),
+        "newmtl material0\nKd 1 1 1\nmap_Kd donor.jpg\n",
+    )
+    .unwrap();
+    let donor = dir.path().join("donor.obj");
+    std::fs::write(&donor, io::obj_to_string(&mesh, Some("donor.mtl"))).unwrap();
+    let receiver = dir.path().join("receiver.obj");
+    io::save(&receiver, &mesh).unwrap();
+    let corr = dir.path().join("correspondence.txt");
+    write_correspondence(&corr, &Correspondence::identity(&mesh), "identity").unwrap();
+    let out = dir.path().join("out");
+    let result = TextureJob {
+        source: receiver,
+        target: donor,
+        corr,
+        direction: Direction::ToSource,
+        out: out.clone(),
+        bake: BakeConfig {
+            size: 128,
+            dilate: 3,
+        },
+        vertex_colors: false,
+        preview: None,
+    }
+    .run()
+    .unwrap();
+    assert!(
+        result.texels_covered > 128 * 128 / 2,
+        "{}",
+        result.texels_covered
+    );
+    let baked = io::load(&out.join("source_textured.obj")).unwrap();
+    let tex = baked.texture.expect("baked texture missing");
+    assert_eq!(tex.dimensions(), (128, 128));
+    let uv = baked.uv.as_ref().unwrap();
+    let map = rasterize_uv(uv, baked.f_uv.as_ref().unwrap(), 128, 128);
+    let coverage: Vec<bool> = map.face.iter().map(|&f| f != u32::MAX).collect();
+    let inside = interior(&coverage, 128, 128);
+    assert!(inside.len() > 128 * 128 / 2);
+    let err = mean_abs_error(&tex, &donor_tex, &inside);
+    eprintln!("JPEG donor bake: mean abs error {err} (of 255)");
+    assert!(err < 3.0, "mean abs error {err}");
+}

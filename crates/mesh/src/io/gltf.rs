@@ -694,39 +694,100 @@ fn add_primitive(
 }
 
 /// Decode the base-colour texture of the first material (in draw order, then any
-/// material) that has one; `None` when it is missing or cannot be decoded.
+/// material) that has one; `None` when there is none, and `None` plus a warning naming
+/// the image when it is referenced but cannot be read or decoded.
 fn base_color_texture(
     root: &json::Root,
     buffers: &[Cow<[u8]>],
     base_dir: Option<&Path>,
     used: &[usize],
+    warnings: &mut Vec<String>,
 ) -> Option<image::RgbaImage> {
-    let image_of = |m: usize| -> Option<usize> {
+    let texture_of = |m: usize| -> Option<(usize, usize)> {
         let info = root
             .materials
             .get(m)?
             .pbr_metallic_roughness
             .base_color_texture
             .as_ref()?;
-        Some(root.textures.get(info.index.value())?.source.value())
+        Some((m, info.index.value()))
     };
-    let image = used
+    let (material, texture) = used
         .iter()
         .copied()
         .chain(0..root.materials.len())
-        .find_map(image_of)?;
-    let img = root.images.get(image)?;
-    let bytes: Cow<[u8]> = if let Some(view) = img.buffer_view {
-        Cow::Borrowed(view_bytes(root, buffers, view.value()).ok()?.0)
-    } else {
-        Cow::Owned(resolve_uri(img.uri.as_deref()?, base_dir, "image").ok()?)
+        .find_map(texture_of)?;
+    let mut warn = |msg: String| {
+        warnings.push(format!(
+            "base-colour texture of material {material}: {msg}; loaded without a texture"
+        ));
     };
-    super::decode_texture(&bytes)
+    let Some(tex) = root.textures.get(texture) else {
+        warn(format!("texture {texture} does not exist"));
+        return None;
+    };
+    let image = tex.source.value();
+    let Some(img) = root.images.get(image) else {
+        warn(format!("image {image} does not exist"));
+        return None;
+    };
+    let name = match (&img.uri, &img.buffer_view) {
+        (Some(uri), _) if !uri.starts_with("data:") => format!("image {image} '{uri}'"),
+        (Some(_), _) => format!("image {image} (data URI)"),
+        (None, Some(view)) => format!("image {image} (buffer view {})", view.value()),
+        (None, None) => format!("image {image}"),
+    };
+    let bytes: Cow<[u8]> = if let Some(view) = img.buffer_view {
+        match view_bytes(root, buffers, view.value()) {
+            Ok((bytes, _)) => Cow::Borrowed(bytes),
+            Err(e) => {
+                warn(format!("{name} cannot be read: {}", e.kind));
+                return None;
+            }
+        }
+    } else if let Some(uri) = img.uri.as_deref() {
+        match resolve_uri(uri, base_dir, "image") {
+            Ok(bytes) => Cow::Owned(bytes),
+            Err(e) => {
+                warn(format!("{name} cannot be read: {}", e.kind));
+                return None;
+            }
+        }
+    } else {
+        warn(format!("{name} has neither a URI nor a buffer view"));
+        return None;
+    };
+    let hint = img
+        .mime_type
+        .as_ref()
+        .map(|m| m.0.as_str())
+        .or(img.uri.as_deref().filter(|u| !u.starts_with("data:")));
+    match super::decode_texture(&bytes, hint) {
+        Ok(img) => Some(img),
+        Err(e) => {
+            warn(format!("{name} cannot be decoded ({e})"));
+            None
+        }
+    }
 }
 
 /// Parse glTF JSON or GLB bytes; external buffers / images are read relative to
-/// `base_dir` (`None`: only embedded data is allowed).
+/// `base_dir` (`None`: only embedded data is allowed). A base-colour texture that cannot
+/// be read or decoded is dropped with a warning on stderr.
 pub fn parse_gltf(bytes: &[u8], base_dir: Option<&Path>) -> Result<Mesh> {
+    let mut warnings = Vec::new();
+    let mesh = parse_gltf_with_warnings(bytes, base_dir, &mut warnings)?;
+    super::print_warnings(&warnings);
+    Ok(mesh)
+}
+
+/// [`parse_gltf`], adding the warnings (a texture that cannot be used) to `warnings`
+/// instead of printing them.
+pub fn parse_gltf_with_warnings(
+    bytes: &[u8],
+    base_dir: Option<&Path>,
+    warnings: &mut Vec<String>,
+) -> Result<Mesh> {
     if bytes.iter().all(u8::is_ascii_whitespace) {
         return Err(MeshError::new(MeshErrorKind::Empty));
     }
@@ -775,7 +836,7 @@ pub fn parse_gltf(bytes: &[u8], base_dir: Option<&Path>) -> Result<Mesh> {
     if out.uv.iter().any(Option::is_some) {
         mesh.uv = Some(out.uv.iter().map(|t| t.unwrap_or(Vec2::ZERO)).collect());
         mesh.f_uv = Some(mesh.f.clone());
-        mesh.texture = base_color_texture(&root, &buffers, base_dir, &out.materials);
+        mesh.texture = base_color_texture(&root, &buffers, base_dir, &out.materials, warnings);
     }
     if out.color.iter().any(Option::is_some) {
         mesh.color = Some(out.color.iter().map(|c| c.unwrap_or(Vec3::ONE)).collect());

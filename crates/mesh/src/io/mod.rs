@@ -27,7 +27,7 @@ use crate::error::{MeshError, MeshErrorKind, Result};
 use crate::mesh::Mesh;
 
 pub use atomic::atomic_write;
-pub use gltf::{glb_to_bytes, parse_gltf, write_glb};
+pub use gltf::{glb_to_bytes, parse_gltf, parse_gltf_with_warnings, write_glb};
 pub use obj::{
     load_obj_group, obj_group_names, obj_to_string, parse_obj, parse_obj_group, write_obj,
 };
@@ -67,13 +67,26 @@ impl Format {
 }
 
 /// Load a mesh, choosing the reader from the extension (obj, off, ply, gltf, glb;
-/// case-insensitive). OBJ files pick up a `map_Kd` PNG texture through `mtllib`;
-/// glTF files resolve external buffers and images relative to the file.
+/// case-insensitive). OBJ files pick up a `map_Kd` texture through `mtllib`;
+/// glTF files resolve external buffers and images relative to the file. Textures may be
+/// PNG, JPEG, WebP, BMP or TGA.
+///
+/// A texture that is referenced but cannot be used (missing file, unsupported or
+/// corrupt data) does not fail the load: the mesh loads without it and a warning naming
+/// the file is printed on stderr ([`load_with_warnings`] returns them instead).
 ///
 /// Errors: `UnsupportedFormat` for other extensions, `Io` when the file cannot be
 /// read, `Empty` for an empty (or whitespace-only) file, and the reader's / [`validate`]'s
 /// errors otherwise; each carries `path`.
 pub fn load(path: &Path) -> Result<Mesh> {
+    let (mesh, warnings) = load_with_warnings(path)?;
+    print_warnings(&warnings);
+    Ok(mesh)
+}
+
+/// [`load`], returning the warnings (textures that could not be used, each naming the
+/// mesh file and the texture) instead of printing them.
+pub fn load_with_warnings(path: &Path) -> Result<(Mesh, Vec<String>)> {
     let format = Format::from_path(path).map_err(|k| MeshError::at(path, k))?;
     let bytes = std::fs::read(path)
         .map_err(|e| MeshError::at(path, MeshErrorKind::Io(format!("cannot read file: {e}"))))?;
@@ -81,13 +94,28 @@ pub fn load(path: &Path) -> Result<Mesh> {
         return Err(MeshError::at(path, MeshErrorKind::Empty));
     }
     let base_dir = path.parent();
+    let mut warnings = Vec::new();
     let mesh = match format {
-        Format::Obj => obj::parse_obj_bytes(&bytes, base_dir, None),
+        Format::Obj => obj::parse_obj_bytes(&bytes, base_dir, None, &mut warnings),
         Format::Off => parse_off(&String::from_utf8_lossy(&bytes)),
         Format::Ply => parse_ply(&bytes),
-        Format::Gltf | Format::Glb => parse_gltf(&bytes, base_dir),
+        Format::Gltf | Format::Glb => {
+            gltf::parse_gltf_with_warnings(&bytes, base_dir, &mut warnings)
+        }
     };
-    mesh.map_err(|e| e.with_path(path))
+    let mesh = mesh.map_err(|e| e.with_path(path))?;
+    let warnings = warnings
+        .into_iter()
+        .map(|w| format!("{}: {w}", path.display()))
+        .collect();
+    Ok((mesh, warnings))
+}
+
+/// Print loader warnings on stderr, one `warning: ...` line each.
+pub(crate) fn print_warnings(warnings: &[String]) {
+    for w in warnings {
+        eprintln!("warning: {w}");
+    }
 }
 
 /// Save a mesh, choosing the writer from the extension: obj ([`write_obj`]), ply
@@ -259,11 +287,70 @@ pub(crate) fn triangulate_polygon(n: usize, pos: impl Fn(usize) -> DVec3) -> Vec
     }
 }
 
-/// Decode an image file's bytes (PNG) into RGBA8; `None` when it cannot be decoded.
-pub(crate) fn decode_texture(bytes: &[u8]) -> Option<image::RgbaImage> {
-    image::load_from_memory(bytes)
-        .ok()
-        .map(|img| img.to_rgba8())
+/// Largest texture side accepted, and the most memory a texture decode may allocate:
+/// a corrupt header claiming a huge image is an error, not an allocation blow-up.
+const MAX_TEXTURE_SIDE: u32 = 16384;
+const MAX_TEXTURE_ALLOC: u64 = 1 << 30;
+
+/// Decode an image file's bytes (PNG, JPEG, WebP, BMP, TGA) into RGBA8; the error says
+/// why it cannot be decoded (unknown or unsupported format, corrupt data, too large).
+/// The format comes from the data's signature, else from `hint` (a file name's
+/// extension or a MIME type; TGA has no signature).
+pub(crate) fn decode_texture(
+    bytes: &[u8],
+    hint: Option<&str>,
+) -> std::result::Result<image::RgbaImage, String> {
+    use image::ImageFormat;
+    if bytes.is_empty() {
+        return Err("the image is empty".into());
+    }
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| format!("cannot read the image: {e}"))?;
+    if reader.format().is_none()
+        && let Some(hint) = hint
+    {
+        let by_hint = ImageFormat::from_mime_type(hint).or_else(|| {
+            Path::new(hint)
+                .extension()
+                .and_then(ImageFormat::from_extension)
+        });
+        if let Some(format) = by_hint {
+            reader.set_format(format);
+        }
+    }
+    match reader.format() {
+        None => {
+            return Err(
+                "unknown or unsupported image format (supported: PNG, JPEG, WebP, BMP, TGA)".into(),
+            );
+        }
+        Some(f)
+            if !matches!(
+                f,
+                ImageFormat::Png
+                    | ImageFormat::Jpeg
+                    | ImageFormat::WebP
+                    | ImageFormat::Bmp
+                    | ImageFormat::Tga
+            ) =>
+        {
+            return Err(format!(
+                "unsupported image format {f:?} (supported: PNG, JPEG, WebP, BMP, TGA)"
+            ));
+        }
+        Some(_) => {}
+    }
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_TEXTURE_SIDE);
+    limits.max_image_height = Some(MAX_TEXTURE_SIDE);
+    limits.max_alloc = Some(MAX_TEXTURE_ALLOC);
+    reader.limits(limits);
+    let img = reader.decode().map_err(|e| e.to_string())?;
+    if img.width() == 0 || img.height() == 0 {
+        return Err("the image has no pixels".into());
+    }
+    Ok(img.to_rgba8())
 }
 
 /// Encode a texture as PNG bytes.

@@ -259,13 +259,26 @@ fn build_mesh(obj: &ObjFile) -> Result<Mesh> {
 }
 
 /// Find the `map_Kd` texture of the first used material (or the first material with
-/// one) in the `mtllib` files next to the OBJ, and decode it. Missing or unreadable
-/// files give `None`: textures are optional.
-fn load_texture(obj: &ObjFile, base_dir: &Path) -> Option<image::RgbaImage> {
+/// one) in the `mtllib` files next to the OBJ, and decode it. Textures are optional: a
+/// material library or texture that cannot be read or decoded gives `None` and a
+/// warning naming the file.
+fn load_texture(
+    obj: &ObjFile,
+    base_dir: &Path,
+    warnings: &mut Vec<String>,
+) -> Option<image::RgbaImage> {
     let mut maps: Vec<(String, String)> = Vec::new();
     for lib in &obj.mtllibs {
-        let Ok(bytes) = std::fs::read(base_dir.join(lib.replace('\\', "/"))) else {
-            continue;
+        let lib_path = base_dir.join(lib.replace('\\', "/"));
+        let bytes = match std::fs::read(&lib_path) {
+            Ok(bytes) => bytes,
+            Err(e) => {
+                warnings.push(format!(
+                    "material library '{}' cannot be read ({e}); its textures are not loaded",
+                    lib_path.display()
+                ));
+                continue;
+            }
         };
         let text = String::from_utf8_lossy(&bytes);
         let mut current = String::new();
@@ -297,10 +310,27 @@ fn load_texture(obj: &ObjFile, base_dir: &Path) -> Option<image::RgbaImage> {
         base_dir.join(file),
         base_dir.join(file.file_name().unwrap_or(file.as_os_str())),
     ];
-    candidates
+    let Some((path, bytes)) = candidates
         .iter()
-        .find_map(|p| std::fs::read(p).ok())
-        .and_then(|bytes| super::decode_texture(&bytes))
+        .find_map(|p| std::fs::read(p).ok().map(|b| (p, b)))
+    else {
+        warnings.push(format!(
+            "texture '{}' (map_Kd of material '{}') cannot be read: no such file; loaded without a texture",
+            candidates[0].display(),
+            chosen.0
+        ));
+        return None;
+    };
+    match super::decode_texture(&bytes, path.to_str()) {
+        Ok(img) => Some(img),
+        Err(e) => {
+            warnings.push(format!(
+                "texture '{}' cannot be decoded ({e}); loaded without a texture",
+                path.display()
+            ));
+            None
+        }
+    }
 }
 
 /// Parse OBJ bytes (lossy UTF-8); `base_dir` enables texture lookup, `group` filters.
@@ -308,6 +338,7 @@ pub(crate) fn parse_obj_bytes(
     bytes: &[u8],
     base_dir: Option<&Path>,
     group: Option<&str>,
+    warnings: &mut Vec<String>,
 ) -> Result<Mesh> {
     let text = String::from_utf8_lossy(bytes);
     if text.trim().is_empty() {
@@ -328,20 +359,20 @@ pub(crate) fn parse_obj_bytes(
     if let Some(dir) = base_dir
         && mesh.uv.is_some()
     {
-        mesh.texture = load_texture(&obj, dir);
+        mesh.texture = load_texture(&obj, dir, warnings);
     }
     validated(mesh)
 }
 
 /// Parse OBJ text (no texture lookup: there is no directory to look in).
 pub fn parse_obj(text: &str) -> Result<Mesh> {
-    parse_obj_bytes(text.as_bytes(), None, None)
+    parse_obj_bytes(text.as_bytes(), None, None, &mut Vec::new())
 }
 
 /// Parse OBJ text keeping only the faces of group / object `group` (`g group` or
 /// `o group`; `o` resets the current groups), with unused vertices and UVs dropped.
 pub fn parse_obj_group(text: &str, group: &str) -> Result<Mesh> {
-    parse_obj_bytes(text.as_bytes(), None, Some(group))
+    parse_obj_bytes(text.as_bytes(), None, Some(group), &mut Vec::new())
 }
 
 /// Load the faces of group / object `group` of an OBJ file (e.g. `body` of MakeHuman's
@@ -350,7 +381,15 @@ pub fn parse_obj_group(text: &str, group: &str) -> Result<Mesh> {
 pub fn load_obj_group(path: &Path, group: &str) -> Result<Mesh> {
     let bytes = std::fs::read(path)
         .map_err(|e| MeshError::at(path, MeshErrorKind::Io(format!("cannot read file: {e}"))))?;
-    parse_obj_bytes(&bytes, path.parent(), Some(group)).map_err(|e| e.with_path(path))
+    let mut warnings = Vec::new();
+    let mesh = parse_obj_bytes(&bytes, path.parent(), Some(group), &mut warnings)
+        .map_err(|e| e.with_path(path))?;
+    let warnings: Vec<String> = warnings
+        .into_iter()
+        .map(|w| format!("{}: {w}", path.display()))
+        .collect();
+    super::print_warnings(&warnings);
+    Ok(mesh)
 }
 
 /// Group and object names of an OBJ file with the number of faces under each, in order
