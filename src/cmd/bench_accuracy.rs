@@ -9,7 +9,8 @@ use std::time::Instant;
 use anyhow::Context;
 use stablescore_data_gen::pairs::PairsIndex;
 use stablescore_pipeline::{
-    Guidance, PipelineConfig, RotationSearch, SpectralConfig, correspondence_maps, run_pipeline,
+    Guidance, OrientationSearch, PipelineConfig, RotationSearch, SpectralConfig,
+    correspondence_maps, run_pipeline,
 };
 use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::eval::{geodesic_errors, summarize};
@@ -34,6 +35,8 @@ pub enum Variant {
     FlowRot,
     /// Semantic flow with one re-render / re-match refinement stage.
     FlowRefine,
+    /// Semantic flow after the full orientation search (24 axis-aligned + principal axes).
+    FlowOrient,
     /// Semantic flow, then the spectral (ZoomOut) refinement of the map.
     FlowSpectral,
     /// Geometry only, then the spectral refinement.
@@ -143,6 +146,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let mut rotation_search = None;
                 let mut refine_rounds = 0;
                 let mut spectral = None;
+                let mut orientation = None;
                 let guidance = match variant {
                     Variant::Flow => Guidance::Flow,
                     Variant::None => Guidance::None,
@@ -163,6 +167,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         refine_rounds = 1;
                         Guidance::Flow
                     }
+                    Variant::FlowOrient => {
+                        orientation = Some(OrientationSearch::default());
+                        Guidance::Flow
+                    }
                     Variant::FlowSpectral => {
                         spectral = Some(SpectralConfig::default());
                         Guidance::Flow
@@ -178,6 +186,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     rotation_search,
                     refine_rounds,
                     spectral,
+                    orientation,
                     ..Default::default()
                 };
                 let control = RunControl {

@@ -9,8 +9,8 @@ use std::time::Instant;
 use anyhow::bail;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    Guidance, PipelineConfig, RotationSearch, SpectralConfig, correspondence_maps, run_pipeline,
-    write_outputs,
+    Guidance, OrientationSearch, PipelineConfig, RotationSearch, SpectralConfig, UpAxis,
+    correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
@@ -45,6 +45,15 @@ pub struct Args {
     /// are not facing the same way).
     #[arg(long)]
     pub search_rotation: bool,
+    /// The up axis of both meshes (+x, -x, +y, -y, +z, -z): meshes from Z-up tools are turned
+    /// to the renderer's +Y up and the results turned back.
+    #[arg(long, default_value = "+y")]
+    pub up: String,
+    /// Search the orientation of the target relative to the source: 24 axis-aligned turns
+    /// and the principal-axis alignments, scored by multi-view flow consistency (coarse to
+    /// fine, with a finer yaw), for meshes that face different ways.
+    #[arg(long)]
+    pub search_orientation: bool,
     /// Refine the map spectrally (ZoomOut from the registration's map, both directions),
     /// then pull the registered mesh onto the refined map with a short NJF stage.
     #[arg(long)]
@@ -93,21 +102,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let source = load(&args.source)?;
     let target = load(&args.target)?;
     let infer = common::device(args.backend)?;
-    let model = if args.guidance != Guidance::None || args.search_rotation {
-        Some(common::model_with_backbone(
-            args.model.as_deref(),
-            args.backbone_weights.as_deref(),
-            &infer,
-        )?)
-    } else {
-        None
-    };
+    let up = UpAxis::parse(&args.up)?;
+    let model =
+        if args.guidance != Guidance::None || args.search_rotation || args.search_orientation {
+            Some(common::model_with_backbone(
+                args.model.as_deref(),
+                args.backbone_weights.as_deref(),
+                &infer,
+            )?)
+        } else {
+            None
+        };
     let mut cfg = PipelineConfig {
         register,
         guidance: args.guidance,
         rotation_search: args.search_rotation.then(RotationSearch::default),
         refine_rounds: args.refine,
         spectral: args.refine_spectral.then(SpectralConfig::default),
+        orientation: args.search_orientation.then(OrientationSearch::default),
+        up,
         ..Default::default()
     };
     if let Some(v) = &args.views {
@@ -138,6 +151,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "config": cfg.register,
         "views": cfg.views,
         "rotation": out.rotation,
+        "orientation": out.orientation,
+        "up": format!("{up:?}"),
         "corr3d_matches": out.corr3d_matches,
         "total_s": t_start.elapsed().as_secs_f64(),
     });
@@ -162,6 +177,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .collect::<Vec<_>>()
                 .join(" ")
         );
+    }
+    if let Some(o) = &out.orientation {
+        eprintln!(
+            "orientation search: kept a {} turn of {:.1} deg (consistency {:.3}, margin {:.3} over \
+             the best turn more than 30 deg away)",
+            o.kind, o.angle_deg, o.score, o.margin
+        );
+        if o.thin {
+            eprintln!(
+                "warning: the orientation is uncertain (margin {:.3}); check preview.png, or give \
+                 the meshes the same orientation (--up) and run without --search-orientation",
+                o.margin
+            );
+        }
     }
     eprintln!(
         "registered {} onto {} in {:.1} s ({} iterations{}); wrote {}",

@@ -11,15 +11,18 @@
 pub mod consensus;
 pub mod corr3d;
 pub mod flow_loss;
+pub mod orientation;
 pub mod outputs;
 pub mod pipeline;
 pub mod spectral;
 
 pub use consensus::{ConsensusConfig, multiview_consensus};
 pub use flow_loss::{FlowLoss, FlowTarget};
+pub use orientation::{OrientationChoice, OrientationSearch, search_orientation};
 pub use outputs::{Maps, correspondence_maps, write_outputs};
 pub use pipeline::{
-    Guidance, PipelineConfig, PipelineOutput, RotationChoice, RotationSearch, candidate_rotation,
-    has_appearance, render_rgb_views, render_views, run_pipeline, search_rotation,
+    Guidance, PipelineConfig, PipelineOutput, RotationChoice, RotationSearch, UpAxis,
+    candidate_rotation, has_appearance, render_rgb_views, render_views, run_pipeline,
+    search_rotation,
 };
 pub use spectral::{SourceBasis, SpectralConfig, SpectralRefinement, refine_spectral};

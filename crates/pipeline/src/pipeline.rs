@@ -20,6 +20,7 @@ use stablescore_render::{self as render, BACKGROUND, Camera, Raster, RigConfig, 
 use crate::consensus::{ConsensusConfig, multiview_consensus};
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
+use crate::orientation::{OrientationChoice, OrientationSearch, search_orientation};
 use crate::spectral::{SpectralConfig, refine_spectral};
 use stablescore_mesh::geodesic::SurfacePoint;
 
@@ -116,6 +117,52 @@ pub struct PipelineConfig {
     pub refine_rounds: usize,
     /// Spectral (ZoomOut) refinement of the final map (`None`: the registration's map).
     pub spectral: Option<SpectralConfig>,
+    /// The full orientation search ([`OrientationSearch`]: 24 axis-aligned + principal-axis
+    /// candidates, coarse to fine); takes precedence over `rotation_search`.
+    pub orientation: Option<OrientationSearch>,
+    /// The up axis of both input meshes (the renders assume +Y up): they are turned so that
+    /// it points along +Y, and the results turned back.
+    pub up: UpAxis,
+}
+
+/// An up axis of the input meshes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub enum UpAxis {
+    PosX,
+    NegX,
+    #[default]
+    PosY,
+    NegY,
+    PosZ,
+    NegZ,
+}
+
+impl UpAxis {
+    /// Parses `+x`, `-x`, `+y`, `-y`, `+z`, `-z` (also without `+`).
+    pub fn parse(s: &str) -> anyhow::Result<Self> {
+        Ok(match s.trim().to_ascii_lowercase().as_str() {
+            "+x" | "x" => Self::PosX,
+            "-x" => Self::NegX,
+            "+y" | "y" => Self::PosY,
+            "-y" => Self::NegY,
+            "+z" | "z" => Self::PosZ,
+            "-z" => Self::NegZ,
+            other => anyhow::bail!("unknown up axis {other:?} (use +x, -x, +y, -y, +z or -z)"),
+        })
+    }
+
+    /// The rotation taking this axis to +Y (the shortest turn; a half turn about +X for -Y).
+    pub fn to_y_up(self) -> DMat3 {
+        let h = std::f64::consts::FRAC_PI_2;
+        match self {
+            Self::PosY => DMat3::IDENTITY,
+            Self::NegY => DMat3::from_rotation_x(std::f64::consts::PI),
+            Self::PosX => DMat3::from_rotation_z(h),
+            Self::NegX => DMat3::from_rotation_z(-h),
+            Self::PosZ => DMat3::from_rotation_x(-h),
+            Self::NegZ => DMat3::from_rotation_x(h),
+        }
+    }
 }
 
 impl Default for PipelineConfig {
@@ -133,6 +180,8 @@ impl Default for PipelineConfig {
             corr3d_cycle_tolerance: Some(0.1),
             refine_rounds: 0,
             spectral: None,
+            orientation: None,
+            up: UpAxis::PosY,
         }
     }
 }
@@ -150,6 +199,8 @@ pub struct PipelineOutput {
     pub timings: BTreeMap<String, f64>,
     /// The initial rotation applied to the source, when searched.
     pub rotation: Option<RotationChoice>,
+    /// The outcome of the full orientation search, when run.
+    pub orientation: Option<OrientationChoice>,
     /// Number of 3D vertex matches (`corr3d` guidance).
     pub corr3d_matches: usize,
     /// The spectrally refined maps (forward: per source vertex a target point; backward:
@@ -188,7 +239,7 @@ pub fn render_rgb_views(m: &Mesh, cameras: &[Camera]) -> Vec<ViewImage> {
 /// What the 2D model sees: normal maps, or colour renders of these unit-frame meshes (same
 /// geometry as the rasterized ones, with their textures or colours).
 #[derive(Clone, Copy)]
-enum Input<'a> {
+pub(crate) enum Input<'a> {
     Normal,
     Rgb(&'a Mesh, &'a Mesh),
 }
@@ -211,7 +262,7 @@ fn check_input(kind: ImageKind, source: &Mesh, target: &Mesh) -> anyhow::Result<
 /// The shared camera rig of `src` and `tgt` (unit frames) at `size` pixels, and both meshes'
 /// rasterizations and model inputs under it.
 #[allow(clippy::type_complexity)]
-fn render_pair(
+pub(crate) fn render_pair(
     src: &Mesh,
     tgt: &Mesh,
     views: &[(f64, f64)],
@@ -358,6 +409,33 @@ pub fn run_pipeline(
     infer_device: &Device,
     control: &RunControl,
 ) -> anyhow::Result<PipelineOutput> {
+    if cfg.up != UpAxis::PosY {
+        // Turn both meshes so the given up axis is +Y, run, and turn the results back.
+        let u = cfg.up.to_y_up();
+        let turn = |m: &Mesh| Mesh {
+            v: m.v.iter().map(|p| u * *p).collect(),
+            ..m.clone()
+        };
+        let inner = PipelineConfig {
+            up: UpAxis::PosY,
+            ..cfg.clone()
+        };
+        let mut out = run_pipeline(
+            &turn(source),
+            &turn(target),
+            model,
+            &inner,
+            device,
+            infer_device,
+            control,
+        )?;
+        let ut = u.transpose();
+        for p in &mut out.result.vertices {
+            *p = ut * *p;
+        }
+        out.result.target_frame = Similarity::unit_frame(&target.v, &target.f);
+        return Ok(out);
+    }
     let job = Job {
         model,
         cfg,
@@ -365,9 +443,10 @@ pub fn run_pipeline(
         infer_device,
         control,
     };
-    let mut out = match &cfg.rotation_search {
-        None => job.resolutions(source, target)?,
-        Some(search) => job.with_rotation_search(source, target, search)?,
+    let mut out = match (&cfg.orientation, &cfg.rotation_search) {
+        (Some(o), _) => job.with_orientation_search(source, target, o)?,
+        (None, Some(search)) => job.with_rotation_search(source, target, search)?,
+        (None, None) => job.resolutions(source, target)?,
     };
     if let Some(sc) = &cfg.spectral {
         let t = Instant::now();
@@ -375,7 +454,10 @@ pub fn run_pipeline(
         // of the input source onto the input target only without rotation search and
         // refinement stages; otherwise only the maps are refined.
         let sc = SpectralConfig {
-            final_iterations: if cfg.rotation_search.is_none() && cfg.refine_rounds == 0 {
+            final_iterations: if cfg.rotation_search.is_none()
+                && cfg.orientation.is_none()
+                && cfg.refine_rounds == 0
+            {
                 sc.final_iterations
             } else {
                 0
@@ -467,7 +549,45 @@ impl Job<'_> {
             self.infer_device,
         )?;
         let search_s = t.elapsed().as_secs_f64();
-        let r = choice.matrix();
+        let mut out = self.turned(source, target, choice.matrix())?;
+        out.timings
+            .insert("rotation_search_s".to_string(), search_s);
+        out.rotation = Some(choice);
+        Ok(out)
+    }
+
+    /// [`with_rotation_search`](Self::with_rotation_search) with the full
+    /// [`OrientationSearch`].
+    fn with_orientation_search(
+        &self,
+        source: &Mesh,
+        target: &Mesh,
+        search: &OrientationSearch,
+    ) -> anyhow::Result<PipelineOutput> {
+        let model = self.model("the orientation search")?;
+        let t = Instant::now();
+        let sf = Similarity::unit_frame(&source.v, &source.f);
+        let tf = Similarity::unit_frame(&target.v, &target.f);
+        let choice = search_orientation(
+            &sf.map_mesh(source),
+            &tf.map_mesh(target),
+            model,
+            self.cfg,
+            search,
+            self.infer_device,
+        )?;
+        let search_s = t.elapsed().as_secs_f64();
+        let mut out = self.turned(source, target, choice.matrix())?;
+        out.timings
+            .insert("orientation_search_s".to_string(), search_s);
+        out.orientation = Some(choice);
+        Ok(out)
+    }
+
+    /// Registers `source` onto `target` turned by `r^T` about its centre (`r` turns the
+    /// source to face like the target), and turns the registered vertices back by `r`.
+    fn turned(&self, source: &Mesh, target: &Mesh, r: DMat3) -> anyhow::Result<PipelineOutput> {
+        let tf = Similarity::unit_frame(&target.v, &target.f);
         let turned = Mesh {
             v: target
                 .v
@@ -482,9 +602,6 @@ impl Job<'_> {
             *p = tf.from_unit(r * tf_turned.to_unit(*p));
         }
         out.result.target_frame = tf;
-        out.timings
-            .insert("rotation_search_s".to_string(), search_s);
-        out.rotation = Some(choice);
         Ok(out)
     }
 
@@ -694,6 +811,7 @@ impl Job<'_> {
             cameras: record.cameras,
             timings,
             rotation: None,
+            orientation: None,
             corr3d_matches: record.corr3d_matches,
             refined_maps: None,
         })

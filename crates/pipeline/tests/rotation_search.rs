@@ -110,3 +110,102 @@ fn pipeline_turns_the_target_back_and_returns_vertices_in_its_frame() {
         .fold(0.0f64, f64::max);
     assert!(worst < 1e-3, "largest vertex offset {worst}");
 }
+
+#[test]
+fn orientation_search_finds_an_arbitrary_turn_with_a_margin() {
+    use glam::DMat3;
+    use stablescore_pipeline::orientation::angle_deg;
+    use stablescore_pipeline::{OrientationSearch, search_orientation};
+    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let source = unit(&model.mesh(&ShapeParams::default(), &Pose::rest()));
+    let heavy = ShapeParams {
+        weight: 0.9,
+        muscle: 0.8,
+        height: 0.3,
+        ..ShapeParams::default()
+    };
+    let target = unit(&model.mesh(&heavy, &Pose::rest()));
+    // Not a multiple of 90 degrees, and not about the vertical axis.
+    let turn = DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 0.5).normalize(), 2.0);
+    let turned = Mesh::new(
+        target.v.iter().map(|p| turn * *p).collect(),
+        target.f.clone(),
+    );
+    let device = Device::flex();
+    let net = load_default_model(&device).unwrap();
+    let cfg = PipelineConfig::default();
+    let choice = search_orientation(
+        &source,
+        &turned,
+        &net,
+        &cfg,
+        &OrientationSearch::default(),
+        &device,
+    )
+    .unwrap();
+    let err = angle_deg(choice.matrix().transpose() * turn);
+    assert!(
+        err < 25.0,
+        "kept a turn {err:.1} deg from the truth: {:?}",
+        choice.kind
+    );
+    assert!(
+        choice.margin > 0.0 && !choice.thin,
+        "margin {}",
+        choice.margin
+    );
+    assert!(choice.candidates.len() >= 24);
+}
+
+#[test]
+fn up_axis_turns_inputs_to_y_up_and_results_back() {
+    use stablescore_pipeline::UpAxis;
+    for (s, axis) in [
+        ("+x", DVec3::X),
+        ("-x", DVec3::NEG_X),
+        ("+y", DVec3::Y),
+        ("-y", DVec3::NEG_Y),
+        ("+z", DVec3::Z),
+        ("-z", DVec3::NEG_Z),
+    ] {
+        let u = UpAxis::parse(s).unwrap();
+        assert!((u.to_y_up() * axis - DVec3::Y).length() < 1e-12, "{s}");
+        assert!((u.to_y_up().determinant() - 1.0).abs() < 1e-12);
+    }
+    assert!(UpAxis::parse("up").is_err());
+    // A Z-up copy of a mesh registered onto itself (geometry only, one tiny step): the result
+    // is in the input (Z-up) frame.
+    let (v, f) = stablescore_mesh::ops::primitives::icosphere(2);
+    let zup: Vec<DVec3> = v.iter().map(|p| *p * DVec3::new(1.0, 0.5, 2.0)).collect();
+    let mesh = Mesh::new(zup.clone(), f);
+    let cfg = PipelineConfig {
+        guidance: Guidance::None,
+        up: UpAxis::PosZ,
+        register: RegisterConfig {
+            iterations: 1,
+            learning_rate: 1e-9,
+            lambda_normal: 0.0,
+            ..RegisterConfig::default()
+        },
+        ..PipelineConfig::default()
+    };
+    let device = Device::flex();
+    let out = run_pipeline(
+        &mesh,
+        &mesh,
+        None,
+        &cfg,
+        device.clone().autodiff(),
+        &device,
+        &RunControl::default(),
+    )
+    .unwrap();
+    let worst = out
+        .result
+        .vertices
+        .iter()
+        .zip(&zup)
+        .map(|(a, b)| (*a - *b).length())
+        .fold(0.0f64, f64::max);
+    assert!(worst < 1e-4, "{worst}");
+}
