@@ -7,7 +7,7 @@
 //! ```
 //!
 //! Read top-down: the set-up ([`Registrar::new`]: cleaning, unit frames, factorisation,
-//! geometry losses), the terms ([`Registrar::terms`]), the loop ([`Registrar::run`]) and
+//! geometry losses), the terms (the losses and `Registrar::regularizers`), the loop ([`Registrar::run`]) and
 //! the result (mapped back to the input topology and the target's frame).
 
 use std::sync::Arc;
