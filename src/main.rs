@@ -23,6 +23,8 @@ enum Command {
     Demo(cmd::demo::Args),
     /// Accuracy benchmark of the pipeline and its ablations on gen-pairs folders.
     BenchAccuracy(cmd::bench_accuracy::Args),
+    /// Register many pairs (manifest, or one source onto a folder): resumable, shardable.
+    Batch(cmd::batch::Args),
     /// Print counts, area, bounding box and topology diagnostics of a mesh.
     Info(cmd::info::Args),
     /// Render a mesh from a ring of views to PNG files.
@@ -48,6 +50,7 @@ fn main() {
     let result = match cli.command {
         Command::Demo(a) => cmd::demo::run(a),
         Command::BenchAccuracy(a) => cmd::bench_accuracy::run(a),
+        Command::Batch(a) => cmd::batch::run(a),
         Command::Info(a) => cmd::info::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Register(a) => cmd::register::run(a),

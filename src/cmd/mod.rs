@@ -1,5 +1,6 @@
 //! One module per subcommand: each has `Args` (clap) and `run(Args) -> anyhow::Result<()>`.
 
+pub mod batch;
 pub mod bench_accuracy;
 pub mod common;
 pub mod demo;
