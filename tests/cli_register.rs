@@ -248,6 +248,8 @@ fn bench_accuracy_prints_a_table_and_writes_json() {
     for r in rows {
         let mean = r["mean"].as_f64().unwrap();
         assert!(mean.is_finite() && mean > 0.0, "{r}");
+        let opposed = r["opposed"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&opposed), "{r}");
     }
     assert_eq!(rows[1]["variant"], "vertex");
 }

@@ -13,7 +13,7 @@ use stablescore_pipeline::{
     correspondence_maps, run_pipeline,
 };
 use stablescore_register::correspond::read_ground_truth;
-use stablescore_register::eval::{geodesic_errors, summarize};
+use stablescore_register::eval::{geodesic_errors, opposed_face_fraction, summarize};
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
 use super::common::{self, Backend};
@@ -85,6 +85,8 @@ struct Row {
     pair: String,
     mean: f64,
     pck5: f64,
+    /// Area share of registered faces pointing against the target.
+    opposed: f64,
     seconds: f64,
 }
 
@@ -207,12 +209,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let maps = correspondence_maps(&source, &target, &out)?;
                 let seconds = t.elapsed().as_secs_f64();
                 let s = summarize(&geodesic_errors(&target.v, &target.f, &maps.forward, &gt)?);
+                let opposed = opposed_face_fraction(
+                    &maps.registered.v,
+                    &maps.registered.f,
+                    &target.v,
+                    &target.f,
+                )?;
                 let name = variant_name(variant);
                 let line = format!(
-                    "{} {name} [{tier}]: mean {:.2}, PCK@5 {:.1}%, {seconds:.1} s",
+                    "{} {name} [{tier}]: mean {:.2}, PCK@5 {:.1}%, opposed faces {:.2}%, {seconds:.1} s",
                     rec.name,
                     s.mean,
-                    100.0 * s.pck5
+                    100.0 * s.pck5,
+                    100.0 * opposed
                 );
                 // A hidden bar (stderr not a terminal) drops println: log plainly then.
                 if bar.is_hidden() {
@@ -227,6 +236,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     pair: format!("{}/{}", dir.display(), rec.name),
                     mean: s.mean,
                     pck5: s.pck5,
+                    opposed,
                     seconds,
                 });
                 if stop.load(std::sync::atomic::Ordering::SeqCst) {
@@ -246,22 +256,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .or_default()
             .push(r);
     }
-    println!("| variant | tier | pairs | mean geodesic error x100 | PCK@5 | s / pair |");
-    println!("|---|---|---:|---:|---:|---:|");
+    println!(
+        "| variant | tier | pairs | mean geodesic error x100 | PCK@5 | opposed faces | s / pair |"
+    );
+    println!("|---|---|---:|---:|---:|---:|---:|");
     let mut table = Vec::new();
     for ((variant, tier), rs) in &groups {
         let k = rs.len() as f64;
         let mean = rs.iter().map(|r| r.mean).sum::<f64>() / k;
         let pck5 = rs.iter().map(|r| r.pck5).sum::<f64>() / k;
         let secs = rs.iter().map(|r| r.seconds).sum::<f64>() / k;
+        let opposed = rs.iter().map(|r| r.opposed).sum::<f64>() / k;
         println!(
-            "| {variant} | {tier} | {} | {mean:.2} | {:.1}% | {secs:.1} |",
+            "| {variant} | {tier} | {} | {mean:.2} | {:.1}% | {:.2}% | {secs:.1} |",
             rs.len(),
-            100.0 * pck5
+            100.0 * pck5,
+            100.0 * opposed
         );
         table.push(
             serde_json::json!({"variant": variant, "tier": tier, "pairs": rs.len(),
-            "mean": mean, "pck5": pck5, "seconds": secs}),
+            "mean": mean, "pck5": pck5, "opposed_faces": opposed, "seconds": secs}),
         );
     }
     if let Some(p) = &args.json {

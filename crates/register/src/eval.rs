@@ -162,6 +162,36 @@ pub fn summarize(errors: &[f64]) -> EvalSummary {
     }
 }
 
+/// Share of the registered mesh's area whose faces point against the target: a face counts
+/// when its unit normal and the normal of the target face closest to its centroid have a
+/// negative dot product (folds, creases and inside-out patches an artist would see).
+/// Degenerate faces do not count. Both meshes in the same frame.
+pub fn opposed_face_fraction(
+    registered_v: &[DVec3],
+    registered_f: &[[u32; 3]],
+    target_v: &[DVec3],
+    target_f: &[[u32; 3]],
+) -> Result<f64> {
+    let bvh = stablescore_mesh::bvh::Bvh::new(target_v, target_f)
+        .map_err(|e| RegisterError::bad_mesh("target", e.kind.to_string()))?;
+    let target_n = stablescore_mesh::ops::face_normals(target_v, target_f);
+    let (opposed, total) = registered_f
+        .par_iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| registered_v[i as usize]);
+            let cross = (b - a).cross(c - a);
+            let area = 0.5 * cross.length();
+            if area <= 0.0 || !area.is_finite() {
+                return (0.0, 0.0);
+            }
+            let hit = bvh.closest_point((a + b + c) / 3.0);
+            let d = cross.normalize().dot(target_n[hit.face as usize]);
+            (if d < 0.0 { area } else { 0.0 }, area)
+        })
+        .reduce(|| (0.0, 0.0), |x, y| (x.0 + y.0, x.1 + y.1));
+    Ok(if total > 0.0 { opposed / total } else { 0.0 })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -218,5 +248,22 @@ mod tests {
         let (v, f) = crate::shapes::icosphere(1);
         assert!(geodesic_errors(&v, &f, &[(0, [1.0, 0.0, 0.0])], &[0, 1]).is_err());
         assert!(geodesic_errors(&v, &f, &[(9999, [1.0, 0.0, 0.0])], &[0]).is_err());
+    }
+
+    #[test]
+    fn opposed_faces_zero_on_itself_all_when_inside_out() {
+        let (v, f) = crate::shapes::icosphere(2);
+        assert_eq!(opposed_face_fraction(&v, &f, &v, &f).unwrap(), 0.0);
+        let flipped: Vec<[u32; 3]> = f.iter().map(|t| [t[0], t[2], t[1]]).collect();
+        let all = opposed_face_fraction(&v, &flipped, &v, &f).unwrap();
+        assert!((all - 1.0).abs() < 1e-12, "{all}");
+        // Half the faces flipped (by area, on a regular sphere roughly half).
+        let half: Vec<[u32; 3]> = f
+            .iter()
+            .enumerate()
+            .map(|(i, t)| if i % 2 == 0 { [t[0], t[2], t[1]] } else { *t })
+            .collect();
+        let h = opposed_face_fraction(&v, &half, &v, &f).unwrap();
+        assert!((h - 0.5).abs() < 0.05, "{h}");
     }
 }
