@@ -220,7 +220,8 @@ fn component(bytes: &[u8], at: usize, ct: ComponentType, normalized: bool) -> Op
 }
 
 /// Largest element count we decode from an accessor without a buffer view (zeros +
-/// sparse), to keep corrupt counts from allocating unbounded memory.
+/// sparse), to keep corrupt counts from allocating unbounded memory; it is also capped
+/// by the size of the file's buffers.
 const MAX_VIRTUAL_COUNT: usize = 1 << 26;
 
 /// Decoded accessor: `count` elements of `comps` components each, row-major.
@@ -299,9 +300,12 @@ fn read_accessor(root: &json::Root, buffers: &[Cow<[u8]>], index: usize) -> Resu
             }
         }
         None => {
-            if count > MAX_VIRTUAL_COUNT {
+            // All zeros (plus sparse values): a count beyond what the file's buffers
+            // could describe is corrupt, and would allocate `count * comps * 8` bytes.
+            let buffer_bytes: usize = buffers.iter().map(|b| b.len()).sum();
+            if count > MAX_VIRTUAL_COUNT || count > buffer_bytes.saturating_add(1 << 16) {
                 return Err(invalid(format!(
-                    "{}: count {count} without a buffer view",
+                    "{}: count {count} without a buffer view (the buffers hold {buffer_bytes} bytes)",
                     what()
                 )));
             }

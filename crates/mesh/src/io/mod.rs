@@ -287,10 +287,14 @@ pub(crate) fn triangulate_polygon(n: usize, pos: impl Fn(usize) -> DVec3) -> Vec
     }
 }
 
-/// Largest texture side accepted, and the most memory a texture decode may allocate:
-/// a corrupt header claiming a huge image is an error, not an allocation blow-up.
+/// Largest texture side accepted, and the most memory a texture decode may allocate
+/// (at most `MAX_TEXTURE_ALLOC`, and at most `TEXTURE_EXPANSION` times the file size
+/// above `MIN_TEXTURE_ALLOC`): a corrupt header claiming a huge image is an error, not
+/// an allocation blow-up.
 const MAX_TEXTURE_SIDE: u32 = 16384;
 const MAX_TEXTURE_ALLOC: u64 = 1 << 30;
+const MIN_TEXTURE_ALLOC: u64 = 64 << 20;
+const TEXTURE_EXPANSION: u64 = 4096;
 
 /// Decode an image file's bytes (PNG, JPEG, WebP, BMP, TGA) into RGBA8; the error says
 /// why it cannot be decoded (unknown or unsupported format, corrupt data, too large).
@@ -344,7 +348,11 @@ pub(crate) fn decode_texture(
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(MAX_TEXTURE_SIDE);
     limits.max_image_height = Some(MAX_TEXTURE_SIDE);
-    limits.max_alloc = Some(MAX_TEXTURE_ALLOC);
+    limits.max_alloc = Some(
+        (bytes.len() as u64)
+            .saturating_mul(TEXTURE_EXPANSION)
+            .clamp(MIN_TEXTURE_ALLOC, MAX_TEXTURE_ALLOC),
+    );
     reader.limits(limits);
     let img = reader.decode().map_err(|e| e.to_string())?;
     if img.width() == 0 || img.height() == 0 {

@@ -147,7 +147,8 @@ pub fn parse_off(text: &str) -> Result<Mesh> {
                 format!("face with {k} corners (need at least 3)"),
             ));
         }
-        let mut corners = Vec::with_capacity(k);
+        // The count comes from the file: never reserve more than the line can hold.
+        let mut corners = Vec::with_capacity(k.min(l.len() / 2 + 1));
         for _ in 0..k {
             let tok = t
                 .next()

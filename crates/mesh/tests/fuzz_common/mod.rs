@@ -1,0 +1,302 @@
+//! Mutations shared by the fuzz harnesses (`crates/mesh/tests/fuzz_readers.rs`, the
+//! config fuzzers of `crates/register` and `crates/train`, which include this file by
+//! path): a deterministic xorshift generator, byte- and line-level mutations and
+//! number replacement (huge, negative, NaN, inf, malformed).
+#![allow(dead_code)]
+
+// ---------------------------------------------------------------------------------
+// Deterministic random numbers (xorshift64*).
+
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+    pub fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    pub fn below(&mut self, n: usize) -> usize {
+        if n == 0 {
+            0
+        } else {
+            (self.next() % n as u64) as usize
+        }
+    }
+    pub fn pick<'a, T>(&mut self, items: &'a [T]) -> &'a T {
+        &items[self.below(items.len())]
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Mutations.
+
+pub const NUMBERS: &[&str] = &[
+    "0",
+    "-1",
+    "-0",
+    "1",
+    "2",
+    "3",
+    "255",
+    "65535",
+    "65536",
+    "16777216",
+    "67108863",
+    "2147483647",
+    "-2147483648",
+    "4294967295",
+    "4294967296",
+    "1000000000",
+    "18446744073709551615",
+    "99999999999999999999999",
+    "1e309",
+    "-1e309",
+    "1e-320",
+    "NaN",
+    "nan",
+    "inf",
+    "-inf",
+    "0.5",
+    "1.5e3",
+    "0x10",
+    "",
+    "-",
+    ".",
+    "1/2/3",
+    "//",
+];
+
+/// Byte ranges of the numbers in `data` (runs of `[0-9.eE+-]` holding a digit).
+pub fn number_spans(data: &[u8]) -> Vec<(usize, usize)> {
+    let mut spans = Vec::new();
+    let mut i = 0;
+    let numeric = |b: u8| b.is_ascii_digit() || matches!(b, b'.' | b'-' | b'+' | b'e' | b'E');
+    while i < data.len() {
+        if numeric(data[i]) && (i == 0 || !data[i - 1].is_ascii_alphanumeric()) {
+            let start = i;
+            while i < data.len() && numeric(data[i]) {
+                i += 1;
+            }
+            if data[start..i].iter().any(u8::is_ascii_digit) {
+                spans.push((start, i));
+            }
+        } else {
+            i += 1;
+        }
+    }
+    spans
+}
+
+pub fn lines_of(data: &[u8]) -> Vec<Vec<u8>> {
+    data.split(|&b| b == b'\n').map(<[u8]>::to_vec).collect()
+}
+
+pub fn join_lines(lines: &[Vec<u8>]) -> Vec<u8> {
+    lines.join(&b'\n')
+}
+
+/// One mutation of `data`; `text` enables the line-based ones.
+pub fn mutate_once(rng: &mut Rng, data: &mut Vec<u8>, text: bool) -> String {
+    let len = data.len();
+    let kind = rng.below(if text { 12 } else { 8 });
+    match kind {
+        0 => {
+            let at = rng.below(len + 1);
+            data.truncate(at);
+            format!("truncate at {at}")
+        }
+        1 => {
+            let n = 1 + rng.below(8);
+            for _ in 0..n {
+                if !data.is_empty() {
+                    let at = rng.below(data.len());
+                    data[at] ^= 1 << rng.below(8);
+                }
+            }
+            format!("flip {n} bits")
+        }
+        2 => {
+            let at = rng.below(len + 1);
+            let n = 1 + rng.below(16);
+            let bytes: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
+            data.splice(at..at, bytes);
+            format!("insert {n} random bytes at {at}")
+        }
+        3 => {
+            let at = rng.below(len + 1);
+            let n = rng.below(64).min(len - at);
+            data.drain(at..at + n);
+            format!("delete {n} bytes at {at}")
+        }
+        4 => {
+            let at = rng.below(len + 1);
+            let n = rng.below(256).min(len - at);
+            let copy = data[at..at + n].to_vec();
+            let to = rng.below(data.len() + 1);
+            data.splice(to..to, copy);
+            format!("duplicate {n} bytes from {at} to {to}")
+        }
+        5 => {
+            // Overwrite a 4-byte little-endian word (binary headers and counts).
+            if len >= 4 {
+                let at = rng.below(len - 3);
+                let word: u32 = *rng.pick(&[
+                    0,
+                    1,
+                    0xFFFF_FFFF,
+                    0x7FFF_FFFF,
+                    0x8000_0000,
+                    1_000_000_000,
+                    0x7FC0_0000, // f32 NaN
+                    0x7F80_0000, // f32 inf
+                    65535,
+                ]);
+                data[at..at + 4].copy_from_slice(&word.to_le_bytes());
+                format!("word {word:#x} at {at}")
+            } else {
+                data.clear();
+                "clear".into()
+            }
+        }
+        6..=8 => {
+            let spans = number_spans(data);
+            if spans.is_empty() {
+                return "no number".into();
+            }
+            let (a, b) = *rng.pick(&spans);
+            let with = *rng.pick(NUMBERS);
+            data.splice(a..b, with.bytes());
+            format!("number at {a} -> '{with}'")
+        }
+        9 => {
+            let mut lines = lines_of(data);
+            let i = rng.below(lines.len());
+            let n = 1 + rng.below(4);
+            for _ in 0..n {
+                lines.insert(i, lines[i].clone());
+            }
+            *data = join_lines(&lines);
+            format!("duplicate line {i} x{n}")
+        }
+        10 => {
+            let mut lines = lines_of(data);
+            let i = rng.below(lines.len());
+            let n = (1 + rng.below(3)).min(lines.len() - i);
+            lines.drain(i..i + n);
+            *data = join_lines(&lines);
+            format!("delete {n} lines at {i}")
+        }
+        _ => {
+            let mut lines = lines_of(data);
+            let (i, j) = (rng.below(lines.len()), rng.below(lines.len()));
+            lines.swap(i, j);
+            *data = join_lines(&lines);
+            format!("swap lines {i} {j}")
+        }
+    }
+}
+
+/// A mutated copy of `seed` (1-4 mutations), or random bytes (1 case in 16).
+pub fn mutate(rng: &mut Rng, seed: &[u8], text: bool) -> (Vec<u8>, String) {
+    if rng.below(16) == 0 {
+        let n = rng.below(512);
+        let mut data: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
+        if rng.below(2) == 0 && seed.len() >= 4 {
+            data.splice(0..0, seed[..4].iter().copied()); // keep the magic
+        }
+        return (data, format!("{n} random bytes"));
+    }
+    let mut data = seed.to_vec();
+    let n = 1 + rng.below(4);
+    let what: Vec<String> = (0..n).map(|_| mutate_once(rng, &mut data, text)).collect();
+    (data, what.join(", "))
+}
+
+/// TOML values that are the wrong type, out of range or malformed.
+pub const TOML_VALUES: &[&str] = &[
+    "0",
+    "-1",
+    "-0.0",
+    "1e309",
+    "nan",
+    "-nan",
+    "inf",
+    "-inf",
+    "9223372036854775807",
+    "-9223372036854775808",
+    "18446744073709551615",
+    "4294967296",
+    "1000000000",
+    "0.000000001",
+    "true",
+    "\"\"",
+    "\"text\"",
+    "'unterminated",
+    "[]",
+    "[1, 2, 3]",
+    "{}",
+    "{ a = 1 }",
+    "1979-05-27T07:32:00Z",
+    "0x7fffffff",
+    "0o777",
+    "0b1",
+    "1_000",
+    "",
+];
+
+/// A TOML-aware mutation: replace the value of a `key = value` line, rename a key,
+/// duplicate a table header, nest arrays deeply, or add an unknown section.
+pub fn mutate_toml(rng: &mut Rng, seed: &[u8]) -> (Vec<u8>, String) {
+    let mut lines = lines_of(seed);
+    let n = 1 + rng.below(3);
+    let mut what = Vec::new();
+    for _ in 0..n {
+        let kv: Vec<(usize, usize)> = (0..lines.len())
+            .filter(|&i| !lines[i].starts_with(b"#"))
+            .filter_map(|i| Some((i, lines[i].iter().position(|&b| b == b'=')?)))
+            .collect();
+        match rng.below(6) {
+            0..=2 if !kv.is_empty() => {
+                let (i, eq) = *rng.pick(&kv);
+                let value = *rng.pick(TOML_VALUES);
+                let mut line = lines[i][..=eq].to_vec();
+                line.push(b' ');
+                line.extend_from_slice(value.as_bytes());
+                lines[i] = line;
+                what.push(format!("line {i} value -> {value}"));
+            }
+            3 if !kv.is_empty() => {
+                let (i, _) = *rng.pick(&kv);
+                lines[i].insert(0, b'x');
+                what.push(format!("rename key on line {i}"));
+            }
+            4 => {
+                let depth = 1 + rng.below(3000);
+                let mut line = b"deep = ".to_vec();
+                line.extend(std::iter::repeat_n(b'[', depth));
+                line.extend(std::iter::repeat_n(b']', depth));
+                let at = rng.below(lines.len() + 1);
+                lines.insert(at, line);
+                what.push(format!("arrays nested {depth} deep at line {at}"));
+            }
+            _ => {
+                let headers: Vec<usize> = (0..lines.len())
+                    .filter(|&i| lines[i].starts_with(b"["))
+                    .collect();
+                if let Some(&h) = headers.get(rng.below(headers.len().max(1))) {
+                    let copy = lines[h].clone();
+                    lines.push(copy);
+                    what.push(format!("duplicate table header of line {h}"));
+                } else {
+                    lines.push(b"[unknown_section]\nkey = 1".to_vec());
+                    what.push("unknown section".into());
+                }
+            }
+        }
+    }
+    (join_lines(&lines), what.join(", "))
+}
