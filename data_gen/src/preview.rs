@@ -42,8 +42,8 @@ pub fn normal_render(v: &[DVec3], f: &[[u32; 3]], cam: &Camera) -> anyhow::Resul
 }
 
 /// A preview of a pair: source and target normal renders side by side (front view, each
-/// framed on its own), with up to `n_lines` ground-truth matches drawn as lines between
-/// vertices visible in both renders.
+/// framed on its own, labelled `SOURCE` / `TARGET` and the view), with up to `n_lines`
+/// ground-truth matches drawn as lines between vertices visible in both renders.
 pub fn pair_preview(
     pair: &crate::pairs::Pair,
     size: u32,
@@ -85,6 +85,18 @@ pub fn pair_preview(
         );
         draw_dot(&mut img, (a.x as f32, a.y as f32), 1, color);
         draw_dot(&mut img, (b.x as f32 + size as f32, b.y as f32), 1, color);
+    }
+    let scale = stablescore_render::label_scale(size);
+    let view = stablescore_render::view_label((20.0, 10.0));
+    for (k, name) in ["SOURCE", "TARGET"].iter().enumerate() {
+        stablescore_render::draw_label(
+            &mut img,
+            k as u32 * size,
+            0,
+            &format!("{name} {view}"),
+            scale,
+            size,
+        );
     }
     Ok(img)
 }

@@ -10,7 +10,7 @@ use stablescore_mesh::Mesh;
 use crate::correspondence::load_correspondence;
 use crate::error::{ApplyError, Result, Role};
 use crate::interpolate::{blend, frame_times};
-use crate::preview::{PreviewConfig, preview_strip, save_png};
+use crate::preview::{PreviewConfig, preview_strip_labelled, save_png};
 use crate::retopo::{RetopoConfig, RetopoReport, retopo_report};
 use crate::rig::{JointMove, RigTransferConfig, color_by_joint, rig_registered, rig_target};
 use crate::texture::{
@@ -270,7 +270,12 @@ impl TextureJob {
             (mesh, stats)
         };
         if let Some(cfg) = &self.preview {
-            let img = preview_strip(&[&donor, &result], cfg)?;
+            let donor_name = match self.direction {
+                Direction::ToSource => "TARGET (DONOR)",
+                Direction::ToTarget => "SOURCE (DONOR)",
+            };
+            let result_name = format!("{name} (BAKED)");
+            let img = preview_strip_labelled(&[&donor, &result], &[donor_name, &result_name], cfg)?;
             let p = self.out.join("texture_preview.png");
             save_png(&p, &img)?;
             files.push(p);
@@ -365,7 +370,11 @@ impl RigJob {
                 panels.push(color_by_joint(t));
             }
             let refs: Vec<&Mesh> = panels.iter().collect();
-            let img = preview_strip(&refs, cfg)?;
+            let img = preview_strip_labelled(
+                &refs,
+                &["SOURCE", "REGISTERED (RIGGED)", "TARGET (RIGGED)"],
+                cfg,
+            )?;
             let p = self.out.join("rig_preview.png");
             save_png(&p, &img)?;
             files.push(p);
@@ -451,11 +460,15 @@ impl InterpolateJob {
             panels.extend(frames.iter());
             panels.push(&b);
             // Frames already start at A and end at B; show the ends only for a single blend.
-            let refs: Vec<&Mesh> = match self.blend {
-                Blend::At(_) => panels,
-                Blend::Frames(_) => frames.iter().collect(),
+            let (refs, names): (Vec<&Mesh>, Vec<String>) = match self.blend {
+                Blend::At(t) => (panels, vec!["A".into(), format!("T = {t:.2}"), "B".into()]),
+                Blend::Frames(_) => (
+                    frames.iter().collect(),
+                    (0..frames.len()).map(|k| format!("FRAME {k}")).collect(),
+                ),
             };
-            let img = preview_strip(&refs, &cfg)?;
+            let names: Vec<&str> = names.iter().map(String::as_str).collect();
+            let img = preview_strip_labelled(&refs, &names, &cfg)?;
             let p = self.out.join("interpolation_preview.png");
             save_png(&p, &img)?;
             files.push(p);

@@ -73,8 +73,18 @@ fn render_tile(
 }
 
 /// Render every mesh from every view into one image: tile `(column i, row r)` is mesh
-/// `i` seen from `views[r]`.
+/// `i` seen from `views[r]`, labelled with the view (azimuth, elevation).
 pub fn preview_strip(meshes: &[&Mesh], config: &PreviewConfig) -> Result<RgbImage> {
+    preview_strip_labelled(meshes, &[], config)
+}
+
+/// [`preview_strip`] with a name per column (`names[i]` for mesh `i`; missing names are
+/// left out): each tile is labelled `NAME az A el E` at its top-left corner.
+pub fn preview_strip_labelled(
+    meshes: &[&Mesh],
+    names: &[&str],
+    config: &PreviewConfig,
+) -> Result<RgbImage> {
     if meshes.is_empty() || config.views.is_empty() || config.tile == 0 {
         return Err(ApplyError::Invalid(
             "a preview needs at least one mesh, one view and a tile size > 0".into(),
@@ -100,7 +110,20 @@ pub fn preview_strip(meshes: &[&Mesh], config: &PreviewConfig) -> Result<RgbImag
             None => ViewRig::for_meshes(&[mesh], &config.views, &rig_config)?,
         };
         for row in 0..config.views.len() {
-            let tile = render_tile(mesh, &rig, row, config)?;
+            let mut tile = render_tile(mesh, &rig, row, config)?;
+            let view = stablescore_render::view_label(config.views[row]);
+            let label = match names.get(col) {
+                Some(name) => format!("{name} {view}"),
+                None => view,
+            };
+            stablescore_render::draw_label(
+                &mut tile,
+                0,
+                0,
+                &label,
+                stablescore_render::label_scale(t),
+                t,
+            );
             image::imageops::replace(
                 &mut out,
                 &tile,
@@ -143,4 +166,51 @@ pub fn palette(n: usize) -> Vec<glam::Vec3> {
             (c * c).as_vec3()
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablescore_render::label::LABEL_INK;
+
+    #[test]
+    fn every_tile_is_labelled_with_its_mesh_and_view() {
+        let (v, f) = stablescore_mesh::ops::primitives::icosphere(2);
+        let m = Mesh::new(v, f);
+        let config = PreviewConfig {
+            tile: 192,
+            ..PreviewConfig::default()
+        };
+        let img = preview_strip_labelled(&[&m, &m], &["DONOR", "RESULT"], &config).unwrap();
+        assert_eq!(img.dimensions(), (384, 384));
+        let band = stablescore_render::label_height(stablescore_render::label_scale(192));
+        let tile_band = |col: u32, row: u32| -> Vec<[u8; 3]> {
+            (row * 192..row * 192 + band)
+                .flat_map(|y| (col * 192..col * 192 + 192).map(move |x| (x, y)))
+                .map(|(x, y)| img.get_pixel(x, y).0)
+                .collect()
+        };
+        for col in 0..2 {
+            for row in 0..2 {
+                let ink = tile_band(col, row)
+                    .iter()
+                    .filter(|p| **p == LABEL_INK)
+                    .count();
+                assert!(ink > 100, "tile ({col}, {row}): {ink} ink pixels");
+            }
+        }
+        // The same mesh in both columns: only the labels tell them apart.
+        assert_ne!(tile_band(0, 0), tile_band(1, 0), "column labels");
+        assert_ne!(tile_band(0, 0), tile_band(0, 1), "view labels");
+        // Below the label band the two columns are the same render.
+        for y in band..192 {
+            for x in 0..192 {
+                assert_eq!(img.get_pixel(x, y), img.get_pixel(x + 192, y));
+            }
+        }
+        // Without names, tiles still carry their view.
+        let plain = preview_strip(&[&m], &config).unwrap();
+        let ink = plain.pixels().filter(|p| p.0 == LABEL_INK).count();
+        assert!(ink > 100, "{ink}");
+    }
 }

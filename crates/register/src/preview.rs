@@ -90,7 +90,8 @@ pub fn render_colored(
 }
 
 /// The preview: top row the source coloured by position, bottom row the target coloured
-/// through `target_to_source`; columns are `views`.
+/// through `target_to_source`; columns are `views`. Each tile is labelled at its top-left
+/// corner (`SOURCE` / `TARGET VIA MAP` and the view's azimuth and elevation).
 pub fn preview(
     source: &Mesh,
     target: &Mesh,
@@ -105,6 +106,21 @@ pub fn preview(
     let mut img = RgbImage::new(top.width(), 2 * size);
     image::imageops::replace(&mut img, &top, 0, 0);
     image::imageops::replace(&mut img, &bottom, 0, size as i64);
+    let scale = stablescore_render::label_scale(size);
+    for (k, view) in views.iter().enumerate() {
+        let view = stablescore_render::view_label(*view);
+        let x = k as u32 * size;
+        for (row, name) in ["SOURCE", "TARGET VIA MAP"].iter().enumerate() {
+            stablescore_render::draw_label(
+                &mut img,
+                x,
+                row as u32 * size,
+                &format!("{name} {view}"),
+                scale,
+                size,
+            );
+        }
+    }
     Ok(img)
 }
 
@@ -142,8 +158,10 @@ mod tests {
         }
         let img = preview(&m, &m, &map, &[(0.0, 0.0), (90.0, 10.0)], 32).unwrap();
         assert_eq!((img.width(), img.height()), (64, 64));
+        // Below the labels, the rows match.
+        let band = stablescore_render::label_height(stablescore_render::label_scale(32));
         let mut colored = 0;
-        for y in 0..32 {
+        for y in band..32 {
             for x in 0..64 {
                 let a = img.get_pixel(x, y);
                 let b = img.get_pixel(x, y + 32);
@@ -153,6 +171,25 @@ mod tests {
                 }
             }
         }
-        assert!(colored > 500, "{colored}");
+        assert!(colored > 400, "{colored}");
+        // The labels are drawn, and say which row is which.
+        let ink = |y0: u32| {
+            (y0..y0 + band)
+                .flat_map(|y| (0..64).map(move |x| (x, y)))
+                .filter(|&(x, y)| img.get_pixel(x, y).0 == stablescore_render::label::LABEL_INK)
+                .count()
+        };
+        assert!(ink(0) > 40 && ink(32) > 40, "{} {}", ink(0), ink(32));
+        let row_band = |y0: u32| {
+            (y0..y0 + band)
+                .flat_map(|y| (0..32).map(move |x| (x, y)))
+                .map(|(x, y)| img.get_pixel(x, y).0)
+                .collect::<Vec<_>>()
+        };
+        assert_ne!(
+            row_band(0),
+            row_band(32),
+            "source and target labels are the same"
+        );
     }
 }

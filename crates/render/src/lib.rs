@@ -19,6 +19,7 @@
 
 pub mod camera;
 pub mod error;
+pub mod label;
 pub mod png;
 pub mod raster;
 pub mod rig;
@@ -27,6 +28,7 @@ pub mod visibility;
 
 pub use camera::{Camera, ProjectedPoint, Projection};
 pub use error::{RenderError, Result};
+pub use label::{draw_label, label_height, label_scale, view_label};
 pub use png::{
     Background, depth_image_u8, mask_image, normal_image, rgb_image, save_depth_png, save_mask_png,
     save_normal_png, save_rgb_png, write_png_atomic,
