@@ -162,7 +162,8 @@ pub struct RegisterConfig {
     /// Weight of the Laplacian smoothing of the displacements in `deform = "vertex"` mode:
     /// `mean_i ||D_i - mean_{j in N(i)} D_j||^2 / h^2`, `h` the mean source edge length.
     pub lambda_laplacian: f64,
-    /// Adam iterations (paper: 5000).
+    /// Adam iterations (paper: 5000; 2000 with the coarse-to-fine schedule matched or beat
+    /// 5000 at full resolution on the benchmark pairs, docs/benchmarks.md).
     pub iterations: usize,
     /// Fraction of the iterations over which the geometry terms (Chamfer, normals) ramp
     /// linearly from 0 to their weights, so the guidance places the parts before the
@@ -210,7 +211,7 @@ impl Default for RegisterConfig {
         Self {
             deform: DeformKind::Jacobian,
             lambda_laplacian: 1.0,
-            iterations: 5000,
+            iterations: 2000,
             geometry_warmup: 0.0,
             learning_rate: 2e-3,
             lr_final_fraction: 0.1,
@@ -373,7 +374,8 @@ mod tests {
     #[test]
     fn defaults_are_the_papers() {
         let c = RegisterConfig::default();
-        assert_eq!(c.iterations, 5000);
+        // 2000, not the paper's 5000: coarse-to-fine reaches its accuracy sooner.
+        assert_eq!(c.iterations, 2000);
         assert_eq!(
             (c.lambda_cd, c.lambda_normal, c.lambda_flow, c.lambda_shear),
             (1.0, 0.1, 10.0, 0.1)
