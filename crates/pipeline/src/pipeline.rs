@@ -20,7 +20,9 @@ use stablescore_render::{self as render, BACKGROUND, Camera, Raster, RigConfig, 
 use crate::consensus::{ConsensusConfig, multiview_consensus};
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
-use crate::orientation::{OrientationChoice, OrientationSearch, search_orientation};
+use crate::orientation::{
+    OrientationChoice, OrientationSearch, consistency_score, search_orientation,
+};
 use crate::spectral::{SpectralConfig, refine_spectral};
 use stablescore_mesh::geodesic::SurfacePoint;
 
@@ -321,37 +323,17 @@ pub fn search_rotation(
         }
         for k in 0..search.yaw_steps {
             let yaw = 360.0 * k as f64 / search.yaw_steps as f64;
-            let r = candidate_rotation(yaw, flipped);
-            let rotated = Mesh {
-                v: src.v.iter().map(|p| r * *p).collect(),
-                ..src.clone()
-            };
-            let input = match model.config.image_kind {
-                ImageKind::Rgb => Input::Rgb(&rotated, tgt),
-                ImageKind::Normal => Input::Normal,
-            };
-            let (_, s, t) = render_pair(&rotated, tgt, &cfg.views, cfg.render_size, input)?;
-            let pairs: Vec<(&ViewImage, &ViewImage)> =
-                s.iter().zip(&t).map(|(a, b)| (&a.1, &b.1)).collect();
-            let flows = semantic_flows(model, &pairs, &cfg.flow, infer_device)?;
-            let src_r: Vec<Raster> = s.into_iter().map(|x| x.0).collect();
-            let tgt_r: Vec<Raster> = t.into_iter().map(|x| x.0).collect();
-            let keep = multiview_consensus(
-                &src_r,
-                &rotated.v,
-                &rotated.f,
-                &tgt_r,
-                &tgt.v,
-                &tgt.f,
-                &flows,
+            let score = consistency_score(
+                src,
+                tgt,
+                candidate_rotation(yaw, flipped),
+                model,
+                cfg,
+                &cfg.views,
+                cfg.render_size,
                 &search.consensus,
-            );
-            let kept: usize = keep.iter().flatten().filter(|k| **k).count();
-            let fg: usize = src_r
-                .iter()
-                .map(|r| r.face.iter().filter(|&&x| x != BACKGROUND).count())
-                .sum();
-            let score = kept as f64 / fg.max(1) as f64;
+                infer_device,
+            )?;
             candidates.push((yaw, flipped, score));
         }
     }
