@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::Context;
 use stablescore_data_gen::pairs::PairsIndex;
 use stablescore_pipeline::{
-    Guidance, OrientationSearch, PipelineConfig, RotationSearch, SpectralConfig,
+    Guidance, OracleMap, OrientationSearch, PipelineConfig, RotationSearch, SpectralConfig,
     correspondence_maps, run_pipeline,
 };
 use stablescore_register::correspond::read_ground_truth;
@@ -41,6 +41,9 @@ pub enum Variant {
     FlowSpectral,
     /// Geometry only, then the spectral refinement.
     NoneSpectral,
+    /// Oracle diagnostic: the semantic flow computed from the ground-truth map instead of
+    /// the 2D model (the registration's ceiling with perfect 2D matches).
+    FlowOracle,
 }
 
 /// The variant as spelled on the command line (`flow-rot`, `no-shear`, ...).
@@ -149,6 +152,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let mut refine_rounds = 0;
                 let mut spectral = None;
                 let mut orientation = None;
+                let mut oracle = None;
                 let guidance = match variant {
                     Variant::Flow => Guidance::Flow,
                     Variant::None => Guidance::None,
@@ -181,6 +185,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         spectral = Some(SpectralConfig::default());
                         Guidance::None
                     }
+                    Variant::FlowOracle => {
+                        oracle = Some(std::sync::Arc::new(
+                            OracleMap::from_vertex_map(&source, &target, &gt)
+                                .with_context(|| format!("{}", pdir.join("gt.txt").display()))?,
+                        ));
+                        Guidance::Flow
+                    }
                 };
                 let cfg = PipelineConfig {
                     register,
@@ -189,6 +200,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     refine_rounds,
                     spectral,
                     orientation,
+                    oracle,
                     ..Default::default()
                 };
                 let control = RunControl {

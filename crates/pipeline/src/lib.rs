@@ -6,11 +6,13 @@
 //! - [`flow_loss`]: the rendered-flow loss `L_flow = sum_i ||S~^i - S^i||_1` as a fixed
 //!   sparse linear map of the projected deformed vertices;
 //! - [`pipeline`]: the whole job ([`run_pipeline`]) and its configuration;
+//! - [`oracle`]: flows from a ground-truth map (the benchmarks' oracle diagnostic);
 //! - [`outputs`]: the files a registration writes.
 
 pub mod consensus;
 pub mod corr3d;
 pub mod flow_loss;
+pub mod oracle;
 pub mod orientation;
 pub mod outputs;
 pub mod pipeline;
@@ -18,6 +20,7 @@ pub mod spectral;
 
 pub use consensus::{ConsensusConfig, multiview_consensus};
 pub use flow_loss::{FlowLoss, FlowTarget};
+pub use oracle::OracleMap;
 pub use orientation::{OrientationChoice, OrientationSearch, search_orientation};
 pub use outputs::{Maps, correspondence_maps, write_outputs};
 pub use pipeline::{

@@ -20,6 +20,7 @@ use stablescore_render::{self as render, BACKGROUND, Camera, Raster, RigConfig, 
 use crate::consensus::{ConsensusConfig, multiview_consensus};
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
+use crate::oracle::OracleMap;
 use crate::orientation::{
     OrientationChoice, OrientationSearch, consistency_score, search_orientation,
 };
@@ -125,6 +126,10 @@ pub struct PipelineConfig {
     /// The up axis of both input meshes (the renders assume +Y up): they are turned so that
     /// it points along +Y, and the results turned back.
     pub up: UpAxis,
+    /// Benchmarks only: take the semantic flows from this ground-truth map instead of the 2D
+    /// model (the oracle diagnostic, [`crate::oracle`]). Needs the input meshes as they are
+    /// (no rotation or orientation search, no refinement stages, +Y up).
+    pub oracle: Option<std::sync::Arc<OracleMap>>,
 }
 
 /// An up axis of the input meshes.
@@ -184,6 +189,7 @@ impl Default for PipelineConfig {
             spectral: None,
             orientation: None,
             up: UpAxis::PosY,
+            oracle: None,
         }
     }
 }
@@ -391,6 +397,16 @@ pub fn run_pipeline(
     infer_device: &Device,
     control: &RunControl,
 ) -> anyhow::Result<PipelineOutput> {
+    if cfg.oracle.is_some() {
+        anyhow::ensure!(
+            cfg.up == UpAxis::PosY
+                && cfg.rotation_search.is_none()
+                && cfg.orientation.is_none()
+                && cfg.refine_rounds == 0
+                && cfg.guidance == Guidance::Flow,
+            "the oracle flow needs the flow guidance on the meshes as given (no rotation or orientation search, no refinement stages, +Y up)"
+        );
+    }
     if cfg.up != UpAxis::PosY {
         // Turn both meshes so the given up axis is +Y, run, and turn the results back.
         let u = cfg.up.to_y_up();
@@ -913,9 +929,15 @@ impl Job<'_> {
         let t = Instant::now();
         let pairs: Vec<(&ViewImage, &ViewImage)> =
             r.source_images.iter().zip(&r.target_images).collect();
-        let mut flows = semantic_flows(model, &pairs, &cfg.flow, self.infer_device)?;
-        timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
         let (sv, sf) = (reg.source_vertices(), reg.source_faces());
+        let mut flows = match &cfg.oracle {
+            Some(o) => {
+                let truth = o.truth_of(sv, &reg.source_frame(), &reg.target_frame());
+                o.flows(sf, &truth, &r.cameras, &r.source_rasters, &r.target_rasters)
+            }
+            None => semantic_flows(model, &pairs, &cfg.flow, self.infer_device)?,
+        };
+        timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
         if let Some(c) = &cfg.consensus {
             let t = Instant::now();
             let keep = multiview_consensus(
