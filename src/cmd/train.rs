@@ -32,6 +32,10 @@ pub struct Args {
     /// Checkpoint directory (`OUT/checkpoint`) to continue from.
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Fine-tune from this model file (e.g. `models/corr2d.ssc`): its weights, a fresh
+    /// optimiser and learning-rate schedule.
+    #[arg(long, conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// Output directory (logs, plot, checkpoints, final half-precision model.ssc).
     #[arg(long, default_value = "runs/train")]
     pub out: PathBuf,
@@ -86,6 +90,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config,
         out: args.out.clone(),
         resume: args.resume,
+        init: args.init,
         device,
         stop,
         progress: !args.no_progress,

@@ -42,6 +42,10 @@ pub struct TrainOptions {
     pub out: PathBuf,
     /// A checkpoint directory (or its `state.json`) to continue from.
     pub resume: Option<PathBuf>,
+    /// Fine-tune: start from this model file's weights (e.g. the shipped `models/corr2d.ssc`)
+    /// with a fresh optimiser and schedule, instead of a random initialisation. Ignored with
+    /// `resume`.
+    pub init: Option<PathBuf>,
     /// Compute device without autodiff (training wraps it with autodiff).
     pub device: Device,
     /// Set (e.g. by a Ctrl-C handler) to save a checkpoint and stop after the current step.
@@ -226,7 +230,14 @@ impl NetKind for UNetKind {
         save_model(path, net, &self.0, half)
     }
     fn load(&self, path: &Path, device: &Device) -> anyhow::Result<Corr2d> {
-        Ok(load_model(path, device)?.model)
+        let m = load_model(path, device)?;
+        if m.config != self.0 {
+            bail!(
+                "{}: the model's architecture differs from the configuration's [model] section",
+                path.display()
+            );
+        }
+        Ok(m.model)
     }
     fn step(
         &self,
@@ -514,7 +525,10 @@ pub fn train_with<K: NetKind>(
             let (m, o, s) = load_checkpoint(kind, p, cfg, &device)?;
             (m, o, s.step)
         }
-        None => (kind.init(&device)?, optimizer(cfg), 0),
+        None => match &opts.init {
+            Some(p) => (kind.load(p, &device)?, optimizer(cfg), 0),
+            None => (kind.init(&device)?, optimizer(cfg), 0),
+        },
     };
     // Points are sampled on the embedding grid (stride 2 for the U-Net, 14 for DINOv2).
     let stride = model

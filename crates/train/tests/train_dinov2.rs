@@ -42,6 +42,7 @@ fn options(cfg: TrainConfig, out: &std::path::Path) -> TrainOptions {
         config: cfg,
         out: out.to_path_buf(),
         resume: None,
+        init: None,
         device: Device::flex(),
         stop: Arc::new(AtomicBool::new(false)),
         progress: false,

@@ -32,6 +32,7 @@ fn options(cfg: TrainConfig, out: &std::path::Path) -> TrainOptions {
         config: cfg,
         out: out.to_path_buf(),
         resume: None,
+        init: None,
         device: Device::flex(),
         stop: Arc::new(AtomicBool::new(false)),
         progress: false,
@@ -134,4 +135,41 @@ fn stop_flag_saves_a_checkpoint_and_stops() {
     assert_eq!(report.steps, 1);
     let state = std::fs::read_to_string(dir.path().join("checkpoint/state.json")).unwrap();
     assert!(state.contains("\"step\": 1"), "{state}");
+}
+
+#[test]
+fn init_fine_tunes_from_a_model_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = dir.path().join("first");
+    let cfg = tiny_config(60);
+    let source = build_source(&cfg).unwrap();
+    let trained = train(&options(cfg.clone(), &first), source.clone()).unwrap();
+    let (_, untrained) = trained.val[0];
+    let (_, end) = *trained.val.last().unwrap();
+
+    // Step 0 of the fine-tune validates the file's weights (f16-rounded), not a fresh net.
+    let second = dir.path().join("second");
+    let mut opts = options(tiny_config(1), &second);
+    opts.init = Some(first.join("model.ssc"));
+    let tuned = train(&opts, source.clone()).unwrap();
+    let (s0, start) = tuned.val[0];
+    assert_eq!(s0, 0);
+    assert!(
+        (start.pck10 - end.pck10).abs() < 0.05 && start.pck10 > untrained.pck10 + 0.05,
+        "fine-tune starts at PCK@10 {:.3}; the file ended at {:.3}, untrained {:.3}",
+        start.pck10,
+        end.pck10,
+        untrained.pck10
+    );
+
+    // Another architecture than the file's is refused, naming the file.
+    let mut other = tiny_config(1);
+    other.model.embed_dim = 16;
+    let mut opts = options(other, &dir.path().join("third"));
+    opts.init = Some(first.join("model.ssc"));
+    let err = train(&opts, source).unwrap_err().to_string();
+    assert!(
+        err.contains("model.ssc") && err.contains("architecture"),
+        "{err}"
+    );
 }
