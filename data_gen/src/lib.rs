@@ -21,7 +21,8 @@
 //! Modules: [`assets`] (download, checksum, extraction), [`obj`]/[`target`] (asset readers),
 //! [`shape`] (macro/local shape parameters), [`rig`] (joints, frames, skinning), [`pose`]
 //! (joint angles, presets, sampler), [`model`] (the template), [`quality`] (triangle
-//! statistics), [`remesh`] (re-triangulation with exact surface points), [`pairs`]
+//! statistics), [`remesh`] (re-triangulation with exact surface points), [`resolution`]
+//! (subdivided/decimated pairs with carried ground truth), [`pairs`]
 //! (`gen-pairs`), [`geodesic_table`] (cached template geodesics), [`sampler2d`] (2D training
 //! samples), [`preview`] (PNG previews), [`character`] (textured, skinned template characters
 //! for texture and rig transfer).
@@ -36,6 +37,7 @@ pub mod pose;
 pub mod preview;
 pub mod quality;
 pub mod remesh;
+pub mod resolution;
 pub mod rig;
 pub mod sampler2d;
 pub mod shape;

@@ -4,7 +4,9 @@
 //! - `iso`: one shape, two poses (near-isometric pair);
 //! - `noniso`: two independent shapes (half of them drawn from the extreme archetypes) and poses;
 //! - `remesh` (either tier): the target is re-triangulated ([`crate::remesh`]) and its vertices
-//!   shuffled; otherwise the target shares the template topology and `gt` is the identity.
+//!   shuffled; otherwise the target shares the template topology and `gt` is the identity;
+//! - `subdivide` / `faces`: after posing, both meshes are refined by midpoint subdivision and/or
+//!   decimated, with the ground truth carried along ([`crate::resolution`]).
 //!
 //! `gt.txt` has one line per source vertex: the 0-based index of the corresponding target
 //! vertex. Every pair is seeded from `(seed, index)` alone, so output does not depend on the
@@ -58,6 +60,10 @@ pub struct PairConfig {
     pub p_extreme: f64,
     /// Poses folding more than this fraction of faces are redrawn (up to 20 times).
     pub max_flipped_fraction: f32,
+    /// Rounds of midpoint (1-to-4) subdivision of both posed meshes (0: none).
+    pub subdivide: u32,
+    /// Decimate both meshes (after any subdivision) to at most this many faces each.
+    pub faces: Option<usize>,
 }
 
 impl Default for PairConfig {
@@ -70,6 +76,8 @@ impl Default for PairConfig {
             pose_limits: PoseLimits::default(),
             p_extreme: 0.5,
             max_flipped_fraction: 0.003,
+            subdivide: 0,
+            faces: None,
         }
     }
 }
@@ -87,10 +95,14 @@ pub struct PairRecord {
     pub target_pose: Pose,
     pub n_source_vertices: usize,
     pub n_target_vertices: usize,
+    #[serde(default)]
+    pub n_source_faces: usize,
+    #[serde(default)]
+    pub n_target_faces: usize,
     pub source_quality: QualityReport,
     pub target_quality: QualityReport,
     /// Mean distance between a source vertex's true target point and its `gt` vertex (0 without
-    /// remeshing), metres.
+    /// remeshing or decimation), metres.
     pub gt_mean_offset: f32,
 }
 
@@ -154,8 +166,27 @@ fn draw_shape<R: Rng + ?Sized>(rng: &mut R, p_extreme: f64) -> ShapeParams {
     ShapeParams::sample(rng, tier)
 }
 
-/// Generate pair `index` (deterministic in `(cfg.seed, index)`).
+/// Generate pair `index` (deterministic in `(cfg.seed, index)`). Panics where
+/// [`try_generate_pair`] fails (only possible with `subdivide` or `faces`).
 pub fn generate_pair(model: &TemplateModel, cfg: &PairConfig, index: usize) -> Pair {
+    try_generate_pair(model, cfg, index).expect("pair generation")
+}
+
+/// Quality of a resampled mesh; `flipped_faces` stays the skinning folds counted on the
+/// template topology of the same instance.
+fn resampled_quality(m: &Mesh, before: &QualityReport) -> QualityReport {
+    let v: Vec<glam::Vec3> = m.v.iter().map(|p| p.as_vec3()).collect();
+    let mut q = crate::quality::quality_report(&v, &m.f, None);
+    q.flipped_faces = before.flipped_faces;
+    q
+}
+
+/// Generate pair `index` (deterministic in `(cfg.seed, index)`).
+pub fn try_generate_pair(
+    model: &TemplateModel,
+    cfg: &PairConfig,
+    index: usize,
+) -> anyhow::Result<Pair> {
     let mut rng = StdRng::seed_from_u64(pair_seed(cfg.seed, index as u64));
     let source_shape = match cfg.tier {
         PairTier::Iso => ShapeParams::sample(&mut rng, ShapeTier::Varied),
@@ -165,12 +196,12 @@ pub fn generate_pair(model: &TemplateModel, cfg: &PairConfig, index: usize) -> P
         PairTier::Iso => source_shape.clone(),
         PairTier::Noniso => draw_shape(&mut rng, cfg.p_extreme),
     };
-    let (source_pose, source_instance, source_quality) =
+    let (source_pose, source_instance, mut source_quality) =
         clean_instance(model, &source_shape, &mut rng, cfg);
     let (target_pose, target_instance, mut target_quality) =
         clean_instance(model, &target_shape, &mut rng, cfg);
-    let source = model.to_mesh(&source_instance.posed);
-    let (target, gt, gt_mean_offset) = if cfg.remesh {
+    let mut source = model.to_mesh(&source_instance.posed);
+    let (mut target, mut gt, mut gt_mean_offset) = if cfg.remesh {
         let rest = model.body_of(&model.base_rest);
         let r = remesh(&rest, &model.faces, &cfg.remesh_config, &mut rng);
         let pos = r.positions(&target_instance.posed);
@@ -192,6 +223,23 @@ pub fn generate_pair(model: &TemplateModel, cfg: &PairConfig, index: usize) -> P
         let gt: Vec<u32> = (0..model.n_vertices() as u32).collect();
         (model.to_mesh(&target_instance.posed), gt, 0.0)
     };
+    if cfg.subdivide > 0 || cfg.faces.is_some() {
+        let truth = target_instance.posed.iter().map(|p| p.as_dvec3()).collect();
+        let p = crate::resolution::resample(
+            crate::resolution::TruthPair {
+                source,
+                target,
+                gt,
+                truth,
+            },
+            cfg.subdivide,
+            cfg.faces,
+        )?;
+        gt_mean_offset = p.mean_offset() as f32;
+        source_quality = resampled_quality(&p.source, &source_quality);
+        target_quality = resampled_quality(&p.target, &target_quality);
+        (source, target, gt) = (p.source, p.target, p.gt);
+    }
     let record = PairRecord {
         name: pair_name(index),
         index,
@@ -203,18 +251,20 @@ pub fn generate_pair(model: &TemplateModel, cfg: &PairConfig, index: usize) -> P
         target_pose,
         n_source_vertices: source.v.len(),
         n_target_vertices: target.v.len(),
+        n_source_faces: source.f.len(),
+        n_target_faces: target.f.len(),
         source_quality,
         target_quality,
         gt_mean_offset,
     };
-    Pair {
+    Ok(Pair {
         source,
         target,
         gt,
         record,
         source_instance,
         target_instance,
-    }
+    })
 }
 
 /// `pair_000`, `pair_001`, ...
@@ -288,7 +338,8 @@ where
     let records: Vec<PairRecord> = (0..n)
         .into_par_iter()
         .map(|i| {
-            let pair = generate_pair(model, cfg, i);
+            let pair = try_generate_pair(model, cfg, i)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", pair_name(i)))?;
             let pdir = write_pair(dir, &pair)?;
             on_pair(&pair, &pdir)?;
             Ok(pair.record)

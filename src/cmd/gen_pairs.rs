@@ -1,6 +1,8 @@
 //! `stablescore gen-pairs --out DIR --n N --seed S [--tier iso|noniso] [--remesh] [--preview]
-//! [--character]`: source/target pairs with ground truth from the parametric MakeHuman template;
-//! with `--character` each source also comes as a textured, skinned GLB character.
+//! [--character] [--subdivide K] [--faces N]`: source/target pairs with ground truth from the
+//! parametric MakeHuman template; with `--character` each source also comes as a textured,
+//! skinned GLB character; `--subdivide` / `--faces` give pairs at other resolutions (e.g.
+//! `--faces 10000` for 10k-face bodies like human scans, `--subdivide 2` for ~428k faces).
 
 use std::path::PathBuf;
 
@@ -36,6 +38,22 @@ pub struct Args {
     /// Texture size in texels of the --character GLBs.
     #[arg(long, default_value_t = 1024)]
     pub texture_size: u32,
+    /// K rounds of midpoint (1-to-4) subdivision of both posed meshes (no smoothing: vertices
+    /// stay on the surface; 26756 x 4^K template faces, e.g. 428k with K = 2). A new source
+    /// vertex on edge (a, b) has the true point midway between those of a and b, and gt is the
+    /// nearest target vertex near gt(a) and gt(b): without --remesh it stays exact (the
+    /// identity). Max 4.
+    #[arg(long, default_value_t = 0)]
+    pub subdivide: u32,
+    /// Decimate source and target, each on its own (QEM, after any --subdivide), to at most N
+    /// faces (N >= 100, below the template's 26756 x 4^K faces; a mesh already at most N faces,
+    /// e.g. a remeshed target, is left as is). The decimated source keeps a subset of its
+    /// vertices; gt maps each to the Euclidean-nearest decimated-target vertex to its true
+    /// target point (among those around its previous gt vertex, like --remesh: no jumps across
+    /// touching limbs), so gt_mean_offset in pairs.json is no longer 0. E.g. `--n 4 --seed 100
+    /// --tier noniso --faces 10000` for 10k-face (5k-vertex) bodies like human scans.
+    #[arg(long)]
+    pub faces: Option<usize>,
 }
 
 /// The textured, skinned source character of `pair` (Mixamo rig, bound in the source pose);
@@ -67,12 +85,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--texture-size must be between 16 and 8192, got {}",
         args.texture_size
     );
+    anyhow::ensure!(
+        args.subdivide <= 4,
+        "--subdivide must be at most 4 (26756 x 4^K faces), got {}",
+        args.subdivide
+    );
+    anyhow::ensure!(
+        !args.character || (args.subdivide == 0 && args.faces.is_none()),
+        "--character is not combined with --subdivide or --faces (the GLB carries the \
+         template's UVs and skin on the template vertices)"
+    );
     let paths = ensure_assets().context("gen-pairs needs the MakeHuman assets")?;
     let model = TemplateModel::load_from(&paths).context("cannot load the template")?;
+    let template_faces = model.faces.len() << (2 * args.subdivide);
+    if let Some(n) = args.faces {
+        anyhow::ensure!(
+            (100..template_faces).contains(&n),
+            "--faces must be at least 100 and below the template's {template_faces} faces{}, got {n}",
+            if args.subdivide > 0 {
+                " after --subdivide"
+            } else {
+                " (use --subdivide for more)"
+            }
+        );
+    }
     let cfg = PairConfig {
         seed: args.seed,
         tier: args.tier,
         remesh: args.remesh,
+        subdivide: args.subdivide,
+        faces: args.faces,
         ..Default::default()
     };
     let n = args.n;
@@ -118,8 +160,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .map(|p| p.source_quality.degenerate_faces + p.target_quality.degenerate_faces)
         .sum();
+    let resolution = match (args.subdivide, args.faces) {
+        (0, None) => String::new(),
+        (k, None) => format!(", subdivided x{k}"),
+        (0, Some(n)) => format!(", decimated to <= {n} faces"),
+        (k, Some(n)) => format!(", subdivided x{k} and decimated to <= {n} faces"),
+    };
+    let mean = |f: &dyn Fn(&stablescore_data_gen::pairs::PairRecord) -> usize| {
+        index.pairs.iter().map(f).sum::<usize>() as f64 / index.pairs.len() as f64
+    };
+    if !resolution.is_empty() {
+        println!(
+            "mean faces (vertices): source {:.0} ({:.0}), target {:.0} ({:.0}); mean gt offset {:.2} mm",
+            mean(&|p| p.n_source_faces),
+            mean(&|p| p.n_source_vertices),
+            mean(&|p| p.n_target_faces),
+            mean(&|p| p.n_target_vertices),
+            1000.0
+                * index
+                    .pairs
+                    .iter()
+                    .map(|p| p.gt_mean_offset as f64)
+                    .sum::<f64>()
+                / index.pairs.len() as f64
+        );
+    }
     println!(
-        "wrote {} pairs to {} (tier {:?}{}{}); faces flipped by skinning: {:.1} per mesh, degenerate: {}",
+        "wrote {} pairs to {} (tier {:?}{}{}{}); faces flipped by skinning: {:.1} per mesh, degenerate: {}",
         index.pairs.len(),
         args.out.display(),
         args.tier,
@@ -128,6 +195,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         } else {
             ""
         },
+        resolution,
         if args.character {
             ", textured + skinned source_character.glb"
         } else {

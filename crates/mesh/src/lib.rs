@@ -18,6 +18,7 @@ pub mod mesh;
 pub mod ops;
 pub mod sample;
 pub mod spectral;
+pub mod subdivide;
 pub mod zoomout;
 
 pub use error::{MeshError, MeshErrorKind};
