@@ -8,10 +8,12 @@ use std::time::Instant;
 
 use anyhow::bail;
 use stablescore_mesh::Mesh;
+use stablescore_mesh::clean::park_unreferenced;
 use stablescore_pipeline::{
     Guidance, OrientationSearch, PipelineConfig, RotationSearch, SpectralConfig, UpAxis,
     correspondence_maps, run_pipeline, write_outputs,
 };
+use stablescore_register::correspond::project_onto;
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
 use super::common::{self, Backend};
@@ -84,6 +86,22 @@ fn load(path: &Path) -> anyhow::Result<Mesh> {
     Ok(stablescore_mesh::io::load(path)?)
 }
 
+/// The mesh with its unreferenced vertices parked on the surface
+/// ([`park_unreferenced`]), and their numbers; says so on stderr when there are any.
+fn park(mesh: &Mesh, path: &Path) -> (Mesh, Vec<u32>) {
+    let (parked, moved) = park_unreferenced(mesh);
+    if moved.is_empty() {
+        return (parked, moved);
+    }
+    eprintln!(
+        "note: {}: {} vertices are used by no face; they are left out of the registration \
+         (their lines in the outputs are kept, the numbering is unchanged)",
+        path.display(),
+        moved.len()
+    );
+    (parked, moved)
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     let t_start = Instant::now();
     let mut register = match &args.config {
@@ -101,6 +119,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let source = load(&args.source)?;
     let target = load(&args.target)?;
+    // Vertices no face uses take no part in the registration, but cameras and bounds are
+    // made from all vertices: a far stray would shrink the meshes in every view. The
+    // registration cleans the source itself (its strays follow the rough alignment in
+    // registered.obj); the target and the previews get them parked on the surface.
+    let (source_parked, _) = park(&source, &args.source);
+    let (target_parked, parked_target) = park(&target, &args.target);
     let infer = common::device(args.backend)?;
     let up = UpAxis::parse(&args.up)?;
     let model =
@@ -137,14 +161,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let out = run_pipeline(
         &source,
-        &target,
+        &target_parked,
         model.as_ref(),
         &cfg,
         infer.clone().autodiff(),
         &infer,
         &control,
     )?;
-    let maps = correspondence_maps(&source, &target, &out)?;
+    let mut maps = correspondence_maps(&source, &target_parked, &out)?;
+    // The parked target vertices' lines in target_to_source.txt: their own positions
+    // projected onto the registered mesh, like every other target vertex.
+    if !parked_target.is_empty() {
+        let points: Vec<_> = parked_target
+            .iter()
+            .map(|&i| target.v[i as usize])
+            .collect();
+        let reg = &maps.registered;
+        let back = project_onto(&reg.v, &reg.f, &points, "registered mesh")?;
+        for (&i, p) in parked_target.iter().zip(back) {
+            maps.backward[i as usize] = p;
+        }
+    }
     let extra = serde_json::json!({
         "guidance": format!("{:?}", args.guidance).to_lowercase(),
         "backend": format!("{:?}", args.backend).to_lowercase(),
@@ -159,8 +196,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     write_outputs(
         &args.out,
         (&names.0, &names.1),
-        &source,
-        &target,
+        &source_parked,
+        &target_parked,
         &out,
         &maps,
         extra,

@@ -694,3 +694,66 @@ pub fn keep_largest_component(mesh: &Mesh) -> (Mesh, Vec<u32>) {
     let faces: Vec<usize> = (0..mesh.f.len()).filter(|&i| labels[i] == best).collect();
     submesh(mesh, &faces)
 }
+
+/// Moves every vertex that no face uses onto the first vertex of the first face that
+/// has in-range indices, keeping the numbering (so face indices, per-vertex files and
+/// ground truths stay valid). Returns the mesh and the numbers of the moved vertices.
+///
+/// For code that frames or bounds a mesh by all of its vertices (camera rigs, bounding
+/// spheres, vertex-sampled Chamfer points): a stray vertex far from the surface, which
+/// exporters sometimes leave, would otherwise shrink the surface to a few pixels of every
+/// view. Unchanged (nothing moved) when every vertex is used or no face is valid.
+pub fn park_unreferenced(mesh: &Mesh) -> (Mesh, Vec<u32>) {
+    let n = mesh.v.len();
+    let valid = |t: &&[u32; 3]| t.iter().all(|&k| (k as usize) < n);
+    let Some(anchor) = mesh.f.iter().find(valid).map(|t| mesh.v[t[0] as usize]) else {
+        return (mesh.clone(), Vec::new());
+    };
+    let mut used = vec![false; n];
+    for t in mesh.f.iter().filter(valid) {
+        for &k in t {
+            used[k as usize] = true;
+        }
+    }
+    let moved: Vec<u32> = (0..n as u32).filter(|&i| !used[i as usize]).collect();
+    let mut out = mesh.clone();
+    for &i in &moved {
+        out.v[i as usize] = anchor;
+    }
+    (out, moved)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn park_unreferenced_moves_strays_onto_the_surface_and_keeps_numbering() {
+        let v = vec![
+            DVec3::new(1e6, 0.0, 0.0), // stray, before the surface
+            DVec3::new(0.0, 0.0, 0.0),
+            DVec3::new(1.0, 0.0, 0.0),
+            DVec3::new(0.0, 1.0, 0.0),
+            DVec3::new(0.5, 0.5, 0.1), // stray near the surface
+        ];
+        let m = Mesh::new(v.clone(), vec![[1, 2, 3]]);
+        let (p, moved) = park_unreferenced(&m);
+        assert_eq!(moved, vec![0, 4]);
+        assert_eq!(p.v.len(), 5);
+        assert_eq!(p.f, m.f);
+        assert_eq!(p.v[0], v[1]);
+        assert_eq!(p.v[4], v[1]);
+        assert_eq!(&p.v[1..4], &v[1..4]);
+        let (lo, hi) = p.bounding_box();
+        assert!((hi - lo).length() < 2.0);
+        // Nothing to move; no valid face: unchanged.
+        let tri = Mesh::new(v[1..4].to_vec(), vec![[0, 1, 2]]);
+        let (q, moved) = park_unreferenced(&tri);
+        assert!(moved.is_empty());
+        assert_eq!(q.v, tri.v);
+        let bad = Mesh::new(v.clone(), vec![[0, 1, 9]]);
+        let (b, moved) = park_unreferenced(&bad);
+        assert!(moved.is_empty());
+        assert_eq!(b.v, v);
+    }
+}
