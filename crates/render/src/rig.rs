@@ -139,30 +139,46 @@ pub fn view_direction(azimuth_deg: f64, elevation_deg: f64) -> DVec3 {
     DVec3::new(sa * ce, se, ca * ce)
 }
 
-/// Centre and radius of a sphere containing every finite vertex of `meshes`: the
-/// centre is the joint bounding-box centre, the radius the largest distance to it.
+/// Centre and radius of a sphere containing every finite vertex of `meshes` that a face
+/// uses (all vertices of a mesh without faces): the centre is the joint bounding-box centre,
+/// the radius the largest distance to it. Vertices no face uses are ignored because they
+/// are not rendered: one stray vertex far away would otherwise shrink the character to a few
+/// pixels in every view.
 pub fn bounding_sphere(meshes: &[&Mesh]) -> Option<(DVec3, f64)> {
+    let used: Vec<Vec<DVec3>> = meshes.iter().map(|m| framed_points(m)).collect();
+    let points = || used.iter().flatten().filter(|p| p.is_finite());
     let mut lo = DVec3::splat(f64::INFINITY);
     let mut hi = DVec3::splat(f64::NEG_INFINITY);
     let mut any = false;
-    for m in meshes {
-        for p in m.v.iter().filter(|p| p.is_finite()) {
-            lo = lo.min(*p);
-            hi = hi.max(*p);
-            any = true;
-        }
+    for p in points() {
+        lo = lo.min(*p);
+        hi = hi.max(*p);
+        any = true;
     }
     if !any {
         return None;
     }
     let c = 0.5 * (lo + hi);
-    let r = meshes
-        .iter()
-        .flat_map(|m| m.v.iter())
-        .filter(|p| p.is_finite())
-        .map(|p| p.distance(c))
-        .fold(0.0, f64::max);
+    let r = points().map(|p| p.distance(c)).fold(0.0, f64::max);
     Some((c, r))
+}
+
+/// The vertices of `m` that its faces use (all of them when it has no faces).
+fn framed_points(m: &Mesh) -> Vec<DVec3> {
+    if m.f.is_empty() {
+        return m.v.clone();
+    }
+    let mut seen = vec![false; m.v.len()];
+    for &i in m.f.iter().flatten() {
+        if let Some(s) = seen.get_mut(i as usize) {
+            *s = true;
+        }
+    }
+    m.v.iter()
+        .zip(&seen)
+        .filter(|(_, s)| **s)
+        .map(|(p, _)| *p)
+        .collect()
 }
 
 impl ViewRig {

@@ -205,3 +205,23 @@ fn rig_errors() {
         .is_err()
     );
 }
+
+/// A vertex no face uses is not rendered, so it must not enlarge the framing sphere.
+#[test]
+fn bounding_sphere_ignores_vertices_no_face_uses() {
+    use stablescore_render::bounding_sphere;
+    let v = vec![
+        DVec3::new(0.0, 0.0, 0.0),
+        DVec3::new(1.0, 0.0, 0.0),
+        DVec3::new(0.0, 1.0, 0.0),
+        DVec3::new(100.0, 0.0, 0.0),
+    ];
+    let m = Mesh::new(v.clone(), vec![[0, 1, 2]]);
+    let (c, r) = bounding_sphere(&[&m]).expect("sphere");
+    assert!((c - DVec3::new(0.5, 0.5, 0.0)).length() < 1e-12, "{c}");
+    assert!((r - 0.5f64.sqrt()).abs() < 1e-12, "{r}");
+    // Without faces every vertex counts.
+    let cloud = Mesh::new(v, vec![]);
+    let (c, r) = bounding_sphere(&[&cloud]).expect("sphere");
+    assert!((c.x - 50.0).abs() < 1e-12 && (r - (50.0f64.powi(2) + 0.25).sqrt()).abs() < 1e-9);
+}
