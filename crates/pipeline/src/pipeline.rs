@@ -663,46 +663,48 @@ impl Job<'_> {
         }
         let t = Instant::now();
         let cleaned = clean(source, &CleanOptions::default());
-        let d = decimate(
-            &cleaned.mesh.v,
-            &cleaned.mesh.f,
-            &DecimateOptions {
-                target_faces: mr.proxy_faces,
-                ..Default::default()
-            },
-        )?;
-        let proxy = Mesh::new(d.vertices(&cleaned.mesh.v), d.faces);
+        // The fine stage's mesh: the source itself, or for a large one its decimation to
+        // `fine_max_faces` (the proxy is then decimated from that, which is cheaper).
+        let large = mr.fine_max_faces > 0 && cleaned.mesh.f.len() * 2 > mr.fine_max_faces * 3;
+        let decimated = |m: &Mesh, faces: usize| -> anyhow::Result<Mesh> {
+            let d = decimate(
+                &m.v,
+                &m.f,
+                &DecimateOptions {
+                    target_faces: faces,
+                    ..Default::default()
+                },
+            )?;
+            Ok(Mesh::new(d.vertices(&m.v), d.faces))
+        };
+        let fine_mesh = if large {
+            Some(decimated(&cleaned.mesh, mr.fine_max_faces)?)
+        } else {
+            None
+        };
+        let proxy = decimated(fine_mesh.as_ref().unwrap_or(&cleaned.mesh), mr.proxy_faces)?;
         let decimate_s = t.elapsed().as_secs_f64();
 
+        // The proxy stage, with the sampling densities of the losses scaled to its size.
         let coarse_iters = total - mr.fine_iterations;
         let coarse_ctl = RunControl {
             iterations: Some(coarse_iters),
             ..self.control.clone()
         };
+        let mut coarse_cfg = self.cfg.clone();
+        if mr.proxy_target_samples > 0 {
+            coarse_cfg.register.chamfer.target_samples = mr.proxy_target_samples;
+        }
+        if mr.proxy_flow_pixels > 0 {
+            coarse_cfg.max_pixels_per_view = mr.proxy_flow_pixels;
+        }
         let coarse_job = Job {
+            cfg: &coarse_cfg,
             control: &coarse_ctl,
             ..self.clone_ref()
         };
         let coarse = coarse_job.stages(&proxy, target)?;
-        let field = coarse
-            .result
-            .field
-            .clone()
-            .ok_or_else(|| anyhow::anyhow!("the proxy registration returned no Jacobians"))?;
-        let frame = coarse.result.source_frame;
-        let tf = coarse.result.target_frame;
-        let carry = ProxyDeformation {
-            vertices: proxy.v.iter().map(|&p| frame.to_unit(p)).collect(),
-            faces: proxy.f.clone(),
-            frame,
-            field,
-            deformed: coarse
-                .result
-                .vertices
-                .iter()
-                .map(|&p| tf.to_unit(p))
-                .collect(),
-        };
+        let carry = ProxyDeformation::of(&proxy, &coarse.result)?;
         // Stopped during the proxy stage: the full stage sees the stop at once and returns
         // the carried deformation.
 
@@ -723,8 +725,38 @@ impl Job<'_> {
             control: &fine_ctl,
             ..self.clone_ref()
         };
-        let mut out = fine_job.stage(source, target, &fine_ctl, Some(&carry))?;
+        let fine_source = fine_mesh.as_ref().unwrap_or(source);
+        let mut out = fine_job.stage(fine_source, target, &fine_ctl, Some(&carry))?;
         let mut timings = BTreeMap::new();
+        if let Some(mid) = &fine_mesh {
+            // The full source follows the fine stage's deformation through its own Poisson
+            // system: one solve, no optimisation (and no guidance) at full resolution.
+            let t = Instant::now();
+            let carry = ProxyDeformation::of(mid, &out.result)?;
+            let full_ctl = RunControl {
+                iterations: Some(0),
+                ..self.control.clone()
+            };
+            let mut full = fine_job.stage(source, target, &full_ctl, Some(&carry))?;
+            full.result.iterations_run = out.result.iterations_run;
+            full.result.stopped_early = out.result.stopped_early;
+            full.result.converged_at = out.result.converged_at;
+            full.result.final_losses = std::mem::take(&mut out.result.final_losses);
+            full.result.history = std::mem::take(&mut out.result.history);
+            full.result.timings = out.result.timings.clone();
+            for (k, v) in &full.timings {
+                timings.insert(format!("full_{k}"), *v);
+            }
+            timings.insert("full_s".to_string(), t.elapsed().as_secs_f64());
+            timings.insert("fine_faces".to_string(), mid.f.len() as f64);
+            full.source_views = std::mem::take(&mut out.source_views);
+            full.target_views = std::mem::take(&mut out.target_views);
+            full.flows = std::mem::take(&mut out.flows);
+            full.cameras = std::mem::take(&mut out.cameras);
+            // The fine stage's views, flows and timings describe the guided run.
+            full.timings = std::mem::take(&mut out.timings);
+            out = full;
+        }
         timings.insert("decimate_s".to_string(), decimate_s);
         timings.insert("proxy_faces".to_string(), proxy.f.len() as f64);
         for (k, v) in &coarse.timings {
@@ -786,6 +818,8 @@ impl Job<'_> {
         }
         timings.insert("setup_s".to_string(), t.elapsed().as_secs_f64());
         let guide = match self.cfg.guidance {
+            // A carried deformation with no iterations to run needs no guidance.
+            _ if control.iterations == Some(0) && carry.is_some() => None,
             Guidance::None => None,
             Guidance::Flow | Guidance::Corr3d => {
                 Some(self.guidance(&reg, source, target, &mut timings)?)

@@ -118,14 +118,29 @@ pub struct MultiresConfig {
     pub fine_iterations: usize,
     /// Learning rate of the full-resolution stage, as a fraction of `learning_rate`.
     pub fine_lr_scale: f64,
+    /// Chamfer target samples during the proxy stage (0 = `chamfer.target_samples`). The
+    /// proxy has a few thousand vertices: a target sample much denser than that costs time
+    /// (a large share of an iteration at proxy size) without constraining more.
+    pub proxy_target_samples: usize,
+    /// Semantic-flow pixels per view during the proxy stage (0 = the pipeline's
+    /// `max_pixels_per_view`), for the same reason.
+    pub proxy_flow_pixels: usize,
+    /// Largest source the fine stage optimises at full resolution (faces; 0 = no limit).
+    /// A larger source runs the fine stage on a decimation to this size, and its
+    /// deformation is carried to the full source by one Poisson solve (no optimisation at
+    /// full resolution), so that a 400k-face source costs about what a template does.
+    pub fine_max_faces: usize,
 }
 
 impl Default for MultiresConfig {
     fn default() -> Self {
         Self {
             proxy_faces: 5000,
-            fine_iterations: 300,
+            fine_iterations: 200,
             fine_lr_scale: 0.3,
+            proxy_target_samples: 6000,
+            proxy_flow_pixels: 1500,
+            fine_max_faces: 40_000,
         }
     }
 }
@@ -211,7 +226,7 @@ impl Default for RegisterConfig {
         Self {
             deform: DeformKind::Jacobian,
             lambda_laplacian: 1.0,
-            iterations: 2000,
+            iterations: 1200,
             geometry_warmup: 0.0,
             learning_rate: 2e-3,
             lr_final_fraction: 0.1,
@@ -374,8 +389,10 @@ mod tests {
     #[test]
     fn defaults_are_the_papers() {
         let c = RegisterConfig::default();
-        // 2000, not the paper's 5000: coarse-to-fine reaches its accuracy sooner.
-        assert_eq!(c.iterations, 2000);
+        // 1200, not the paper's 5000: coarse-to-fine reaches its accuracy sooner
+        // (docs/benchmarks.md).
+        assert_eq!(c.iterations, 1200);
+
         assert_eq!(
             (c.lambda_cd, c.lambda_normal, c.lambda_flow, c.lambda_shear),
             (1.0, 0.1, 10.0, 0.1)

@@ -20,7 +20,7 @@ use stablescore_mesh::bvh::Bvh;
 
 use crate::error::{RegisterError, Result};
 use crate::frame::Similarity;
-use crate::register::{JacobianField, Registrar};
+use crate::register::{JacobianField, Registrar, RegistrationResult};
 
 /// What a proxy registration leaves for the full one.
 #[derive(Clone, Debug)]
@@ -33,6 +33,26 @@ pub struct ProxyDeformation {
     pub field: JacobianField,
     /// Its deformed vertices `phi` in the target's unit frame.
     pub deformed: Vec<DVec3>,
+}
+
+impl ProxyDeformation {
+    /// What the registration `result` of the mesh `proxy` (as passed to the registrar, its
+    /// input frame) leaves for a registration of a finer mesh of the same surface.
+    pub fn of(proxy: &stablescore_mesh::Mesh, result: &RegistrationResult) -> Result<Self> {
+        let field = result.field.clone().ok_or_else(|| RegisterError::BadMesh {
+            what: "proxy deformation".into(),
+            msg: "the proxy registration returned no Jacobians (a Jacobian deformation is needed)"
+                .into(),
+        })?;
+        let (frame, tf) = (result.source_frame, result.target_frame);
+        Ok(Self {
+            vertices: proxy.v.iter().map(|&p| frame.to_unit(p)).collect(),
+            faces: proxy.f.clone(),
+            frame,
+            field,
+            deformed: result.vertices.iter().map(|&p| tf.to_unit(p)).collect(),
+        })
+    }
 }
 
 /// The starting field of `full` (a registration of the full-resolution source onto the same
