@@ -23,8 +23,8 @@ use serde::{Deserialize, Serialize};
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    Guidance, PipelineConfig, RotationSearch, SpectralConfig, correspondence_maps, run_pipeline,
-    write_outputs,
+    Guidance, OrientationSearch, PipelineConfig, RotationSearch, SpectralConfig,
+    correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::eval::{geodesic_errors, summarize};
@@ -87,6 +87,11 @@ pub struct Args {
     /// Search the source's initial rotation (as `register --search-rotation`).
     #[arg(long)]
     pub search_rotation: bool,
+    /// Orientation handling of each target relative to the source (as `register
+    /// --orientation`): auto (a cheap aligned check, a search about the long axis only when
+    /// it fails; off with `--guidance none` or `--search-rotation`), full or off.
+    #[arg(long, default_value = "auto")]
+    pub orientation: String,
     /// Spectral refinement of the map (as `register --refine-spectral`).
     #[arg(long)]
     pub refine_spectral: bool,
@@ -490,6 +495,10 @@ fn run_pair(p: &Pair, sh: &Shared) -> anyhow::Result<Record> {
     let mut extra = sh.extra.clone();
     if let Some(o) = extra.as_object_mut() {
         o.insert("rotation".into(), serde_json::to_value(&out.rotation)?);
+        o.insert(
+            "orientation".into(),
+            serde_json::to_value(&out.orientation)?,
+        );
         o.insert("corr3d_matches".into(), out.corr3d_matches.into());
         o.insert("total_s".into(), t.elapsed().as_secs_f64().into());
     }
@@ -608,6 +617,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         rotation_search: args.search_rotation.then(RotationSearch::default),
         refine_rounds: args.refine,
         spectral: args.refine_spectral.then(SpectralConfig::default),
+        orientation: match args.orientation.trim().to_ascii_lowercase().as_str() {
+            "auto" if args.guidance == Guidance::None || args.search_rotation => None,
+            "auto" => Some(OrientationSearch::auto()),
+            "full" => Some(OrientationSearch::default()),
+            "off" | "none" => None,
+            other => anyhow::bail!("unknown --orientation {other:?} (use auto, full or off)"),
+        },
         ..Default::default()
     };
     if let Some(v) = &args.views {
@@ -620,6 +636,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "iters": args.iters,
         "views": cfg.views,
         "search_rotation": args.search_rotation,
+        "orientation": args.orientation.trim().to_ascii_lowercase(),
         "refine": args.refine,
         "refine_spectral": args.refine_spectral,
         "model": args.model.as_ref().map(|m| m.display().to_string()),
@@ -651,7 +668,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let infer = common::device(args.backend)?;
-    let model = if !todo.is_empty() && (args.guidance != Guidance::None || args.search_rotation) {
+    let model = if !todo.is_empty()
+        && (args.guidance != Guidance::None || args.search_rotation || cfg.orientation.is_some())
+    {
         Some(common::model_with_backbone(
             args.model.as_deref(),
             args.backbone_weights.as_deref(),

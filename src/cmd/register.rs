@@ -47,15 +47,26 @@ pub struct Args {
     /// are not facing the same way).
     #[arg(long)]
     pub search_rotation: bool,
-    /// The up axis of both meshes (+x, -x, +y, -y, +z, -z): meshes from Z-up tools are turned
-    /// to the renderer's +Y up and the results turned back.
-    #[arg(long, default_value = "+y")]
+    /// The up axis of both meshes: `auto` (default) takes the source as upright and turns
+    /// the target to face like it when it does not (the cheap orientation handling, see
+    /// `--orientation`); +x, -x, +y, -y, +z, -z force an axis: meshes from Z-up tools are
+    /// turned to the renderer's +Y up and the results turned back, and they are then taken
+    /// as facing the same way (no orientation search unless `--orientation` asks for one).
+    #[arg(long, default_value = "auto")]
     pub up: String,
-    /// Search the orientation of the target relative to the source: 24 axis-aligned turns
-    /// and the principal-axis alignments, scored by multi-view flow consistency (coarse to
-    /// fine, with a finer yaw), for meshes that face different ways.
+    /// Orientation handling of the target relative to the source: `auto` (default with
+    /// `--up auto`, except with `--guidance none` or `--search-rotation`): a cheap check that the meshes are aligned (about 1-2 s), and only when
+    /// it fails a search about the long axis, scored by multi-view flow consistency;
+    /// `full`: 24 axis-aligned turns and the principal-axis alignments, coarse to fine,
+    /// with a finer yaw; `off`: take the meshes as aligned.
+    #[arg(long)]
+    pub orientation: Option<String>,
+    /// Same as `--orientation full`.
     #[arg(long)]
     pub search_orientation: bool,
+    /// Same as `--orientation off`.
+    #[arg(long, conflicts_with_all = ["search_orientation", "orientation"])]
+    pub no_orientation_search: bool,
     /// Refine the map spectrally (ZoomOut from the registration's map, both directions),
     /// then pull the registered mesh onto the refined map with a short NJF stage.
     #[arg(long)]
@@ -80,6 +91,37 @@ pub struct Args {
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// The orientation handling asked for by `--orientation`, `--search-orientation`,
+/// `--no-orientation-search` and `--up`.
+fn orientation_mode(args: &Args, auto_up: bool) -> anyhow::Result<Option<OrientationSearch>> {
+    if args.no_orientation_search {
+        return Ok(None);
+    }
+    if args.search_orientation {
+        return Ok(Some(OrientationSearch::default()));
+    }
+    Ok(
+        match args
+            .orientation
+            .as_deref()
+            .map(|s| s.trim().to_ascii_lowercase())
+        {
+            // `--search-rotation` asks for the older yaw-and-flip search instead, and the
+            // geometry-only baseline (`--guidance none`) takes the meshes as given.
+            None if auto_up && !args.search_rotation && args.guidance != Guidance::None => {
+                Some(OrientationSearch::auto())
+            }
+            None => None,
+            Some(s) => match s.as_str() {
+                "auto" => Some(OrientationSearch::auto()),
+                "full" => Some(OrientationSearch::default()),
+                "off" | "none" => None,
+                other => bail!("unknown --orientation {other:?} (use auto, full or off)"),
+            },
+        },
+    )
 }
 
 fn load(path: &Path) -> anyhow::Result<Mesh> {
@@ -126,24 +168,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (source_parked, _) = park(&source, &args.source);
     let (target_parked, parked_target) = park(&target, &args.target);
     let infer = common::device(args.backend)?;
-    let up = UpAxis::parse(&args.up)?;
-    let model =
-        if args.guidance != Guidance::None || args.search_rotation || args.search_orientation {
-            Some(common::model_with_backbone(
-                args.model.as_deref(),
-                args.backbone_weights.as_deref(),
-                &infer,
-            )?)
-        } else {
-            None
-        };
+    let auto_up = args.up.trim().eq_ignore_ascii_case("auto");
+    let up = if auto_up {
+        UpAxis::PosY
+    } else {
+        UpAxis::parse(&args.up)?
+    };
+    let orientation = orientation_mode(&args, auto_up)?;
+    let model = if args.guidance != Guidance::None || args.search_rotation || orientation.is_some()
+    {
+        Some(common::model_with_backbone(
+            args.model.as_deref(),
+            args.backbone_weights.as_deref(),
+            &infer,
+        )?)
+    } else {
+        None
+    };
     let mut cfg = PipelineConfig {
         register,
         guidance: args.guidance,
         rotation_search: args.search_rotation.then(RotationSearch::default),
         refine_rounds: args.refine,
         spectral: args.refine_spectral.then(SpectralConfig::default),
-        orientation: args.search_orientation.then(OrientationSearch::default),
+        orientation,
         up,
         ..Default::default()
     };
@@ -189,7 +237,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "views": cfg.views,
         "rotation": out.rotation,
         "orientation": out.orientation,
-        "up": format!("{up:?}"),
+        "up": if auto_up { "auto".to_string() } else { format!("{up:?}") },
         "corr3d_matches": out.corr3d_matches,
         "total_s": t_start.elapsed().as_secs_f64(),
     });
@@ -216,15 +264,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     if let Some(o) = &out.orientation {
-        eprintln!(
-            "orientation search: kept a {} turn of {:.1} deg (consistency {:.3}, margin {:.3} over \
-             the best turn more than 30 deg away)",
-            o.kind, o.angle_deg, o.score, o.margin
-        );
+        let secs = out
+            .timings
+            .get("orientation_search_s")
+            .copied()
+            .unwrap_or(0.0);
+        if o.path == "aligned" {
+            eprintln!(
+                "orientation: the meshes face the same way (consistency {:.3}, margin {:.3} over \
+                 the half and quarter turns; {secs:.1} s)",
+                o.score, o.margin
+            );
+        } else {
+            eprintln!(
+                "orientation search ({}): kept a {} turn of {:.1} deg (consistency {:.3}, margin \
+                 {:.3} over the best turn more than 30 deg away; {secs:.1} s)",
+                o.path, o.kind, o.angle_deg, o.score, o.margin
+            );
+        }
         if o.thin {
             eprintln!(
                 "warning: the orientation is uncertain (margin {:.3}); check preview.png, or give \
-                 the meshes the same orientation (--up) and run without --search-orientation",
+                 the meshes the same orientation and run with --orientation off",
                 o.margin
             );
         }

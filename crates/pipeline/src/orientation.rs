@@ -2,16 +2,25 @@
 //! meshes that come from other tools (another up axis, facing another way, turned by any
 //! angle). The 2D model only matches meshes seen from the same side, so every candidate is
 //! scored by how well the semantic flows of its renders agree across views (the share of
-//! source pixels passing [`multiview_consensus`]), coarse to fine:
+//! source pixels passing [`multiview_consensus`]). The source stays upright in the renders;
+//! the target is turned back by the candidate. Coarse to fine:
 //!
-//! 1. **Candidates**: the 24 axis-aligned rotations (every up axis x four yaws) and the 4
-//!    rotations aligning the principal axes of the two meshes (area-weighted covariance; they
-//!    catch turns that are not multiples of 90 degrees).
+//! 0. **Aligned fast path** ([`OrientationSearch::auto`], the default of `register`): when
+//!    both meshes' longest principal axes are near the vertical, the identity is scored
+//!    against the quarter and half yaws and the two upside-down turns on the coarse rig (the
+//!    half yaw, which the coarse rig hardly tells from the identity, again on the full rig);
+//!    a clear lead keeps the meshes as they are, about 1-3 s.
+//! 1. **Candidates**: with a clear long axis (humans are tall) the turns taking the source's
+//!    long axis onto the target's, either sign, at `yaw_steps` yaws about it; otherwise the
+//!    24 axis-aligned rotations (every up axis x four yaws). Both with the 4 rotations
+//!    aligning the principal axes of the two meshes (area-weighted covariance; they catch
+//!    turns that are not multiples of 90 degrees).
 //! 2. **Coarse score** of every candidate on a few low-resolution views.
-//! 3. The best `keep` re-scored with the full view rig; then the best one turned about the
-//!    vertical axis by `refine_yaw_deg` (and kept if a turn scores higher).
-//! 4. The **margin**: best score minus the best score of a candidate more than 30 degrees
-//!    away from it; below `thin_margin` the choice is flagged as uncertain.
+//! 3. The best `keep` (more than 30 degrees apart) re-scored with the full view rig; then
+//!    the best turned about its vertical axis by `refine_yaw_deg`, step by step.
+//! 4. The identity prior (a turn must beat the identity by `turn_prior`) and the
+//!    **margin**: best score minus the best score of a candidate more than 30 degrees away
+//!    (full rig); below `thin_margin` the choice is flagged as uncertain.
 
 use burn::prelude::Device;
 use glam::{DMat3, DVec3};
@@ -22,10 +31,14 @@ use stablescore_mesh::Mesh;
 use stablescore_mesh::linalg::sym_eigen3;
 use stablescore_render::{BACKGROUND, Raster};
 
-use crate::consensus::{ConsensusConfig, multiview_consensus};
-use crate::pipeline::{Input, PipelineConfig, render_pair};
+use stablescore_infer::flow::{embedding_grids, flow_from_matches};
+use stablescore_infer::match_grids_on;
 
-/// Settings of [`search_orientation`].
+use crate::consensus::{ConsensusConfig, multiview_consensus};
+use crate::pipeline::{Input, PipelineConfig, UpAxis, render_pair, render_rgb_views, render_views};
+
+/// Settings of [`search_orientation`]. [`Default`] is the full search (`register
+/// --orientation full`); [`OrientationSearch::auto`] the cheap default of `register`.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct OrientationSearch {
     /// Views of the coarse round, `(azimuth, elevation)` degrees.
@@ -36,12 +49,37 @@ pub struct OrientationSearch {
     pub coarse_match_size: usize,
     /// Candidates re-scored with the full rig.
     pub keep: usize,
-    /// Turns about the vertical axis tried around the best candidate, degrees.
+    /// Turns about the vertical axis tried around the best candidate, degrees (one round
+    /// after the other, each around the best so far).
     pub refine_yaw_deg: Vec<f64>,
+    /// Refinement turns are scored on the coarse rig (cheap) instead of the full one.
+    pub refine_coarse: bool,
     /// Also try the principal-axis alignments.
     pub principal_axes: bool,
     /// A margin below this is reported as thin (a warning).
     pub thin_margin: f64,
+    /// The aligned fast path: when both meshes' longest principal axes lie within
+    /// `up_tolerance_deg` of the vertical, score the identity against the half and quarter
+    /// yaws and the two upside-down turns on the coarse rig (the close ones again on the
+    /// full rig), and keep the identity (no search) when it leads them all by
+    /// `quick_margin` and scores at least `quick_min_score`.
+    pub quick: bool,
+    pub quick_margin: f64,
+    pub quick_min_score: f64,
+    /// Rivals whose coarse score comes within this of the identity's are compared with it
+    /// on the full rig.
+    pub quick_band: f64,
+    /// When the longest principal axes are clear (variance ratio to the second at least
+    /// `min_elongation`: humans are tall), only candidates that take the source's long
+    /// axis onto the target's (either sign) are searched, at `yaw_steps` turns about it,
+    /// instead of the 24 axis-aligned rotations.
+    pub up_from_shape: bool,
+    pub up_tolerance_deg: f64,
+    pub min_elongation: f64,
+    pub yaw_steps: usize,
+    /// A turn replaces the identity only when its score exceeds the identity's by this
+    /// (aligned meshes stay unturned whatever the noise of the scores).
+    pub turn_prior: f64,
     pub consensus: ConsensusConfig,
 }
 
@@ -53,9 +91,35 @@ impl Default for OrientationSearch {
             coarse_match_size: 64,
             keep: 2,
             refine_yaw_deg: vec![-15.0, 15.0],
+            refine_coarse: false,
             principal_axes: true,
             thin_margin: 0.03,
+            quick: false,
+            quick_margin: 0.03,
+            quick_min_score: 0.5,
+            quick_band: 0.1,
+            up_from_shape: false,
+            up_tolerance_deg: 25.0,
+            min_elongation: 1.5,
+            yaw_steps: 8,
+            turn_prior: 0.02,
             consensus: ConsensusConfig::default(),
+        }
+    }
+}
+
+impl OrientationSearch {
+    /// The cheap default: the aligned fast path, then (only when it fails) the search
+    /// restricted by the long axis, refined on the coarse rig.
+    pub fn auto() -> Self {
+        Self {
+            quick: true,
+            up_from_shape: true,
+            refine_coarse: false,
+            refine_yaw_deg: vec![-20.0, 20.0, -10.0, 10.0],
+            turn_prior: 0.05,
+            keep: 2,
+            ..Self::default()
         }
     }
 }
@@ -63,7 +127,7 @@ impl Default for OrientationSearch {
 /// One scored candidate.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct OrientationCandidate {
-    /// "axis", "principal" or "refined".
+    /// "axis", "up-axis", "principal" or "refined".
     pub kind: String,
     /// Row-major rotation turning the source to face like the target.
     pub rotation: [[f64; 3]; 3],
@@ -85,6 +149,16 @@ pub struct OrientationChoice {
     pub margin: f64,
     /// `margin < thin_margin`: the choice is uncertain.
     pub thin: bool,
+    /// How it was decided: "aligned" (the fast path kept the identity), "up-axis search"
+    /// (candidates about the long axis) or "full search".
+    pub path: String,
+    /// The meshes' variance ratios of the longest to the second principal axis (source,
+    /// target) and the angles of those axes from the vertical, degrees.
+    pub elongation: [f64; 2],
+    pub long_axis_tilt_deg: [f64; 2],
+    /// The up axis both meshes were turned from before the search ("+y": none; "+z" or
+    /// "+x" when the source's long axis lies along that axis, see [`source_up_axis`]).
+    pub source_up: String,
     pub candidates: Vec<OrientationCandidate>,
 }
 
@@ -147,21 +221,7 @@ pub fn axis_aligned_rotations() -> Vec<DMat3> {
 
 /// Area-weighted covariance eigenvectors (columns, decreasing variance) of a unit-frame mesh.
 fn principal_axes(m: &Mesh) -> DMat3 {
-    let mut cov = DMat3::ZERO;
-    let mut total = 0.0;
-    let mut mean = DVec3::ZERO;
-    for t in &m.f {
-        let [a, b, c] = t.map(|i| m.v[i as usize]);
-        let w = 0.5 * (b - a).cross(c - a).length();
-        let p = (a + b + c) / 3.0;
-        mean += w * p;
-        total += w;
-        cov += w * DMat3::from_cols(p * p.x, p * p.y, p * p.z);
-    }
-    let total = total.max(1e-300);
-    mean /= total;
-    let cov = cov / total - DMat3::from_cols(mean * mean.x, mean * mean.y, mean * mean.z);
-    sym_eigen3(cov).1
+    principal(m).1
 }
 
 /// The 4 proper rotations `R = E_t D E_s^T` (`D` a diagonal of signs, `det R = 1`) taking the
@@ -221,9 +281,205 @@ pub fn consistency_score(
     Ok(kept as f64 / fg.max(1) as f64)
 }
 
+/// Scores candidate rotations on one camera rig. The source stays as it is (the
+/// reference, upright); the *target* is turned by `R^T` about its centre, so a right
+/// rotation shows the model two upright meshes. The rig frames a ball holding the target
+/// in every turn, so the source's renders and embeddings are made once.
+struct Scorer<'a> {
+    tgt: &'a Mesh,
+    model: &'a LoadedModel,
+    flow: stablescore_infer::FlowConfig,
+    consensus: &'a ConsensusConfig,
+    device: &'a Device,
+    cameras: Vec<stablescore_render::Camera>,
+    src_rasters: Vec<Raster>,
+    src_grids: Vec<stablescore_infer::EmbeddingMap>,
+    src_views: Vec<ViewImage>,
+    src_v: Vec<DVec3>,
+    src_f: Vec<[u32; 3]>,
+    fg: usize,
+}
+
+/// Largest distance from the origin of a vertex some face uses.
+fn used_radius(m: &Mesh) -> f64 {
+    m.f.iter()
+        .flatten()
+        .map(|&i| m.v[i as usize].length())
+        .fold(0.0, f64::max)
+}
+
+impl<'a> Scorer<'a> {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        src: &'a Mesh,
+        tgt: &'a Mesh,
+        model: &'a LoadedModel,
+        cfg: &PipelineConfig,
+        views: &[(f64, f64)],
+        size: u32,
+        match_size: usize,
+        consensus: &'a ConsensusConfig,
+        device: &'a Device,
+    ) -> anyhow::Result<Self> {
+        let rig_cfg = stablescore_render::RigConfig {
+            width: size,
+            height: size,
+            ..Default::default()
+        };
+        let r = used_radius(src).max(used_radius(tgt));
+        let rig = stablescore_render::ViewRig::orbit(views, DVec3::ZERO, r, &rig_cfg)?;
+        let cameras = rig.cameras.clone();
+        let mut s = render_views(&src.v, &src.f, &cameras);
+        if model.config.image_kind == stablescore_infer::ImageKind::Rgb {
+            for (x, img) in s.iter_mut().zip(render_rgb_views(src, &cameras)) {
+                x.1 = img;
+            }
+        }
+        let flow = stablescore_infer::FlowConfig {
+            match_size,
+            ..cfg.flow
+        };
+        let views_only: Vec<&ViewImage> = s.iter().map(|x| &x.1).collect();
+        let src_grids = embedding_grids(model, &views_only, flow.match_size, flow.batch, device)?;
+        let fg = s
+            .iter()
+            .map(|x| x.0.face.iter().filter(|&&k| k != BACKGROUND).count())
+            .sum();
+        let src_views = s.iter().map(|x| x.1.clone()).collect();
+        Ok(Self {
+            tgt,
+            model,
+            flow,
+            consensus,
+            device,
+            cameras,
+            src_rasters: s.into_iter().map(|x| x.0).collect(),
+            src_grids,
+            src_views,
+            src_v: src.v.clone(),
+            src_f: src.f.clone(),
+            fg,
+        })
+    }
+
+    /// The share of source foreground pixels whose flow onto the target turned by `r^T`
+    /// passes the multi-view consensus.
+    fn score(&self, r: DMat3) -> anyhow::Result<f64> {
+        let rt = r.transpose();
+        let turned = Mesh {
+            v: self.tgt.v.iter().map(|p| rt * *p).collect(),
+            ..self.tgt.clone()
+        };
+        let mut t = render_views(&turned.v, &turned.f, &self.cameras);
+        if self.model.config.image_kind == stablescore_infer::ImageKind::Rgb {
+            for (x, img) in t.iter_mut().zip(render_rgb_views(&turned, &self.cameras)) {
+                x.1 = img;
+            }
+        }
+        let views_only: Vec<&ViewImage> = t.iter().map(|x| &x.1).collect();
+        let tgt_grids = embedding_grids(
+            self.model,
+            &views_only,
+            self.flow.match_size,
+            self.flow.batch,
+            self.device,
+        )?;
+        let flows: Vec<_> = self
+            .src_grids
+            .iter()
+            .zip(&tgt_grids)
+            .zip(self.src_views.iter().zip(&t))
+            .map(|((gs, gt), (s, (_, tv)))| {
+                let m = match_grids_on(self.device, gs, gt, &self.flow.filter);
+                flow_from_matches(
+                    &m,
+                    (gt.width, gt.height),
+                    (s.width, s.height, &s.mask),
+                    (tv.width, tv.height),
+                )
+            })
+            .collect();
+        let tgt_r: Vec<Raster> = t.into_iter().map(|x| x.0).collect();
+        let keep = multiview_consensus(
+            &self.src_rasters,
+            &self.src_v,
+            &self.src_f,
+            &tgt_r,
+            &turned.v,
+            &turned.f,
+            &flows,
+            self.consensus,
+        );
+        let kept: usize = keep.iter().flatten().filter(|k| **k).count();
+        Ok(kept as f64 / self.fg.max(1) as f64)
+    }
+}
+
+/// Area-weighted principal variances (decreasing) and axes (columns) of a unit-frame mesh.
+fn principal(m: &Mesh) -> ([f64; 3], DMat3) {
+    let mut cov = DMat3::ZERO;
+    let mut total = 0.0;
+    let mut mean = DVec3::ZERO;
+    for t in &m.f {
+        let [a, b, c] = t.map(|i| m.v[i as usize]);
+        let w = 0.5 * (b - a).cross(c - a).length();
+        let p = (a + b + c) / 3.0;
+        mean += w * p;
+        total += w;
+        cov += w * DMat3::from_cols(p * p.x, p * p.y, p * p.z);
+    }
+    let total = total.max(1e-300);
+    mean /= total;
+    let cov = cov / total - DMat3::from_cols(mean * mean.x, mean * mean.y, mean * mean.z);
+    sym_eigen3(cov)
+}
+
+/// The up axis of a source lying along X or Z (a Z-up tool's file): its longest principal
+/// axis, when clear (`min_elongation`) and within `up_tolerance_deg` of X or Z, taken with
+/// the tools' sign convention (+Z, +X up). `None`: the source stands along Y (or has no
+/// clear long axis), as the renders assume.
+pub fn source_up_axis(src: &Mesh, search: &OrientationSearch) -> Option<UpAxis> {
+    let f = stablescore_register::frame::Similarity::unit_frame(&src.v, &src.f);
+    let (l, e) = principal(&f.map_mesh(src));
+    if l[0] < search.min_elongation * l[1].max(1e-300) {
+        return None;
+    }
+    let a = snap(e.col(0), search.up_tolerance_deg)?;
+    if a.x.abs() > 0.5 {
+        Some(UpAxis::PosX)
+    } else if a.z.abs() > 0.5 {
+        Some(UpAxis::PosZ)
+    } else {
+        None
+    }
+}
+
+/// The signed coordinate axis within `tol_deg` of unit `u`, if any.
+fn snap(u: DVec3, tol_deg: f64) -> Option<DVec3> {
+    [DVec3::X, DVec3::Y, DVec3::Z]
+        .into_iter()
+        .map(|a| a * u.dot(a).signum())
+        .find(|a| a.dot(u) >= tol_deg.to_radians().cos())
+}
+
+/// The shortest rotation taking unit `a` onto unit `b` (a half turn about an axis
+/// perpendicular to `a` when they are opposite).
+fn rotation_between(a: DVec3, b: DVec3) -> DMat3 {
+    let c = a.cross(b);
+    let d = a.dot(b).clamp(-1.0, 1.0);
+    if c.length() < 1e-9 {
+        if d > 0.0 {
+            return DMat3::IDENTITY;
+        }
+        let p = if a.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+        return DMat3::from_axis_angle(a.cross(p).normalize(), std::f64::consts::PI);
+    }
+    DMat3::from_axis_angle(c.normalize(), d.acos())
+}
+
 /// Finds the rotation of `src` that makes it face like `tgt` (both in their unit frames,
 /// with their appearance for an RGB model). Ties go to the earlier candidate (identity
-/// first).
+/// first), and a turn must beat the identity by `turn_prior`.
 pub fn search_orientation(
     src: &Mesh,
     tgt: &Mesh,
@@ -236,13 +492,37 @@ pub fn search_orientation(
         !search.coarse_views.is_empty() && search.keep >= 1,
         "orientation search needs coarse views and keep >= 1"
     );
+    let (ls, es) = principal(src);
+    let (lt, et) = principal(tgt);
+    let (us, ut) = (es.col(0), et.col(0));
+    let elongation = [ls[0] / ls[1].max(1e-300), lt[0] / lt[1].max(1e-300)];
+    let tilt = |u: DVec3| u.dot(DVec3::Y).abs().clamp(0.0, 1.0).acos().to_degrees();
+    let long_axis_tilt_deg = [tilt(us), tilt(ut)];
+    let clear = elongation.iter().all(|&e| e >= search.min_elongation);
+    let upright = clear
+        && long_axis_tilt_deg
+            .iter()
+            .all(|&t| t <= search.up_tolerance_deg);
+
+    let coarse = Scorer::new(
+        src,
+        tgt,
+        model,
+        cfg,
+        &search.coarse_views,
+        search.coarse_size,
+        search.coarse_match_size,
+        &search.consensus,
+        device,
+    )?;
     let mut cands: Vec<OrientationCandidate> = Vec::new();
-    let add = |kind: &str, r: DMat3, cands: &mut Vec<OrientationCandidate>| {
+    // Adds a candidate unless one within 5 degrees is there; returns its index.
+    let add = |kind: &str, r: DMat3, cands: &mut Vec<OrientationCandidate>| -> Option<usize> {
         if cands
             .iter()
             .any(|c| angle_deg(from_rows(c.rotation).transpose() * r) < 5.0)
         {
-            return;
+            return None;
         }
         cands.push(OrientationCandidate {
             kind: kind.to_string(),
@@ -251,34 +531,182 @@ pub fn search_orientation(
             coarse_score: None,
             full_score: None,
         });
+        Some(cands.len() - 1)
     };
-    for r in axis_aligned_rotations() {
-        add("axis", r, &mut cands);
+    let score_coarse = |cands: &mut Vec<OrientationCandidate>| -> anyhow::Result<()> {
+        for c in cands.iter_mut().filter(|c| c.coarse_score.is_none()) {
+            c.coarse_score = Some(coarse.score(from_rows(c.rotation))?);
+        }
+        Ok(())
+    };
+    // Best score among candidates more than 30 degrees from `r` (`key` picks the score).
+    let rival = |cands: &[OrientationCandidate],
+                 r: DMat3,
+                 key: &dyn Fn(&OrientationCandidate) -> Option<f64>| {
+        cands
+            .iter()
+            .filter(|c| angle_deg(from_rows(c.rotation).transpose() * r) > 30.0)
+            .filter_map(key)
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    let choice =
+        |cands: Vec<OrientationCandidate>, best: usize, score: f64, margin: f64, path: &str| {
+            OrientationChoice {
+                kind: cands[best].kind.clone(),
+                rotation: cands[best].rotation,
+                angle_deg: cands[best].angle_deg,
+                score,
+                margin,
+                thin: margin < search.thin_margin,
+                path: path.to_string(),
+                elongation,
+                long_axis_tilt_deg,
+                source_up: "+y".to_string(),
+                candidates: cands,
+            }
+        };
+    let full = Scorer::new(
+        src,
+        tgt,
+        model,
+        cfg,
+        &cfg.views,
+        cfg.render_size,
+        cfg.flow.match_size,
+        &search.consensus,
+        device,
+    )?;
+    add("axis", DMat3::IDENTITY, &mut cands);
+
+    // 1. The aligned fast path.
+    if search.quick && upright {
+        let pi = std::f64::consts::PI;
+        for r in [
+            DMat3::from_rotation_y(pi),
+            DMat3::from_rotation_y(pi / 2.0),
+            DMat3::from_rotation_y(-pi / 2.0),
+            DMat3::from_rotation_x(pi),
+            DMat3::from_rotation_z(pi),
+        ] {
+            add("axis", r, &mut cands);
+        }
+        score_coarse(&mut cands)?;
+        // The coarse rig tells the quarter turns and upside down apart, but hardly front
+        // from back (the half yaw scores within a few hundredths of the identity on aligned
+        // pairs): when the half yaw comes within `quick_band`, it is scored again on the
+        // full rig with the identity. Every other rival must lose on the coarse rig.
+        let id = cands[0].coarse_score.unwrap_or(0.0);
+        let close: Vec<usize> = (1..cands.len())
+            .filter(|&i| {
+                let c = cands[i].coarse_score.unwrap_or(0.0);
+                i == 1 && c > id - search.quick_band && c < id + search.quick_band
+            })
+            .collect();
+        let far = (1..cands.len())
+            .filter(|i| !close.contains(i))
+            .filter_map(|i| cands[i].coarse_score)
+            .fold(f64::NEG_INFINITY, f64::max);
+        if id - far >= search.quick_margin {
+            let mut full_id = None;
+            let mut lead = id - far;
+            if !close.is_empty() {
+                let f0 = full.score(DMat3::IDENTITY)?;
+                cands[0].full_score = Some(f0);
+                full_id = Some(f0);
+                for &i in &close {
+                    let f = full.score(from_rows(cands[i].rotation))?;
+                    cands[i].full_score = Some(f);
+                    lead = lead.min(f0 - f);
+                }
+            }
+            let score = full_id.unwrap_or(id);
+            if score >= search.quick_min_score && lead >= search.quick_margin {
+                return Ok(choice(cands, 0, score, lead, "aligned"));
+            }
+        }
     }
+
+    // 2. The candidates: about the long axis when it is clear, else the cube group.
+    let path = if search.up_from_shape && clear {
+        // Long axes within `up_tolerance_deg` of a coordinate axis are also tried snapped to
+        // it: files from other tools are mostly turned by whole axes, and two bodies' long
+        // axes differ by several degrees.
+        let mut pairs = vec![(us, ut)];
+        if let (Some(a), Some(b)) = (
+            snap(us, search.up_tolerance_deg),
+            snap(ut, search.up_tolerance_deg),
+        ) {
+            pairs.insert(0, (a, b));
+        }
+        for (a, b) in pairs {
+            for sign in [1.0, -1.0] {
+                let q = rotation_between(a, sign * b);
+                for k in 0..search.yaw_steps.max(1) {
+                    let yaw =
+                        2.0 * std::f64::consts::PI * k as f64 / search.yaw_steps.max(1) as f64;
+                    add(
+                        "up-axis",
+                        DMat3::from_axis_angle(sign * b, yaw) * q,
+                        &mut cands,
+                    );
+                }
+            }
+        }
+        "up-axis search"
+    } else {
+        for r in axis_aligned_rotations() {
+            add("axis", r, &mut cands);
+        }
+        "full search"
+    };
     if search.principal_axes {
         for r in principal_rotations(src, tgt) {
             add("principal", r, &mut cands);
         }
     }
-    let score = |r: DMat3, views: &[(f64, f64)], size: u32| {
-        consistency_score(
-            src,
-            tgt,
-            r,
-            model,
-            cfg,
-            views,
-            size,
-            &search.consensus,
-            device,
-        )
+    score_coarse(&mut cands)?;
+
+    // 3. Refinement about the turned source's up axis, then the full rig for the best.
+    let up_s = if clear {
+        snap(us, search.up_tolerance_deg).unwrap_or(us)
+    } else {
+        DVec3::Y
     };
-    for c in &mut cands {
-        c.coarse_score = Some(score(
-            from_rows(c.rotation),
-            &search.coarse_views,
-            search.coarse_size,
-        )?);
+    let best_by = |cands: &[OrientationCandidate], full: bool| {
+        (0..cands.len())
+            .filter(|&i| !full || cands[i].full_score.is_some())
+            .fold(None::<usize>, |acc, i| {
+                let s = |k: usize| {
+                    if full {
+                        cands[k].full_score
+                    } else {
+                        cands[k].coarse_score
+                    }
+                };
+                match acc {
+                    Some(a) if s(a) >= s(i) => Some(a),
+                    _ => Some(i),
+                }
+            })
+            .expect("scored candidates")
+    };
+    // Refinement turns about the turned source's up axis, each around the best so far.
+    let refine = |cands: &mut Vec<OrientationCandidate>, on_full: bool| -> anyhow::Result<()> {
+        for &yaw in &search.refine_yaw_deg {
+            let base = from_rows(cands[best_by(cands, on_full)].rotation);
+            let r = DMat3::from_axis_angle(base * up_s, yaw.to_radians()) * base;
+            if let Some(i) = add("refined", r, cands) {
+                if on_full {
+                    cands[i].full_score = Some(full.score(r)?);
+                } else {
+                    cands[i].coarse_score = Some(coarse.score(r)?);
+                }
+            }
+        }
+        Ok(())
+    };
+    if search.refine_coarse {
+        refine(&mut cands, false)?;
     }
     let mut order: Vec<usize> = (0..cands.len()).collect();
     order.sort_by(|&a, &b| {
@@ -288,54 +716,65 @@ pub fn search_orientation(
             .total_cmp(&cands[a].coarse_score.unwrap_or(0.0))
             .then(a.cmp(&b))
     });
-    for &i in order.iter().take(search.keep) {
-        cands[i].full_score = Some(score(
-            from_rows(cands[i].rotation),
-            &cfg.views,
-            cfg.render_size,
-        )?);
+    // The best `keep` that are more than 30 degrees apart get full scores.
+    let mut picked: Vec<usize> = Vec::new();
+    for &i in &order {
+        if picked.len() >= search.keep {
+            break;
+        }
+        let r = from_rows(cands[i].rotation);
+        if picked
+            .iter()
+            .all(|&j| angle_deg(from_rows(cands[j].rotation).transpose() * r) > 30.0)
+        {
+            picked.push(i);
+        }
     }
-    let best_full = |cands: &[OrientationCandidate]| {
-        (0..cands.len())
-            .filter(|&i| cands[i].full_score.is_some())
-            .fold(None::<usize>, |acc, i| match acc {
-                Some(a) if cands[a].full_score >= cands[i].full_score => Some(a),
-                _ => Some(i),
-            })
-    };
-    let first = best_full(&cands).expect("keep >= 1 candidates scored");
-    let base = from_rows(cands[first].rotation);
-    for &yaw in &search.refine_yaw_deg {
-        let r = DMat3::from_rotation_y(yaw.to_radians()) * base;
-        let s = score(r, &cfg.views, cfg.render_size)?;
-        cands.push(OrientationCandidate {
-            kind: "refined".to_string(),
-            rotation: rows(r),
-            angle_deg: angle_deg(r),
-            coarse_score: None,
-            full_score: Some(s),
-        });
+    for &i in &picked {
+        if cands[i].full_score.is_none() {
+            cands[i].full_score = Some(full.score(from_rows(cands[i].rotation))?);
+        }
     }
-    let best = best_full(&cands).expect("scored");
+    if !search.refine_coarse {
+        refine(&mut cands, true)?;
+    }
+    let best = (0..cands.len())
+        .filter(|&i| cands[i].full_score.is_some())
+        .fold(None::<usize>, |acc, i| match acc {
+            Some(a) if cands[a].full_score >= cands[i].full_score => Some(a),
+            _ => Some(i),
+        })
+        .expect("scored");
+    let mut best = best;
+    let bs = cands[best].full_score.unwrap_or(0.0);
+    // The identity prior: a turn must beat the meshes as they are by `turn_prior` on the
+    // full rig (a symmetric shape, or a turn within the noise, stays unturned).
+    if best != 0 {
+        let id = match cands[0].full_score {
+            Some(s) => s,
+            None => {
+                let s = full.score(DMat3::IDENTITY)?;
+                cands[0].full_score = Some(s);
+                s
+            }
+        };
+        if bs - id < search.turn_prior {
+            best = 0;
+        }
+    }
     let br = from_rows(cands[best].rotation);
     let bs = cands[best].full_score.unwrap_or(0.0);
-    // The lead over anything far from the choice: full scores where available, otherwise
-    // the coarse ones (a candidate the coarse round ruled out).
-    let rival = cands
-        .iter()
-        .filter(|c| angle_deg(from_rows(c.rotation).transpose() * br) > 30.0)
-        .filter_map(|c| c.full_score)
-        .fold(f64::NEG_INFINITY, f64::max);
-    let margin = if rival.is_finite() { bs - rival } else { bs };
-    Ok(OrientationChoice {
-        kind: cands[best].kind.clone(),
-        rotation: cands[best].rotation,
-        angle_deg: cands[best].angle_deg,
-        score: bs,
-        margin,
-        thin: margin < search.thin_margin,
-        candidates: cands,
-    })
+    // The lead over anything far from the choice: on the full rig when a rival has a full
+    // score (the best `keep` more than 30 degrees apart do), else on the coarse one.
+    let rf = rival(&cands, br, &|c| c.full_score);
+    let margin = if rf.is_finite() {
+        bs - rf
+    } else {
+        let rc = rival(&cands, br, &|c| c.coarse_score);
+        let bc = cands[best].coarse_score.unwrap_or(bs);
+        if rc.is_finite() { bc - rc } else { bs }
+    };
+    Ok(choice(cands, best, bs, margin, path))
 }
 
 #[cfg(test)]

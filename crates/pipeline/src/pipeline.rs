@@ -120,8 +120,10 @@ pub struct PipelineConfig {
     pub refine_rounds: usize,
     /// Spectral (ZoomOut) refinement of the final map (`None`: the registration's map).
     pub spectral: Option<SpectralConfig>,
-    /// The full orientation search ([`OrientationSearch`]: 24 axis-aligned + principal-axis
-    /// candidates, coarse to fine); takes precedence over `rotation_search`.
+    /// The orientation search ([`OrientationSearch`]: [`OrientationSearch::auto`], the
+    /// cheap default of `register`, or the full search of 24 axis-aligned + principal-axis
+    /// candidates, coarse to fine); takes precedence over `rotation_search`. `None` here
+    /// (the library default): the meshes are taken as aligned.
     pub orientation: Option<OrientationSearch>,
     /// The up axis of both input meshes (the renders assume +Y up): they are turned so that
     /// it points along +Y, and the results turned back.
@@ -401,11 +403,26 @@ pub fn run_pipeline(
         anyhow::ensure!(
             cfg.up == UpAxis::PosY
                 && cfg.rotation_search.is_none()
-                && cfg.orientation.is_none()
+                && cfg.orientation.as_ref().is_none_or(|o| o.quick)
                 && cfg.refine_rounds == 0
                 && cfg.guidance == Guidance::Flow,
             "the oracle flow needs the flow guidance on the meshes as given (no rotation or orientation search, no refinement stages, +Y up)"
         );
+    }
+    // The default orientation handling also stands a source from a Z-up tool upright
+    // (both meshes turned, as with `up`), before the target is turned to face like it.
+    if cfg.up == UpAxis::PosY
+        && model.is_some()
+        && cfg.oracle.is_none()
+        && let Some(o) = cfg.orientation.as_ref().filter(|o| o.quick)
+        && let Some(up) = crate::orientation::source_up_axis(source, o)
+    {
+        let inner = PipelineConfig { up, ..cfg.clone() };
+        let mut out = run_pipeline(source, target, model, &inner, device, infer_device, control)?;
+        if let Some(c) = &mut out.orientation {
+            c.source_up = if up == UpAxis::PosX { "+x" } else { "+z" }.to_string();
+        }
+        return Ok(out);
     }
     if cfg.up != UpAxis::PosY {
         // Turn both meshes so the given up axis is +Y, run, and turn the results back.
@@ -441,7 +458,13 @@ pub fn run_pipeline(
         infer_device,
         control,
     };
-    let mut out = match (&cfg.orientation, &cfg.rotation_search) {
+    // The cheap default orientation handling (`quick`) steps aside where it cannot run:
+    // without a 2D model, and for the oracle flows (the meshes as given).
+    let orientation = cfg
+        .orientation
+        .as_ref()
+        .filter(|o| !(o.quick && (model.is_none() || cfg.oracle.is_some())));
+    let mut out = match (orientation, &cfg.rotation_search) {
         (Some(o), _) => job.with_orientation_search(source, target, o)?,
         (None, Some(search)) => job.with_rotation_search(source, target, search)?,
         (None, None) => job.resolutions(source, target)?,
@@ -453,7 +476,7 @@ pub fn run_pipeline(
         // refinement stages; otherwise only the maps are refined.
         let sc = SpectralConfig {
             final_iterations: if cfg.rotation_search.is_none()
-                && cfg.orientation.is_none()
+                && out.orientation.as_ref().is_none_or(|o| o.angle_deg == 0.0)
                 && cfg.refine_rounds == 0
             {
                 sc.final_iterations
@@ -575,7 +598,11 @@ impl Job<'_> {
             self.infer_device,
         )?;
         let search_s = t.elapsed().as_secs_f64();
-        let mut out = self.turned(source, target, choice.matrix())?;
+        let mut out = if choice.angle_deg == 0.0 {
+            self.resolutions(source, target)?
+        } else {
+            self.turned(source, target, choice.matrix())?
+        };
         out.timings
             .insert("orientation_search_s".to_string(), search_s);
         out.orientation = Some(choice);
