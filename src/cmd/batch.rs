@@ -14,8 +14,8 @@
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    Guidance, OrientationSearch, PipelineConfig, RotationSearch, SpectralConfig,
+    Guidance, OrientationSearch, PipelineConfig, RotationSearch, SourcePreparation, SpectralConfig,
     correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::read_ground_truth;
@@ -455,6 +455,8 @@ struct Shared<'a> {
     infer: burn::tensor::Device,
     control: RunControl,
     sources: HashMap<PathBuf, Result<Mesh, String>>,
+    /// Per source its decimations for the coarse-to-fine schedule, made once.
+    prepared: HashMap<PathBuf, Arc<SourcePreparation>>,
     settings: serde_json::Value,
     extra: serde_json::Value,
 }
@@ -482,11 +484,15 @@ fn run_pair(p: &Pair, sh: &Shared) -> anyhow::Result<Record> {
         }
         None => None,
     };
+    let cfg = PipelineConfig {
+        prepared: sh.prepared.get(&p.source).cloned(),
+        ..sh.cfg.clone()
+    };
     let out = run_pipeline(
         source,
         &target,
         sh.model,
-        &sh.cfg,
+        &cfg,
         sh.infer.clone().autodiff(),
         &sh.infer,
         &sh.control,
@@ -667,6 +673,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             sources.insert(s.clone(), m);
         }
     }
+    // ... and their decimations (a source that cannot be prepared fails in its pairs).
+    let mut prepared = HashMap::new();
+    for (path, m) in &sources {
+        let mr = &cfg.register.multires;
+        if let Ok(m) = m
+            && mr.proxy_faces > 0
+            && m.f.len() * 2 >= mr.proxy_faces * 3
+            && let Ok(p) = SourcePreparation::new(m, mr)
+        {
+            prepared.insert(path.clone(), Arc::new(p));
+        }
+    }
     let infer = common::device(args.backend)?;
     let model = if !todo.is_empty()
         && (args.guidance != Guidance::None || args.search_rotation || cfg.orientation.is_some())
@@ -697,6 +715,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             iterations: args.iters,
         },
         sources,
+        prepared,
         settings: settings.clone(),
         extra: serde_json::json!({
             "guidance": guidance,

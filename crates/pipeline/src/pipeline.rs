@@ -128,6 +128,10 @@ pub struct PipelineConfig {
     /// The up axis of both input meshes (the renders assume +Y up): they are turned so that
     /// it points along +Y, and the results turned back.
     pub up: UpAxis,
+    /// The source's decimations made beforehand ([`SourcePreparation`], e.g. once for a
+    /// batch of targets); used when they were made from this source with these settings,
+    /// otherwise they are made again.
+    pub prepared: Option<std::sync::Arc<SourcePreparation>>,
     /// Benchmarks only: take the semantic flows from this ground-truth map instead of the 2D
     /// model (the oracle diagnostic, [`crate::oracle`]). Needs the input meshes as they are
     /// (no rotation or orientation search, no refinement stages, +Y up).
@@ -192,8 +196,88 @@ impl Default for PipelineConfig {
             orientation: None,
             up: UpAxis::PosY,
             oracle: None,
+            prepared: None,
         }
     }
+}
+
+/// What the coarse-to-fine schedule derives from the source alone (cleaning and the
+/// decimations; QEM on a 428k-face source takes ~2.4 s), made once and shared by every
+/// registration of that source ([`PipelineConfig::prepared`]).
+#[derive(Debug)]
+pub struct SourcePreparation {
+    /// The fine stage's mesh when the source is above `fine_max_faces` (else the source).
+    pub fine: Option<Mesh>,
+    /// The proxy of the coarse stage.
+    pub proxy: Mesh,
+    pub decimate_s: f64,
+    /// What it was made from: a hash of the source's vertices and faces, and the settings.
+    source_hash: u64,
+    settings: (usize, usize),
+}
+
+impl SourcePreparation {
+    /// Cleans `source` and decimates it as [`MultiresConfig`] asks.
+    pub fn new(
+        source: &Mesh,
+        mr: &stablescore_register::config::MultiresConfig,
+    ) -> anyhow::Result<Self> {
+        let t = Instant::now();
+        let cleaned = clean(source, &CleanOptions::default());
+        // The fine stage's mesh: the source itself, or for a large one its decimation to
+        // `fine_max_faces` (the proxy is then decimated from that, which is cheaper).
+        let large = mr.fine_max_faces > 0 && cleaned.mesh.f.len() * 2 > mr.fine_max_faces * 3;
+        let decimated = |m: &Mesh, faces: usize| -> anyhow::Result<Mesh> {
+            let d = decimate(
+                &m.v,
+                &m.f,
+                &DecimateOptions {
+                    target_faces: faces,
+                    ..Default::default()
+                },
+            )?;
+            Ok(Mesh::new(d.vertices(&m.v), d.faces))
+        };
+        let fine = if large {
+            Some(decimated(&cleaned.mesh, mr.fine_max_faces)?)
+        } else {
+            None
+        };
+        let proxy = decimated(fine.as_ref().unwrap_or(&cleaned.mesh), mr.proxy_faces)?;
+        Ok(Self {
+            fine,
+            proxy,
+            decimate_s: t.elapsed().as_secs_f64(),
+            source_hash: mesh_hash(source),
+            settings: (mr.proxy_faces, mr.fine_max_faces),
+        })
+    }
+
+    /// Whether it was made from `source` (same vertices and faces) with these settings.
+    pub fn fits(&self, source: &Mesh, mr: &stablescore_register::config::MultiresConfig) -> bool {
+        self.settings == (mr.proxy_faces, mr.fine_max_faces)
+            && self.source_hash == mesh_hash(source)
+    }
+}
+
+/// FNV-1a over the vertex coordinates' bits and the face indices.
+fn mesh_hash(m: &Mesh) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |x: u64| {
+        h ^= x;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    };
+    eat(m.v.len() as u64);
+    for p in &m.v {
+        for c in p.to_array() {
+            eat(c.to_bits());
+        }
+    }
+    eat(m.f.len() as u64);
+    for t in &m.f {
+        eat(u64::from(t[0]) | (u64::from(t[1]) << 21) ^ (u64::from(t[2]) << 42));
+    }
+    h
 }
 
 /// What the job returns besides the registration itself.
@@ -688,29 +772,16 @@ impl Job<'_> {
         {
             return self.stages(source, target);
         }
-        let t = Instant::now();
-        let cleaned = clean(source, &CleanOptions::default());
-        // The fine stage's mesh: the source itself, or for a large one its decimation to
-        // `fine_max_faces` (the proxy is then decimated from that, which is cheaper).
-        let large = mr.fine_max_faces > 0 && cleaned.mesh.f.len() * 2 > mr.fine_max_faces * 3;
-        let decimated = |m: &Mesh, faces: usize| -> anyhow::Result<Mesh> {
-            let d = decimate(
-                &m.v,
-                &m.f,
-                &DecimateOptions {
-                    target_faces: faces,
-                    ..Default::default()
-                },
-            )?;
-            Ok(Mesh::new(d.vertices(&m.v), d.faces))
+        // Reused when made beforehand for this source (decimate_s is then 0).
+        let (prep, decimate_s) = match &self.cfg.prepared {
+            Some(p) if p.fits(source, mr) => (p.clone(), 0.0),
+            _ => {
+                let p = SourcePreparation::new(source, mr)?;
+                let s = p.decimate_s;
+                (std::sync::Arc::new(p), s)
+            }
         };
-        let fine_mesh = if large {
-            Some(decimated(&cleaned.mesh, mr.fine_max_faces)?)
-        } else {
-            None
-        };
-        let proxy = decimated(fine_mesh.as_ref().unwrap_or(&cleaned.mesh), mr.proxy_faces)?;
-        let decimate_s = t.elapsed().as_secs_f64();
+        let (fine_mesh, proxy) = (&prep.fine, &prep.proxy);
 
         // The proxy stage, with the sampling densities of the losses scaled to its size.
         let coarse_iters = total - mr.fine_iterations;
@@ -730,8 +801,8 @@ impl Job<'_> {
             control: &coarse_ctl,
             ..self.clone_ref()
         };
-        let coarse = coarse_job.stages(&proxy, target)?;
-        let carry = ProxyDeformation::of(&proxy, &coarse.result)?;
+        let coarse = coarse_job.stages(proxy, target)?;
+        let carry = ProxyDeformation::of(proxy, &coarse.result)?;
         // Stopped during the proxy stage: the full stage sees the stop at once and returns
         // the carried deformation.
 
@@ -755,7 +826,7 @@ impl Job<'_> {
         let fine_source = fine_mesh.as_ref().unwrap_or(source);
         let mut out = fine_job.stage(fine_source, target, &fine_ctl, Some(&carry))?;
         let mut timings = BTreeMap::new();
-        if let Some(mid) = &fine_mesh {
+        if let Some(mid) = fine_mesh {
             // The full source follows the fine stage's deformation through its own Poisson
             // system: one solve, no optimisation (and no guidance) at full resolution.
             let t = Instant::now();

@@ -100,3 +100,65 @@ fn large_source_fine_stage_on_a_decimation_then_one_solve() {
         "{e_large} vs full-resolution fine stage {e_full}"
     );
 }
+
+/// A preparation made beforehand gives the same registration as one made in the run, and
+/// one made for another mesh or other settings is not used.
+#[test]
+fn prepared_source_is_reused_only_for_its_own_mesh() {
+    use stablescore_pipeline::SourcePreparation;
+    use std::sync::Arc;
+    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let source = model.mesh(&ShapeParams::default(), &Pose::rest());
+    let heavy = ShapeParams {
+        weight: 0.9,
+        ..ShapeParams::default()
+    };
+    let target = model.mesh(&heavy, &Pose::rest());
+    let mr = MultiresConfig {
+        proxy_faces: 2000,
+        fine_iterations: 20,
+        ..MultiresConfig::default()
+    };
+    let prep = Arc::new(SourcePreparation::new(&source, &mr).expect("prepare"));
+    assert!(prep.fits(&source, &mr));
+    assert!(!prep.fits(&target, &mr), "another mesh");
+    let other = MultiresConfig {
+        proxy_faces: 3000,
+        ..mr.clone()
+    };
+    assert!(!prep.fits(&source, &other), "other settings");
+
+    let run = |prepared: Option<Arc<SourcePreparation>>| {
+        let cfg = PipelineConfig {
+            guidance: Guidance::None,
+            register: RegisterConfig {
+                iterations: 60,
+                multires: mr.clone(),
+                ..RegisterConfig::default()
+            },
+            prepared,
+            ..PipelineConfig::default()
+        };
+        let control = RunControl {
+            stop: None,
+            progress: false,
+            iterations: None,
+        };
+        let device = Device::flex();
+        run_pipeline(
+            &source,
+            &target,
+            None,
+            &cfg,
+            device.clone().autodiff(),
+            &device,
+            &control,
+        )
+        .expect("registration")
+    };
+    let fresh = run(None);
+    let reused = run(Some(prep));
+    assert_eq!(fresh.result.vertices, reused.result.vertices);
+    assert!(fresh.timings["decimate_s"] > 0.0);
+    assert_eq!(reused.timings["decimate_s"], 0.0, "made beforehand, not again");
+}
