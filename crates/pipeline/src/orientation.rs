@@ -58,8 +58,8 @@ pub struct OrientationSearch {
     pub principal_axes: bool,
     /// A margin below this is reported as thin (a warning).
     pub thin_margin: f64,
-    /// The aligned fast path: when both meshes' longest principal axes lie within
-    /// `up_tolerance_deg` of the vertical, score the identity against the half and quarter
+    /// The aligned fast path: unless a mesh's long principal axis is clear
+    /// (`min_elongation`) and more than `up_tolerance_deg` off the vertical, score the identity against the half and quarter
     /// yaws and the two upside-down turns on the coarse rig (the close ones again on the
     /// full rig), and keep the identity (no search) when it leads them all by
     /// `quick_margin` and scores at least `quick_min_score`.
@@ -499,10 +499,13 @@ pub fn search_orientation(
     let tilt = |u: DVec3| u.dot(DVec3::Y).abs().clamp(0.0, 1.0).acos().to_degrees();
     let long_axis_tilt_deg = [tilt(us), tilt(ut)];
     let clear = elongation.iter().all(|&e| e >= search.min_elongation);
-    let upright = clear
-        && long_axis_tilt_deg
-            .iter()
-            .all(|&t| t <= search.up_tolerance_deg);
+    // The fast path is tried unless a mesh's long axis is clearly off the vertical: a
+    // character with its arms spread has no clear long axis (elongation ~1.4), and sending
+    // it to the search cost 7-8 s on aligned pairs; the fast path's own score tests (the
+    // identity must lead every rival and score `quick_min_score`) still guard it.
+    let upright = (0..2).all(|k| {
+        elongation[k] < search.min_elongation || long_axis_tilt_deg[k] <= search.up_tolerance_deg
+    });
 
     let coarse = Scorer::new(
         src,
