@@ -160,5 +160,8 @@ fn prepared_source_is_reused_only_for_its_own_mesh() {
     let reused = run(Some(prep));
     assert_eq!(fresh.result.vertices, reused.result.vertices);
     assert!(fresh.timings["decimate_s"] > 0.0);
-    assert_eq!(reused.timings["decimate_s"], 0.0, "made beforehand, not again");
+    assert_eq!(
+        reused.timings["decimate_s"], 0.0,
+        "made beforehand, not again"
+    );
 }
