@@ -136,7 +136,7 @@ impl Default for MultiresConfig {
     fn default() -> Self {
         Self {
             proxy_faces: 5000,
-            fine_iterations: 200,
+            fine_iterations: 300,
             fine_lr_scale: 0.3,
             proxy_target_samples: 6000,
             proxy_flow_pixels: 1500,
@@ -226,7 +226,7 @@ impl Default for RegisterConfig {
         Self {
             deform: DeformKind::Jacobian,
             lambda_laplacian: 1.0,
-            iterations: 1200,
+            iterations: 1500,
             geometry_warmup: 0.0,
             learning_rate: 2e-3,
             lr_final_fraction: 0.1,
@@ -389,9 +389,9 @@ mod tests {
     #[test]
     fn defaults_are_the_papers() {
         let c = RegisterConfig::default();
-        // 1200, not the paper's 5000: coarse-to-fine reaches its accuracy sooner
+        // 1500, not the paper's 5000: coarse-to-fine reaches its accuracy sooner
         // (docs/benchmarks.md).
-        assert_eq!(c.iterations, 1200);
+        assert_eq!(c.iterations, 1500);
 
         assert_eq!(
             (c.lambda_cd, c.lambda_normal, c.lambda_flow, c.lambda_shear),
