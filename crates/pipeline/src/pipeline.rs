@@ -274,8 +274,8 @@ fn mesh_hash(m: &Mesh) -> u64 {
         }
     }
     eat(m.f.len() as u64);
-    for t in &m.f {
-        eat(u64::from(t[0]) | (u64::from(t[1]) << 21) ^ (u64::from(t[2]) << 42));
+    for &i in m.f.iter().flatten() {
+        eat(u64::from(i));
     }
     h
 }

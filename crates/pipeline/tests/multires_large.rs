@@ -22,6 +22,42 @@ fn mean_error(registered: &[glam::DVec3], target: &Mesh) -> f64 {
         / s
 }
 
+/// Geometry-only pipeline run of `source` onto `target` with these multires settings.
+fn register(
+    source: &Mesh,
+    target: &Mesh,
+    multires: MultiresConfig,
+    iterations: usize,
+    prepared: Option<std::sync::Arc<stablescore_pipeline::SourcePreparation>>,
+) -> stablescore_pipeline::PipelineOutput {
+    let cfg = PipelineConfig {
+        guidance: Guidance::None,
+        register: RegisterConfig {
+            iterations,
+            multires,
+            ..RegisterConfig::default()
+        },
+        prepared,
+        ..PipelineConfig::default()
+    };
+    let control = RunControl {
+        stop: None,
+        progress: false,
+        iterations: None,
+    };
+    let device = Device::flex();
+    run_pipeline(
+        source,
+        target,
+        None,
+        &cfg,
+        device.clone().autodiff(),
+        &device,
+        &control,
+    )
+    .expect("registration")
+}
+
 #[test]
 fn large_source_fine_stage_on_a_decimation_then_one_solve() {
     let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
@@ -34,31 +70,7 @@ fn large_source_fine_stage_on_a_decimation_then_one_solve() {
     };
     let target = model.mesh(&heavy, &Pose::rest());
     let run = |multires: MultiresConfig, iterations: usize| {
-        let cfg = PipelineConfig {
-            guidance: Guidance::None,
-            register: RegisterConfig {
-                iterations,
-                multires,
-                ..RegisterConfig::default()
-            },
-            ..PipelineConfig::default()
-        };
-        let control = RunControl {
-            stop: None,
-            progress: false,
-            iterations: None,
-        };
-        let device = Device::flex();
-        run_pipeline(
-            &source,
-            &target,
-            None,
-            &cfg,
-            device.clone().autodiff(),
-            &device,
-            &control,
-        )
-        .expect("registration")
+        register(&source, &target, multires, iterations, None)
     };
     let mr = MultiresConfig {
         proxy_faces: 2000,
@@ -129,32 +141,7 @@ fn prepared_source_is_reused_only_for_its_own_mesh() {
     assert!(!prep.fits(&source, &other), "other settings");
 
     let run = |prepared: Option<Arc<SourcePreparation>>| {
-        let cfg = PipelineConfig {
-            guidance: Guidance::None,
-            register: RegisterConfig {
-                iterations: 60,
-                multires: mr.clone(),
-                ..RegisterConfig::default()
-            },
-            prepared,
-            ..PipelineConfig::default()
-        };
-        let control = RunControl {
-            stop: None,
-            progress: false,
-            iterations: None,
-        };
-        let device = Device::flex();
-        run_pipeline(
-            &source,
-            &target,
-            None,
-            &cfg,
-            device.clone().autodiff(),
-            &device,
-            &control,
-        )
-        .expect("registration")
+        register(&source, &target, mr.clone(), 60, prepared)
     };
     let fresh = run(None);
     let reused = run(Some(prep));
