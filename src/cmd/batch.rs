@@ -23,8 +23,8 @@ use serde::{Deserialize, Serialize};
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    Guidance, OrientationSearch, PipelineConfig, RotationSearch, SourcePreparation, SpectralConfig,
-    correspondence_maps, run_pipeline, write_outputs,
+    GeodesicFilterConfig, Guidance, OrientationSearch, PipelineConfig, RotationSearch,
+    SourcePreparation, SpectralConfig, correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::eval::{geodesic_errors, summarize};
@@ -95,6 +95,9 @@ pub struct Args {
     /// Spectral refinement of the map (as `register --refine-spectral`).
     #[arg(long)]
     pub refine_spectral: bool,
+    /// Keep every flow match (as `register --no-geodesic-filter`).
+    #[arg(long)]
+    pub no_geodesic_filter: bool,
     /// Re-render / re-match stages (as `register --refine`).
     #[arg(long, default_value_t = 0)]
     pub refine: usize,
@@ -623,6 +626,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         rotation_search: args.search_rotation.then(RotationSearch::default),
         refine_rounds: args.refine,
         spectral: args.refine_spectral.then(SpectralConfig::default),
+        geodesic_filter: (!args.no_geodesic_filter).then(GeodesicFilterConfig::default),
         orientation: match args.orientation.trim().to_ascii_lowercase().as_str() {
             "auto" if args.guidance == Guidance::None || args.search_rotation => None,
             "auto" => Some(OrientationSearch::auto()),
@@ -645,6 +649,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "orientation": args.orientation.trim().to_ascii_lowercase(),
         "refine": args.refine,
         "refine_spectral": args.refine_spectral,
+        "geodesic_filter": !args.no_geodesic_filter,
         "model": args.model.as_ref().map(|m| m.display().to_string()),
         "backbone_weights": args.backbone_weights.as_ref().map(|m| m.display().to_string()),
     });

@@ -9,8 +9,8 @@ use std::time::Instant;
 use anyhow::Context;
 use stablescore_data_gen::pairs::PairsIndex;
 use stablescore_pipeline::{
-    Guidance, OracleMap, OrientationSearch, PipelineConfig, RotationSearch, SpectralConfig,
-    correspondence_maps, run_pipeline,
+    GeodesicFilterConfig, Guidance, OracleMap, OrientationSearch, PipelineConfig, RotationSearch,
+    SpectralConfig, correspondence_maps, run_pipeline,
 };
 use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::eval::{geodesic_errors, opposed_face_fraction, summarize};
@@ -44,6 +44,11 @@ pub enum Variant {
     /// Oracle diagnostic: the semantic flow computed from the ground-truth map instead of
     /// the 2D model (the registration's ceiling with perfect 2D matches).
     FlowOracle,
+    /// Semantic flow with the geodesic consistency filter (matches that break the geodesic
+    /// distances to the consistent majority dropped).
+    FlowGeo,
+    /// Semantic flow without the geodesic consistency filter (every match kept).
+    FlowNogeo,
 }
 
 /// The variant as spelled on the command line (`flow-rot`, `no-shear`, ...).
@@ -91,6 +96,9 @@ struct Row {
     /// Area share of registered faces pointing against the target.
     opposed: f64,
     seconds: f64,
+    /// Flow matches of the last guided stage measured against the ground truth
+    /// (`match_wrong` of `match_votes` wrong; `_unfiltered`: before the filters).
+    matches: BTreeMap<String, f64>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -146,6 +154,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 serde_json::to_value(rec.tier)?.as_str().unwrap_or("?"),
                 if rec.remeshed { "+remesh" } else { "" }
             );
+            let truth = std::sync::Arc::new(
+                OracleMap::from_vertex_map(&source, &target, &gt)
+                    .with_context(|| format!("{}", pdir.join("gt.txt").display()))?,
+            );
             for &variant in &args.variants {
                 let mut register = base.clone();
                 let mut rotation_search = None;
@@ -153,6 +165,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let mut spectral = None;
                 let mut orientation = None;
                 let mut oracle = None;
+                let mut geodesic_filter = PipelineConfig::default().geodesic_filter;
                 let guidance = match variant {
                     Variant::Flow => Guidance::Flow,
                     Variant::None => Guidance::None,
@@ -186,10 +199,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         Guidance::None
                     }
                     Variant::FlowOracle => {
-                        oracle = Some(std::sync::Arc::new(
-                            OracleMap::from_vertex_map(&source, &target, &gt)
-                                .with_context(|| format!("{}", pdir.join("gt.txt").display()))?,
-                        ));
+                        oracle = Some(truth.clone());
+                        Guidance::Flow
+                    }
+                    Variant::FlowNogeo => {
+                        geodesic_filter = None;
+                        Guidance::Flow
+                    }
+                    Variant::FlowGeo => {
+                        let mut g = GeodesicFilterConfig::default();
+                        if let Ok(e) = std::env::var("SSC_GEO") {
+                            let x: Vec<f64> = e.split(',').filter_map(|t| t.parse().ok()).collect();
+                            g.anchors = x[0] as usize;
+                            g.tol_abs = x[1];
+                            g.tol_rel = x[2];
+                            g.anchor_agreement = x[3];
+                            g.vote_agreement = x[4];
+                        }
+                        geodesic_filter = Some(g);
                         Guidance::Flow
                     }
                 };
@@ -201,6 +228,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     spectral,
                     orientation,
                     oracle,
+                    geodesic_filter,
+                    match_truth: Some(truth.clone()),
                     ..Default::default()
                 };
                 let control = RunControl {
@@ -228,12 +257,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     &target.f,
                 )?;
                 let name = variant_name(variant);
+                let matches: BTreeMap<String, f64> = out
+                    .timings
+                    .iter()
+                    .filter(|(k, _)| k.contains("match_") || k.contains("geo_"))
+                    .map(|(k, v)| (k.clone(), *v))
+                    .collect();
+                let share = |w: &str, n: &str| {
+                    let key = |s: &str| {
+                        matches
+                            .keys()
+                            .filter(|k| k.ends_with(s) && !k.starts_with("proxy_"))
+                            .next_back()
+                            .cloned()
+                    };
+                    match (key(w), key(n)) {
+                        (Some(w), Some(n)) if matches[&n] > 0.0 => {
+                            format!("{:.1}%", 100.0 * matches[&w] / matches[&n])
+                        }
+                        _ => "-".to_string(),
+                    }
+                };
                 let line = format!(
-                    "{} {name} [{tier}]: mean {:.2}, PCK@5 {:.1}%, opposed faces {:.2}%, {seconds:.1} s",
+                    "{} {name} [{tier}]: mean {:.2}, PCK@5 {:.1}%, opposed faces {:.2}%, {seconds:.1} s, \
+                     wrong matches {} (unfiltered {})",
                     rec.name,
                     s.mean,
                     100.0 * s.pck5,
-                    100.0 * opposed
+                    100.0 * opposed,
+                    share("match_wrong", "match_votes"),
+                    share("match_wrong_unfiltered", "match_votes_unfiltered"),
                 );
                 // A hidden bar (stderr not a terminal) drops println: log plainly then.
                 if bar.is_hidden() {
@@ -250,6 +303,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     pck5: s.pck5,
                     opposed,
                     seconds,
+                    matches,
                 });
                 if stop.load(std::sync::atomic::Ordering::SeqCst) {
                     eprintln!("interrupted: reporting the pairs done so far");

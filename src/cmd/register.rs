@@ -10,8 +10,8 @@ use anyhow::bail;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::park_unreferenced;
 use stablescore_pipeline::{
-    Guidance, OrientationSearch, PipelineConfig, RotationSearch, SpectralConfig, UpAxis,
-    correspondence_maps, run_pipeline, write_outputs,
+    GeodesicFilterConfig, Guidance, OrientationSearch, PipelineConfig, RotationSearch,
+    SpectralConfig, UpAxis, correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::project_onto;
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
@@ -71,6 +71,11 @@ pub struct Args {
     /// then pull the registered mesh onto the refined map with a short NJF stage.
     #[arg(long)]
     pub refine_spectral: bool,
+    /// Keep every flow match (the geodesic consistency filter, on by default, drops the
+    /// matches that break the geodesic distances to the consistent majority: a limb matched
+    /// to the wrong limb).
+    #[arg(long)]
+    pub no_geodesic_filter: bool,
     /// Re-render the deformed source and match it to the target again this many times
     /// (the iterations are split evenly between the stages).
     #[arg(long, default_value_t = 0)]
@@ -191,6 +196,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         rotation_search: args.search_rotation.then(RotationSearch::default),
         refine_rounds: args.refine,
         spectral: args.refine_spectral.then(SpectralConfig::default),
+        geodesic_filter: (!args.no_geodesic_filter).then(GeodesicFilterConfig::default),
         orientation,
         up,
         ..Default::default()

@@ -46,44 +46,15 @@ pub fn multiview_consensus(
     flows: &[SemanticFlow],
     cfg: &ConsensusConfig,
 ) -> Vec<Vec<bool>> {
-    struct Vote {
-        view: usize,
-        pixel: usize,
-        key: (i64, i64, i64),
-        x: DVec3,
-    }
     let mut keep: Vec<Vec<bool>> = flows.iter().map(|f| vec![false; f.valid.len()]).collect();
-    let mut votes = Vec::new();
-    for (view, fl) in flows.iter().enumerate() {
-        let (sr, tr) = (&src_rasters[view], &tgt_rasters[view]);
-        for p in 0..fl.valid.len() {
-            if !fl.valid[p] {
-                continue;
-            }
-            let Some(ps) = sr.surface_point(p, src_v, src_f) else {
-                continue;
-            };
-            let (px, py) = ((p % fl.width) as f32 + 0.5, (p / fl.width) as f32 + 0.5);
-            let (qx, qy) = (px + fl.flow[p][0], py + fl.flow[p][1]);
-            if qx < 0.0 || qy < 0.0 || qx >= tr.width as f32 || qy >= tr.height as f32 {
-                continue;
-            }
-            let q = qy as usize * tr.width as usize + qx as usize;
-            let Some(x) = tr.surface_point(q, tgt_v, tgt_f) else {
-                continue;
-            };
-            let c = (ps / cfg.cell).floor();
-            votes.push(Vote {
-                view,
-                pixel: p,
-                key: (c.x as i64, c.y as i64, c.z as i64),
-                x,
-            });
-        }
-    }
+    let votes = flow_votes(src_rasters, src_v, src_f, tgt_rasters, tgt_v, tgt_f, flows);
+    let key = |p: DVec3| {
+        let c = (p / cfg.cell).floor();
+        (c.x as i64, c.y as i64, c.z as i64)
+    };
     let mut groups: HashMap<(i64, i64, i64), Vec<usize>> = HashMap::new();
     for (i, v) in votes.iter().enumerate() {
-        groups.entry(v.key).or_default().push(i);
+        groups.entry(key(v.p)).or_default().push(i);
     }
     let median = |mut xs: Vec<f64>| {
         xs.sort_by(f64::total_cmp);
@@ -110,6 +81,76 @@ pub fn multiview_consensus(
         }
     }
     keep
+}
+
+/// One flow pixel read as a 3D correspondence: source pixel `pixel` of view `view` sees the
+/// source surface point `p` (nearest face corner `s_vertex`), its match sees the target
+/// surface point `x` (nearest corner `t_vertex`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FlowVote {
+    pub view: usize,
+    pub pixel: usize,
+    pub p: DVec3,
+    pub x: DVec3,
+    pub s_vertex: u32,
+    pub t_vertex: u32,
+}
+
+/// The face corner with the largest barycentric weight of raster pixel `i`.
+fn nearest_corner(r: &Raster, i: usize, f: &[[u32; 3]]) -> u32 {
+    let w = r.bary[i];
+    let k = if w[0] >= w[1] && w[0] >= w[2] {
+        0
+    } else if w[1] >= w[2] {
+        1
+    } else {
+        2
+    };
+    f[r.face[i] as usize][k]
+}
+
+/// Every valid flow pixel whose source pixel and matched target pixel both see a surface,
+/// as a [`FlowVote`] (pixels whose match lands outside the image or on the target's
+/// background give none).
+pub fn flow_votes(
+    src_rasters: &[Raster],
+    src_v: &[DVec3],
+    src_f: &[[u32; 3]],
+    tgt_rasters: &[Raster],
+    tgt_v: &[DVec3],
+    tgt_f: &[[u32; 3]],
+    flows: &[SemanticFlow],
+) -> Vec<FlowVote> {
+    let mut votes = Vec::new();
+    for (view, fl) in flows.iter().enumerate() {
+        let (sr, tr) = (&src_rasters[view], &tgt_rasters[view]);
+        for p in 0..fl.valid.len() {
+            if !fl.valid[p] {
+                continue;
+            }
+            let Some(ps) = sr.surface_point(p, src_v, src_f) else {
+                continue;
+            };
+            let (px, py) = ((p % fl.width) as f32 + 0.5, (p / fl.width) as f32 + 0.5);
+            let (qx, qy) = (px + fl.flow[p][0], py + fl.flow[p][1]);
+            if qx < 0.0 || qy < 0.0 || qx >= tr.width as f32 || qy >= tr.height as f32 {
+                continue;
+            }
+            let q = qy as usize * tr.width as usize + qx as usize;
+            let Some(x) = tr.surface_point(q, tgt_v, tgt_f) else {
+                continue;
+            };
+            votes.push(FlowVote {
+                view,
+                pixel: p,
+                p: ps,
+                x,
+                s_vertex: nearest_corner(sr, p, src_f),
+                t_vertex: nearest_corner(tr, q, tgt_f),
+            });
+        }
+    }
+    votes
 }
 
 #[cfg(test)]

@@ -3,6 +3,8 @@
 //! register the source onto the target with the flow loss added to the geometric terms.
 //!
 //! - [`consensus`]: multi-view consistency filter of the flows;
+//! - [`geodesic_filter`]: geodesic consistency filter of the flows (limbs matched to the
+//!   wrong limb);
 //! - [`flow_loss`]: the rendered-flow loss `L_flow = sum_i ||S~^i - S^i||_1` as a fixed
 //!   sparse linear map of the projected deformed vertices;
 //! - [`pipeline`]: the whole job ([`run_pipeline`]) and its configuration;
@@ -12,6 +14,7 @@
 pub mod consensus;
 pub mod corr3d;
 pub mod flow_loss;
+pub mod geodesic_filter;
 pub mod oracle;
 pub mod orientation;
 pub mod outputs;
@@ -20,6 +23,7 @@ pub mod spectral;
 
 pub use consensus::{ConsensusConfig, multiview_consensus};
 pub use flow_loss::{FlowLoss, FlowTarget};
+pub use geodesic_filter::{GeodesicFilterConfig, GeodesicFilterReport, geodesic_consistency};
 pub use oracle::OracleMap;
 pub use orientation::{OrientationChoice, OrientationSearch, search_orientation};
 pub use outputs::{Maps, correspondence_maps, write_outputs};

@@ -17,9 +17,10 @@ use stablescore_register::multires::{ProxyDeformation, carry_over};
 use stablescore_register::{RegisterConfig, Registrar, RegistrationResult, RunControl};
 use stablescore_render::{self as render, BACKGROUND, Camera, Raster, RigConfig, ViewRig};
 
-use crate::consensus::{ConsensusConfig, multiview_consensus};
+use crate::consensus::{ConsensusConfig, flow_votes, multiview_consensus};
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
+use crate::geodesic_filter::{GeodesicFilterConfig, geodesic_consistency};
 use crate::oracle::OracleMap;
 use crate::orientation::{
     OrientationChoice, OrientationSearch, consistency_score, search_orientation,
@@ -110,6 +111,14 @@ pub struct PipelineConfig {
     /// default: on two template pairs it did not lower the error (the 2D model's left/right
     /// confusions are consistent across views; see docs/benchmarks.md).
     pub consensus: Option<ConsensusConfig>,
+    /// Drop flow pixels whose 3D match breaks the geodesic distances to the consistent
+    /// majority ([`geodesic_consistency`]; `None`: keep all). On by default: it removes
+    /// 94-97% of the wrong matches and 2.5-3.3% of all (docs/benchmarks.md).
+    pub geodesic_filter: Option<GeodesicFilterConfig>,
+    /// Benchmarks only: measure the share of flow pixels whose match is wrong against this
+    /// ground truth (more than [`WRONG_MATCH_DISTANCE`] from the true point), before and after
+    /// the filters; recorded in the output's timings as `match_*`. Changes nothing else.
+    pub match_truth: Option<std::sync::Arc<OracleMap>>,
     /// Try candidate initial rotations of the source first (`None`: assume aligned, as the
     /// paper does).
     pub rotation_search: Option<RotationSearch>,
@@ -189,6 +198,8 @@ impl Default for PipelineConfig {
             min_confidence: 0.0,
             max_pixels_per_view: 4000,
             consensus: None,
+            geodesic_filter: Some(GeodesicFilterConfig::default()),
+            match_truth: None,
             rotation_search: None,
             corr3d_cycle_tolerance: Some(0.1),
             refine_rounds: 0,
@@ -1070,6 +1081,11 @@ impl Job<'_> {
             None => semantic_flows(model, &pairs, &cfg.flow, self.infer_device)?,
         };
         timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
+        let filtered = cfg.consensus.is_some() || cfg.geodesic_filter.is_some();
+        let before = match &cfg.match_truth {
+            Some(truth) if filtered => Some(wrong_matches(truth, reg, &r, &flows)),
+            _ => None,
+        };
         if let Some(c) = &cfg.consensus {
             let t = Instant::now();
             let keep = multiview_consensus(
@@ -1088,6 +1104,40 @@ impl Job<'_> {
                 }
             }
             timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
+        }
+        if let Some(g) = &cfg.geodesic_filter {
+            let t = Instant::now();
+            let (keep, report) = geodesic_consistency(
+                &r.source_rasters,
+                sv,
+                sf,
+                &r.target_rasters,
+                reg.target_vertices(),
+                reg.target_faces(),
+                &flows,
+                g,
+            )?;
+            for (fl, k) in flows.iter_mut().zip(&keep) {
+                for (valid, &ok) in fl.valid.iter_mut().zip(k) {
+                    *valid &= ok;
+                }
+            }
+            timings.insert("geo_s".to_string(), t.elapsed().as_secs_f64());
+            timings.insert("geo_votes".to_string(), report.votes as f64);
+            timings.insert("geo_kept".to_string(), report.kept as f64);
+            timings.insert(
+                "geo_inlier_anchors".to_string(),
+                report.inlier_anchors as f64,
+            );
+        }
+        if let Some(truth) = &cfg.match_truth {
+            let (n, wrong) = wrong_matches(truth, reg, &r, &flows);
+            timings.insert("match_votes".to_string(), n as f64);
+            timings.insert("match_wrong".to_string(), wrong as f64);
+            if let Some((n0, w0)) = before {
+                timings.insert("match_votes_unfiltered".to_string(), n0 as f64);
+                timings.insert("match_wrong_unfiltered".to_string(), w0 as f64);
+            }
         }
         let targets: Vec<FlowTarget> = flows
             .par_iter()
@@ -1113,4 +1163,33 @@ impl Job<'_> {
             },
         })
     }
+}
+
+/// A flow match farther than this from the true point (unit frame of the target, area 1) is
+/// counted as wrong by [`PipelineConfig::match_truth`] (about a hand's length).
+pub const WRONG_MATCH_DISTANCE: f64 = 0.15;
+
+/// `(matches, wrong matches)` of the flows' 3D votes against the ground truth.
+fn wrong_matches(
+    truth: &OracleMap,
+    reg: &Registrar,
+    r: &Renders,
+    flows: &[SemanticFlow],
+) -> (usize, usize) {
+    let (sv, sf) = (reg.source_vertices(), reg.source_faces());
+    let votes = flow_votes(
+        &r.source_rasters,
+        sv,
+        sf,
+        &r.target_rasters,
+        reg.target_vertices(),
+        reg.target_faces(),
+        flows,
+    );
+    let true_points = truth.truth_of(sv, &reg.source_frame(), &reg.target_frame());
+    let wrong = votes
+        .iter()
+        .filter(|v| v.x.distance(true_points[v.s_vertex as usize]) > WRONG_MATCH_DISTANCE)
+        .count();
+    (votes.len(), wrong)
 }

@@ -1,0 +1,324 @@
+//! Geodesic consistency of the semantic flows: matches that break the body's intrinsic
+//! distances are dropped before they pull the registration.
+//!
+//! Every flow pixel is a 3D correspondence `s -> t` (source vertex to target vertex, see
+//! [`flow_votes`]). A correct map between two bodies roughly preserves geodesic distances
+//! (exactly for a new pose of the same body, up to the change of proportions between two
+//! bodies, both in their unit frame of area 1), so two correct matches `a`, `b` agree:
+//!
+//! `|d_S(s_a, s_b) - d_T(t_a, t_b)| <= tol_abs + tol_rel * max(d_S, d_T)`.
+//!
+//! A limb matched to the wrong limb while the rest of the body is right breaks this against
+//! the majority: a left hand matched to the right hand is far from the target's left
+//! shoulder, near which the source's left hand sits. The filter (spectral matching in the
+//! manner of Leordeanu and Hebert, ICCV 2005, with graph geodesics):
+//! 1. `anchors` votes spread over the source by farthest-point sampling in 3D; graph
+//!    geodesics (Dijkstra on the edge graphs) from their source and target vertices;
+//! 2. the anchors' pairwise agreement matrix `C` (1 where two anchors agree), its leading
+//!    eigenvector `x` by power iteration (the largest mutually consistent cluster);
+//! 3. anchors taken in decreasing `x`, each accepted when it agrees with at least
+//!    `anchor_agreement` of those accepted before (the inlier anchors);
+//! 4. every vote kept when it agrees with at least `vote_agreement` of the inlier anchors.
+//!
+//! It cannot see a global symmetry (the whole body mirrored left to right preserves every
+//! distance): that is the orientation search's and the 2D model's job.
+
+use glam::DVec3;
+use rayon::prelude::*;
+use stablescore_infer::flow::SemanticFlow;
+use stablescore_mesh::geodesic::EdgeGraph;
+use stablescore_render::Raster;
+
+use crate::consensus::{FlowVote, flow_votes};
+
+/// Settings of [`geodesic_consistency`].
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct GeodesicFilterConfig {
+    /// Number of anchor votes (farthest-point sampled over the source).
+    pub anchors: usize,
+    /// Absolute distance tolerance (unit frame: the mesh has area 1).
+    pub tol_abs: f64,
+    /// Relative distance tolerance (share of the larger of the two distances).
+    pub tol_rel: f64,
+    /// An anchor joins the inlier set when it agrees with this share of the inliers so far.
+    pub anchor_agreement: f64,
+    /// A vote is kept when it agrees with this share of the inlier anchors.
+    pub vote_agreement: f64,
+}
+
+impl Default for GeodesicFilterConfig {
+    fn default() -> Self {
+        Self {
+            anchors: 128,
+            tol_abs: 0.05,
+            tol_rel: 0.2,
+            anchor_agreement: 0.8,
+            vote_agreement: 0.85,
+        }
+    }
+}
+
+/// What [`geodesic_consistency`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct GeodesicFilterReport {
+    /// Flow pixels read as 3D matches.
+    pub votes: usize,
+    pub anchors: usize,
+    pub inlier_anchors: usize,
+    /// Votes kept.
+    pub kept: usize,
+}
+
+/// Fewer inlier anchors than this: nothing can be judged and every vote is kept.
+const MIN_INLIERS: usize = 8;
+
+impl GeodesicFilterConfig {
+    /// Whether source distance `ds` and target distance `dt` agree.
+    #[inline]
+    pub fn agrees(&self, ds: f64, dt: f64) -> bool {
+        (ds - dt).abs() <= self.tol_abs + self.tol_rel * ds.max(dt)
+    }
+}
+
+/// Per view, per pixel: whether the flow pixel passes (see the module docs); pixels that are
+/// not `valid`, or whose match does not land on the target, are `false`. Errors if a face
+/// index is out of range.
+#[allow(clippy::too_many_arguments)]
+pub fn geodesic_consistency(
+    src_rasters: &[Raster],
+    src_v: &[DVec3],
+    src_f: &[[u32; 3]],
+    tgt_rasters: &[Raster],
+    tgt_v: &[DVec3],
+    tgt_f: &[[u32; 3]],
+    flows: &[SemanticFlow],
+    cfg: &GeodesicFilterConfig,
+) -> anyhow::Result<(Vec<Vec<bool>>, GeodesicFilterReport)> {
+    let votes = flow_votes(src_rasters, src_v, src_f, tgt_rasters, tgt_v, tgt_f, flows);
+    let mut keep: Vec<Vec<bool>> = flows.iter().map(|f| vec![false; f.valid.len()]).collect();
+    let (gs, gt) = (EdgeGraph::new(src_v, src_f)?, EdgeGraph::new(tgt_v, tgt_f)?);
+    let (kept_votes, report) = filter_votes(&votes, &gs, &gt, cfg);
+    for (v, ok) in votes.iter().zip(kept_votes) {
+        keep[v.view][v.pixel] = ok;
+    }
+    Ok((keep, report))
+}
+
+/// [`geodesic_consistency`] on votes: per vote whether it is kept.
+pub fn filter_votes(
+    votes: &[FlowVote],
+    gs: &EdgeGraph,
+    gt: &EdgeGraph,
+    cfg: &GeodesicFilterConfig,
+) -> (Vec<bool>, GeodesicFilterReport) {
+    let mut report = GeodesicFilterReport {
+        votes: votes.len(),
+        ..Default::default()
+    };
+    let anchors = farthest_votes(votes, cfg.anchors);
+    report.anchors = anchors.len();
+    // Distances from every anchor's source and target vertex to all vertices.
+    let ds: Vec<Vec<f64>> = anchors
+        .par_iter()
+        .map(|&a| gs.dijkstra(votes[a].s_vertex as usize))
+        .collect();
+    let dt: Vec<Vec<f64>> = anchors
+        .par_iter()
+        .map(|&a| gt.dijkstra(votes[a].t_vertex as usize))
+        .collect();
+    // Agreement of anchor i with vote v (None: unreachable on either side).
+    let agree = |i: usize, v: &FlowVote| -> Option<bool> {
+        let (a, b) = (ds[i][v.s_vertex as usize], dt[i][v.t_vertex as usize]);
+        (a.is_finite() && b.is_finite()).then(|| cfg.agrees(a, b))
+    };
+    let n = anchors.len();
+    let c: Vec<Vec<bool>> = (0..n)
+        .map(|i| {
+            (0..n)
+                .map(|j| agree(i, &votes[anchors[j]]).unwrap_or(false))
+                .collect()
+        })
+        .collect();
+    // Leading eigenvector of C (+ I, which keeps the iteration from oscillating).
+    let mut x = vec![1.0 / (n.max(1) as f64).sqrt(); n];
+    for _ in 0..50 {
+        let mut y: Vec<f64> = (0..n)
+            .map(|i| x[i] + (0..n).filter(|&j| c[i][j]).map(|j| x[j]).sum::<f64>())
+            .collect();
+        let norm = y.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if norm == 0.0 {
+            break;
+        }
+        y.iter_mut().for_each(|v| *v /= norm);
+        x = y;
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| x[b].total_cmp(&x[a]).then(a.cmp(&b)));
+    let mut inliers: Vec<usize> = Vec::new();
+    for &i in &order {
+        let agreeing = inliers.iter().filter(|&&j| c[i][j]).count();
+        if inliers.is_empty() || agreeing as f64 >= cfg.anchor_agreement * inliers.len() as f64 {
+            inliers.push(i);
+        }
+    }
+    report.inlier_anchors = inliers.len();
+    if inliers.len() < MIN_INLIERS {
+        report.kept = votes.len();
+        return (vec![true; votes.len()], report);
+    }
+    let kept: Vec<bool> = votes
+        .par_iter()
+        .map(|v| {
+            let (mut yes, mut seen) = (0usize, 0usize);
+            for &i in &inliers {
+                if let Some(ok) = agree(i, v) {
+                    seen += 1;
+                    yes += ok as usize;
+                }
+            }
+            seen == 0 || yes as f64 >= cfg.vote_agreement * seen as f64
+        })
+        .collect();
+    report.kept = kept.iter().filter(|k| **k).count();
+    (kept, report)
+}
+
+/// Up to `k` votes spread over the source: farthest-point sampling of their source points
+/// (Euclidean), starting from the vote farthest from the votes' centroid.
+fn farthest_votes(votes: &[FlowVote], k: usize) -> Vec<usize> {
+    if votes.is_empty() || k == 0 {
+        return Vec::new();
+    }
+    let centroid = votes.iter().map(|v| v.p).sum::<DVec3>() / votes.len() as f64;
+    let first = argmax(votes.iter().map(|v| v.p.distance_squared(centroid)));
+    let mut picked = vec![first];
+    let mut d: Vec<f64> = votes
+        .iter()
+        .map(|v| v.p.distance_squared(votes[first].p))
+        .collect();
+    while picked.len() < k.min(votes.len()) {
+        let next = argmax(d.iter().copied());
+        if d[next] <= 0.0 {
+            break; // every remaining vote sits on a picked point
+        }
+        picked.push(next);
+        let p = votes[next].p;
+        d.par_iter_mut()
+            .zip(votes.par_iter())
+            .for_each(|(di, v)| *di = di.min(v.p.distance_squared(p)));
+    }
+    picked
+}
+
+/// Index of the largest value (the first on ties; 0 for an empty iterator).
+fn argmax(xs: impl Iterator<Item = f64>) -> usize {
+    let mut best = (0, f64::NEG_INFINITY);
+    for (i, x) in xs.enumerate() {
+        if x > best.1 {
+            best = (i, x);
+        }
+    }
+    best.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stablescore_mesh::ops::primitives::grid;
+
+    /// A 1.0 x 0.2 strip of 41 x 9 vertices (spacing 0.025) and its edge graph.
+    fn strip() -> (Vec<DVec3>, EdgeGraph) {
+        let (v, f) = grid(41, 9, 0.025, 0.025);
+        let g = EdgeGraph::new(&v, &f).expect("valid strip");
+        (v, g)
+    }
+
+    /// One vote per source vertex, matched to target vertex `map(i)`.
+    fn votes(v: &[DVec3], map: impl Fn(usize) -> usize) -> Vec<FlowVote> {
+        (0..v.len())
+            .map(|i| FlowVote {
+                view: 0,
+                pixel: i,
+                p: v[i],
+                x: v[map(i)],
+                s_vertex: i as u32,
+                t_vertex: map(i) as u32,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn agreement_is_the_documented_tolerance() {
+        let c = GeodesicFilterConfig {
+            tol_abs: 0.05,
+            tol_rel: 0.2,
+            ..Default::default()
+        };
+        // |1.0 - 0.76| = 0.24 <= 0.05 + 0.2 * 1.0 = 0.25; 0.74 is 0.26 away.
+        assert!(c.agrees(1.0, 0.76) && c.agrees(0.76, 1.0));
+        assert!(!c.agrees(1.0, 0.74) && !c.agrees(0.74, 1.0));
+        // From 0: d <= 0.05 + 0.2 d, i.e. d <= 0.0625.
+        assert!(c.agrees(0.0, 0.0624) && !c.agrees(0.0, 0.0627));
+    }
+
+    #[test]
+    fn an_isometric_map_keeps_every_vote() {
+        let (v, g) = strip();
+        let votes = votes(&v, |i| i);
+        let (kept, report) = filter_votes(&votes, &g, &g, &GeodesicFilterConfig::default());
+        assert!(kept.iter().all(|k| *k));
+        assert_eq!(report.kept, votes.len());
+        assert_eq!(report.anchors, 128);
+        assert_eq!(
+            report.inlier_anchors, 128,
+            "every anchor agrees with every other"
+        );
+    }
+
+    #[test]
+    fn a_misplaced_block_is_dropped_and_the_rest_kept() {
+        // The end x <= 0.1 (5 of 41 columns, 12% of the votes: a "limb") is matched 0.6
+        // further along the strip; the rest is the identity.
+        let (v, g) = strip();
+        let misplaced = |i: usize| i % 41 <= 4;
+        let votes = votes(&v, |i| if misplaced(i) { i + 24 } else { i });
+        let (kept, report) = filter_votes(&votes, &g, &g, &GeodesicFilterConfig::default());
+        let wrong_kept = (0..v.len()).filter(|&i| misplaced(i) && kept[i]).count();
+        let right_kept = (0..v.len()).filter(|&i| !misplaced(i) && kept[i]).count();
+        let right = (0..v.len()).filter(|&i| !misplaced(i)).count();
+        assert_eq!(wrong_kept, 0, "every misplaced match is dropped");
+        assert!(
+            right_kept as f64 >= 0.95 * right as f64,
+            "{right_kept} of {right} correct matches kept"
+        );
+        assert!(report.inlier_anchors < report.anchors);
+        assert_eq!(report.kept, right_kept);
+    }
+
+    #[test]
+    fn too_few_votes_to_judge_keep_everything() {
+        let (v, g) = strip();
+        // Five votes, all inconsistent with each other: fewer inliers than MIN_INLIERS.
+        let all = votes(&v, |i| (i * 97) % v.len());
+        let few: Vec<FlowVote> = all.into_iter().step_by(73).take(5).collect();
+        let (kept, report) = filter_votes(&few, &g, &g, &GeodesicFilterConfig::default());
+        assert!(report.inlier_anchors < MIN_INLIERS);
+        assert_eq!(kept, vec![true; 5]);
+        let (none, r) = filter_votes(&[], &g, &g, &GeodesicFilterConfig::default());
+        assert!(none.is_empty() && r.anchors == 0);
+    }
+
+    #[test]
+    fn anchors_spread_over_the_source() {
+        let (v, _) = strip();
+        let votes = votes(&v, |i| i);
+        let a = farthest_votes(&votes, 4);
+        // The first is a corner (farthest from the centroid), the second the opposite corner.
+        assert_eq!(a.len(), 4);
+        let (p0, p1) = (votes[a[0]].p, votes[a[1]].p);
+        assert!((p0.distance(p1) - (1.0f64 + 0.04).sqrt()).abs() < 1e-9);
+        // Duplicated points give no duplicated anchors.
+        let dup = vec![votes[0]; 10];
+        assert_eq!(farthest_votes(&dup, 5), vec![0]);
+    }
+}
