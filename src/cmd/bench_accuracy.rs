@@ -215,6 +215,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                             g.tol_rel = x[2];
                             g.anchor_agreement = x[3];
                             g.vote_agreement = x[4];
+                            if let Some(r) = x.get(5) {
+                                g.rematch = *r > 0.0;
+                            }
                         }
                         geodesic_filter = Some(g);
                         Guidance::Flow

@@ -244,9 +244,29 @@ pub fn semantic_flows(
     cfg: &FlowConfig,
     device: &Device,
 ) -> anyhow::Result<Vec<SemanticFlow>> {
+    let grids = pair_grids(model, pairs, cfg, device)?;
+    Ok(flows_from_grids(&grids, pairs, cfg, device))
+}
+
+/// The embedding grids of view pairs, interleaved: `[source 0, target 0, source 1, ...]`.
+pub fn pair_grids(
+    model: &LoadedModel,
+    pairs: &[(&ViewImage, &ViewImage)],
+    cfg: &FlowConfig,
+    device: &Device,
+) -> anyhow::Result<Vec<EmbeddingMap>> {
     let views: Vec<&ViewImage> = pairs.iter().flat_map(|(s, t)| [*s, *t]).collect();
-    let grids = embedding_grids(model, &views, cfg.match_size, cfg.batch, device)?;
-    Ok(pairs
+    embedding_grids(model, &views, cfg.match_size, cfg.batch, device)
+}
+
+/// The semantic flows of view pairs from their embedding grids ([`pair_grids`]).
+pub fn flows_from_grids(
+    grids: &[EmbeddingMap],
+    pairs: &[(&ViewImage, &ViewImage)],
+    cfg: &FlowConfig,
+    device: &Device,
+) -> Vec<SemanticFlow> {
+    pairs
         .iter()
         .enumerate()
         .map(|(k, (s, t))| {
@@ -259,7 +279,7 @@ pub fn semantic_flows(
                 (t.width, t.height),
             )
         })
-        .collect())
+        .collect()
 }
 
 /// Semantic flow of one view pair: `S = q - p` for every source foreground pixel `p`.

@@ -44,6 +44,13 @@ pub struct GeodesicFilterConfig {
     pub anchor_agreement: f64,
     /// A vote is kept when it agrees with this share of the inlier anchors.
     pub vote_agreement: f64,
+    /// Re-match the source cells left without a match (dropped here, or by the cycle
+    /// check) to their most similar target cell that agrees with the inlier anchors
+    /// ([`crate::rematch`]): a limb whose matches all went to the wrong limb gets matches on
+    /// the right one.
+    pub rematch: bool,
+    /// At most this many of the most similar target cells are tried per source cell.
+    pub rematch_candidates: usize,
 }
 
 impl Default for GeodesicFilterConfig {
@@ -54,6 +61,8 @@ impl Default for GeodesicFilterConfig {
             tol_rel: 0.2,
             anchor_agreement: 0.8,
             vote_agreement: 0.85,
+            rematch: true,
+            rematch_candidates: 1024,
         }
     }
 }
@@ -67,6 +76,40 @@ pub struct GeodesicFilterReport {
     pub inlier_anchors: usize,
     /// Votes kept.
     pub kept: usize,
+}
+
+/// Graph-geodesic distances from the inlier anchors (rows) to every vertex, on the source
+/// (`ds`) and on the target (`dt`): the reference frame in which a candidate match is judged.
+#[derive(Clone, Debug, Default)]
+pub struct AnchorDistances {
+    pub ds: Vec<Vec<f64>>,
+    pub dt: Vec<Vec<f64>>,
+}
+
+impl AnchorDistances {
+    /// Whether the match `s -> t` agrees with at least `share` of the anchors that reach
+    /// both (true when none does); stops as soon as the answer is known.
+    pub fn agrees(&self, s: usize, t: usize, cfg: &GeodesicFilterConfig, share: f64) -> bool {
+        let n = self.ds.len();
+        let (mut yes, mut no, mut unseen) = (0usize, 0usize, 0usize);
+        for (a, b) in self.ds.iter().zip(&self.dt) {
+            let (x, y) = (a[s], b[t]);
+            if !(x.is_finite() && y.is_finite()) {
+                unseen += 1;
+            } else if cfg.agrees(x, y) {
+                yes += 1;
+            } else {
+                no += 1;
+                // The best share still possible: every remaining anchor agrees.
+                let seen_max = n - unseen;
+                if ((seen_max - no) as f64) < share * seen_max as f64 {
+                    return false;
+                }
+            }
+        }
+        let seen = yes + no;
+        seen == 0 || yes as f64 >= share * seen as f64
+    }
 }
 
 /// Fewer inlier anchors than this: nothing can be judged and every vote is kept.
@@ -93,24 +136,29 @@ pub fn geodesic_consistency(
     tgt_f: &[[u32; 3]],
     flows: &[SemanticFlow],
     cfg: &GeodesicFilterConfig,
-) -> anyhow::Result<(Vec<Vec<bool>>, GeodesicFilterReport)> {
+) -> anyhow::Result<(
+    Vec<Vec<bool>>,
+    GeodesicFilterReport,
+    Option<AnchorDistances>,
+)> {
     let votes = flow_votes(src_rasters, src_v, src_f, tgt_rasters, tgt_v, tgt_f, flows);
     let mut keep: Vec<Vec<bool>> = flows.iter().map(|f| vec![false; f.valid.len()]).collect();
     let (gs, gt) = (EdgeGraph::new(src_v, src_f)?, EdgeGraph::new(tgt_v, tgt_f)?);
-    let (kept_votes, report) = filter_votes(&votes, &gs, &gt, cfg);
+    let (kept_votes, report, anchors) = filter_votes(&votes, &gs, &gt, cfg);
     for (v, ok) in votes.iter().zip(kept_votes) {
         keep[v.view][v.pixel] = ok;
     }
-    Ok((keep, report))
+    Ok((keep, report, anchors))
 }
 
-/// [`geodesic_consistency`] on votes: per vote whether it is kept.
+/// [`geodesic_consistency`] on votes: per vote whether it is kept, and the inlier anchors'
+/// distances (`None` when too few anchors agree to judge anything).
 pub fn filter_votes(
     votes: &[FlowVote],
     gs: &EdgeGraph,
     gt: &EdgeGraph,
     cfg: &GeodesicFilterConfig,
-) -> (Vec<bool>, GeodesicFilterReport) {
+) -> (Vec<bool>, GeodesicFilterReport, Option<AnchorDistances>) {
     let mut report = GeodesicFilterReport {
         votes: votes.len(),
         ..Default::default()
@@ -164,23 +212,32 @@ pub fn filter_votes(
     report.inlier_anchors = inliers.len();
     if inliers.len() < MIN_INLIERS {
         report.kept = votes.len();
-        return (vec![true; votes.len()], report);
+        return (vec![true; votes.len()], report, None);
     }
+    let (mut ds, mut dt) = (ds, dt);
+    let anchors = AnchorDistances {
+        ds: inliers
+            .iter()
+            .map(|&i| std::mem::take(&mut ds[i]))
+            .collect(),
+        dt: inliers
+            .iter()
+            .map(|&i| std::mem::take(&mut dt[i]))
+            .collect(),
+    };
     let kept: Vec<bool> = votes
         .par_iter()
         .map(|v| {
-            let (mut yes, mut seen) = (0usize, 0usize);
-            for &i in &inliers {
-                if let Some(ok) = agree(i, v) {
-                    seen += 1;
-                    yes += ok as usize;
-                }
-            }
-            seen == 0 || yes as f64 >= cfg.vote_agreement * seen as f64
+            anchors.agrees(
+                v.s_vertex as usize,
+                v.t_vertex as usize,
+                cfg,
+                cfg.vote_agreement,
+            )
         })
         .collect();
     report.kept = kept.iter().filter(|k| **k).count();
-    (kept, report)
+    (kept, report, Some(anchors))
 }
 
 /// Up to `k` votes spread over the source: farthest-point sampling of their source points
@@ -265,7 +322,7 @@ mod tests {
     fn an_isometric_map_keeps_every_vote() {
         let (v, g) = strip();
         let votes = votes(&v, |i| i);
-        let (kept, report) = filter_votes(&votes, &g, &g, &GeodesicFilterConfig::default());
+        let (kept, report, _) = filter_votes(&votes, &g, &g, &GeodesicFilterConfig::default());
         assert!(kept.iter().all(|k| *k));
         assert_eq!(report.kept, votes.len());
         assert_eq!(report.anchors, 128);
@@ -282,7 +339,7 @@ mod tests {
         let (v, g) = strip();
         let misplaced = |i: usize| i % 41 <= 4;
         let votes = votes(&v, |i| if misplaced(i) { i + 24 } else { i });
-        let (kept, report) = filter_votes(&votes, &g, &g, &GeodesicFilterConfig::default());
+        let (kept, report, _) = filter_votes(&votes, &g, &g, &GeodesicFilterConfig::default());
         let wrong_kept = (0..v.len()).filter(|&i| misplaced(i) && kept[i]).count();
         let right_kept = (0..v.len()).filter(|&i| !misplaced(i) && kept[i]).count();
         let right = (0..v.len()).filter(|&i| !misplaced(i)).count();
@@ -301,10 +358,10 @@ mod tests {
         // Five votes, all inconsistent with each other: fewer inliers than MIN_INLIERS.
         let all = votes(&v, |i| (i * 97) % v.len());
         let few: Vec<FlowVote> = all.into_iter().step_by(73).take(5).collect();
-        let (kept, report) = filter_votes(&few, &g, &g, &GeodesicFilterConfig::default());
+        let (kept, report, _) = filter_votes(&few, &g, &g, &GeodesicFilterConfig::default());
         assert!(report.inlier_anchors < MIN_INLIERS);
         assert_eq!(kept, vec![true; 5]);
-        let (none, r) = filter_votes(&[], &g, &g, &GeodesicFilterConfig::default());
+        let (none, r, _) = filter_votes(&[], &g, &g, &GeodesicFilterConfig::default());
         assert!(none.is_empty() && r.anchors == 0);
     }
 

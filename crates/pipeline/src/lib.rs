@@ -5,6 +5,7 @@
 //! - [`consensus`]: multi-view consistency filter of the flows;
 //! - [`geodesic_filter`]: geodesic consistency filter of the flows (limbs matched to the
 //!   wrong limb);
+//! - [`rematch`]: geodesically guided re-matching of the cells left without a match;
 //! - [`flow_loss`]: the rendered-flow loss `L_flow = sum_i ||S~^i - S^i||_1` as a fixed
 //!   sparse linear map of the projected deformed vertices;
 //! - [`pipeline`]: the whole job ([`run_pipeline`]) and its configuration;
@@ -19,6 +20,7 @@ pub mod oracle;
 pub mod orientation;
 pub mod outputs;
 pub mod pipeline;
+pub mod rematch;
 pub mod spectral;
 
 pub use consensus::{ConsensusConfig, multiview_consensus};

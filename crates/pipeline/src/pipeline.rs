@@ -6,7 +6,9 @@ use std::time::Instant;
 use burn::prelude::Device;
 use glam::{DMat3, DVec3};
 use rayon::prelude::*;
-use stablescore_infer::flow::{FlowConfig, SemanticFlow, embedding_grids, semantic_flows};
+use stablescore_infer::flow::{
+    FlowConfig, SemanticFlow, embedding_grids, flows_from_grids, pair_grids,
+};
 use stablescore_infer::model::LoadedModel;
 use stablescore_infer::{ImageKind, ViewImage};
 use stablescore_mesh::Mesh;
@@ -25,6 +27,7 @@ use crate::oracle::OracleMap;
 use crate::orientation::{
     OrientationChoice, OrientationSearch, consistency_score, search_orientation,
 };
+use crate::rematch::{RematchView, rematch_unmatched};
 use crate::spectral::{SpectralConfig, refine_spectral};
 use stablescore_mesh::geodesic::SurfacePoint;
 
@@ -1073,12 +1076,18 @@ impl Job<'_> {
         let pairs: Vec<(&ViewImage, &ViewImage)> =
             r.source_images.iter().zip(&r.target_images).collect();
         let (sv, sf) = (reg.source_vertices(), reg.source_faces());
+        let mut grids = None;
         let mut flows = match &cfg.oracle {
             Some(o) => {
                 let truth = o.truth_of(sv, &reg.source_frame(), &reg.target_frame());
                 o.flows(sf, &truth, &r.cameras, &r.source_rasters, &r.target_rasters)
             }
-            None => semantic_flows(model, &pairs, &cfg.flow, self.infer_device)?,
+            None => {
+                let g = pair_grids(model, &pairs, &cfg.flow, self.infer_device)?;
+                let f = flows_from_grids(&g, &pairs, &cfg.flow, self.infer_device);
+                grids = Some(g);
+                f
+            }
         };
         timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
         let filtered = cfg.consensus.is_some() || cfg.geodesic_filter.is_some();
@@ -1107,7 +1116,7 @@ impl Job<'_> {
         }
         if let Some(g) = &cfg.geodesic_filter {
             let t = Instant::now();
-            let (keep, report) = geodesic_consistency(
+            let (keep, report, anchors) = geodesic_consistency(
                 &r.source_rasters,
                 sv,
                 sf,
@@ -1117,6 +1126,12 @@ impl Job<'_> {
                 &flows,
                 g,
             )?;
+            // Pixels the filter drops (valid before, not after): the re-matching's work.
+            let dropped: Vec<Vec<bool>> = flows
+                .iter()
+                .zip(&keep)
+                .map(|(fl, k)| fl.valid.iter().zip(k).map(|(&v, &ok)| v && !ok).collect())
+                .collect();
             for (fl, k) in flows.iter_mut().zip(&keep) {
                 for (valid, &ok) in fl.valid.iter_mut().zip(k) {
                     *valid &= ok;
@@ -1129,14 +1144,40 @@ impl Job<'_> {
                 "geo_inlier_anchors".to_string(),
                 report.inlier_anchors as f64,
             );
+            if let (true, Some(anchors), Some(grids)) = (g.rematch, &anchors, &grids) {
+                let t = Instant::now();
+                let views: Vec<RematchView<'_>> = (0..pairs.len())
+                    .map(|k| RematchView {
+                        source_grid: &grids[2 * k],
+                        target_grid: &grids[2 * k + 1],
+                        source_raster: &r.source_rasters[k],
+                        target_raster: &r.target_rasters[k],
+                        source_view: &r.source_images[k],
+                        target_view: &r.target_images[k],
+                    })
+                    .collect();
+                let n = rematch_unmatched(
+                    &views,
+                    &mut flows,
+                    &dropped,
+                    sf,
+                    reg.target_faces(),
+                    anchors,
+                    g,
+                );
+                timings.insert("geo_rematched".to_string(), n as f64);
+                timings.insert("geo_rematch_s".to_string(), t.elapsed().as_secs_f64());
+            }
         }
         if let Some(truth) = &cfg.match_truth {
-            let (n, wrong) = wrong_matches(truth, reg, &r, &flows);
+            let (n, wrong, err) = wrong_matches(truth, reg, &r, &flows);
             timings.insert("match_votes".to_string(), n as f64);
             timings.insert("match_wrong".to_string(), wrong as f64);
-            if let Some((n0, w0)) = before {
+            timings.insert("match_error".to_string(), err);
+            if let Some((n0, w0, e0)) = before {
                 timings.insert("match_votes_unfiltered".to_string(), n0 as f64);
                 timings.insert("match_wrong_unfiltered".to_string(), w0 as f64);
+                timings.insert("match_error_unfiltered".to_string(), e0);
             }
         }
         let targets: Vec<FlowTarget> = flows
@@ -1169,13 +1210,14 @@ impl Job<'_> {
 /// counted as wrong by [`PipelineConfig::match_truth`] (about a hand's length).
 pub const WRONG_MATCH_DISTANCE: f64 = 0.15;
 
-/// `(matches, wrong matches)` of the flows' 3D votes against the ground truth.
+/// `(matches, wrong matches, mean distance to the true point)` of the flows' 3D votes
+/// against the ground truth (unit frame of the target).
 fn wrong_matches(
     truth: &OracleMap,
     reg: &Registrar,
     r: &Renders,
     flows: &[SemanticFlow],
-) -> (usize, usize) {
+) -> (usize, usize, f64) {
     let (sv, sf) = (reg.source_vertices(), reg.source_faces());
     let votes = flow_votes(
         &r.source_rasters,
@@ -1187,9 +1229,14 @@ fn wrong_matches(
         flows,
     );
     let true_points = truth.truth_of(sv, &reg.source_frame(), &reg.target_frame());
-    let wrong = votes
+    let d: Vec<f64> = votes
         .iter()
-        .filter(|v| v.x.distance(true_points[v.s_vertex as usize]) > WRONG_MATCH_DISTANCE)
-        .count();
-    (votes.len(), wrong)
+        .map(|v| v.x.distance(true_points[v.s_vertex as usize]))
+        .collect();
+    let wrong = d.iter().filter(|&&x| x > WRONG_MATCH_DISTANCE).count();
+    (
+        votes.len(),
+        wrong,
+        d.iter().sum::<f64>() / d.len().max(1) as f64,
+    )
 }
