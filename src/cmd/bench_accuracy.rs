@@ -44,11 +44,12 @@ pub enum Variant {
     /// Oracle diagnostic: the semantic flow computed from the ground-truth map instead of
     /// the 2D model (the registration's ceiling with perfect 2D matches).
     FlowOracle,
-    /// Semantic flow with the geodesic consistency filter (matches that break the geodesic
-    /// distances to the consistent majority dropped).
-    FlowGeo,
-    /// Semantic flow without the geodesic consistency filter (every match kept).
+    /// Semantic flow without the geodesic consistency filter (every match kept; the
+    /// shipped default drops the matches that break the geodesic distances to the
+    /// consistent majority and re-matches those cells).
     FlowNogeo,
+    /// Semantic flow with the geodesic filter but without the guided re-matching.
+    FlowNoRematch,
 }
 
 /// The variant as spelled on the command line (`flow-rot`, `no-shear`, ...).
@@ -206,20 +207,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         geodesic_filter = None;
                         Guidance::Flow
                     }
-                    Variant::FlowGeo => {
-                        let mut g = GeodesicFilterConfig::default();
-                        if let Ok(e) = std::env::var("SSC_GEO") {
-                            let x: Vec<f64> = e.split(',').filter_map(|t| t.parse().ok()).collect();
-                            g.anchors = x[0] as usize;
-                            g.tol_abs = x[1];
-                            g.tol_rel = x[2];
-                            g.anchor_agreement = x[3];
-                            g.vote_agreement = x[4];
-                            if let Some(r) = x.get(5) {
-                                g.rematch = *r > 0.0;
-                            }
-                        }
-                        geodesic_filter = Some(g);
+                    Variant::FlowNoRematch => {
+                        geodesic_filter = geodesic_filter.map(|g| GeodesicFilterConfig {
+                            rematch: false,
+                            ..g
+                        });
                         Guidance::Flow
                     }
                 };

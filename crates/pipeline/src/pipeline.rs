@@ -1170,11 +1170,12 @@ impl Job<'_> {
             }
         }
         if let Some(truth) = &cfg.match_truth {
-            let (n, wrong, err) = wrong_matches(truth, reg, &r, &flows);
+            let (n, wrong, err, coverage) = wrong_matches(truth, reg, &r, &flows);
+            timings.insert("match_coverage".to_string(), coverage);
             timings.insert("match_votes".to_string(), n as f64);
             timings.insert("match_wrong".to_string(), wrong as f64);
             timings.insert("match_error".to_string(), err);
-            if let Some((n0, w0, e0)) = before {
+            if let Some((n0, w0, e0, _)) = before {
                 timings.insert("match_votes_unfiltered".to_string(), n0 as f64);
                 timings.insert("match_wrong_unfiltered".to_string(), w0 as f64);
                 timings.insert("match_error_unfiltered".to_string(), e0);
@@ -1210,14 +1211,14 @@ impl Job<'_> {
 /// counted as wrong by [`PipelineConfig::match_truth`] (about a hand's length).
 pub const WRONG_MATCH_DISTANCE: f64 = 0.15;
 
-/// `(matches, wrong matches, mean distance to the true point)` of the flows' 3D votes
-/// against the ground truth (unit frame of the target).
+/// `(matches, wrong matches, mean distance to the true point, share of the source's vertices
+/// with a match)` of the flows' 3D votes against the ground truth (unit frame of the target).
 fn wrong_matches(
     truth: &OracleMap,
     reg: &Registrar,
     r: &Renders,
     flows: &[SemanticFlow],
-) -> (usize, usize, f64) {
+) -> (usize, usize, f64, f64) {
     let (sv, sf) = (reg.source_vertices(), reg.source_faces());
     let votes = flow_votes(
         &r.source_rasters,
@@ -1234,9 +1235,15 @@ fn wrong_matches(
         .map(|v| v.x.distance(true_points[v.s_vertex as usize]))
         .collect();
     let wrong = d.iter().filter(|&&x| x > WRONG_MATCH_DISTANCE).count();
+    let mut seen = vec![false; sv.len()];
+    for v in &votes {
+        seen[v.s_vertex as usize] = true;
+    }
+    let coverage = seen.iter().filter(|s| **s).count() as f64 / sv.len().max(1) as f64;
     (
         votes.len(),
         wrong,
         d.iter().sum::<f64>() / d.len().max(1) as f64,
+        coverage,
     )
 }
