@@ -53,11 +53,12 @@ fn oracle_flows_pass_and_a_swapped_arm_is_dropped() {
     let filter = GeodesicFilterConfig::default();
     let kept_share = |truth: &[DVec3], arm: &dyn Fn(DVec3) -> bool| {
         let flows = oracle.flows(&src.f, truth, &cams, &sr, &tr);
-        let (keep, report) =
+        let (keep, report, anchors) =
             geodesic_consistency(&sr, &src.v, &src.f, &tr, &tgt.v, &tgt.f, &flows, &filter)
                 .expect("filter");
         let votes = flow_votes(&sr, &src.v, &src.f, &tr, &tgt.v, &tgt.f, &flows);
         assert_eq!(report.votes, votes.len());
+        assert!(anchors.is_some_and(|a| a.ds.len() == report.inlier_anchors));
         let (mut on_arm, mut arm_kept, mut rest, mut rest_kept) = (0, 0, 0, 0);
         for v in &votes {
             let k = keep[v.view][v.pixel];
