@@ -262,8 +262,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     let key = |s: &str| {
                         matches
                             .keys()
-                            .filter(|k| k.ends_with(s) && !k.starts_with("proxy_"))
-                            .next_back()
+                            .rfind(|k| k.ends_with(s) && !k.starts_with("proxy_"))
                             .cloned()
                     };
                     match (key(w), key(n)) {

@@ -123,8 +123,8 @@ fn rematch_view(
     let (w, h) = (flow.width, flow.height);
     let mut sims: Vec<(f32, usize)> = Vec::with_capacity(tcells.len());
     let mut count = 0;
-    for i in 0..n {
-        let Some(s) = sv[i] else { continue };
+    for (i, s) in sv.iter().enumerate() {
+        let Some(s) = *s else { continue };
         let p = cell_pixel(i / gs.width, gs.height, h) * w + cell_pixel(i % gs.width, gs.width, w);
         if flow.valid.get(p).copied().unwrap_or(true) || !work.get(p).copied().unwrap_or(false) {
             continue;
@@ -225,7 +225,7 @@ mod tests {
         let g = EdgeGraph::new(&v, &f).expect("strip");
         // Inlier anchors: columns 10..40 matched to themselves (the identity).
         let anchor_vertices: Vec<usize> = (0..NX * NY)
-            .filter(|i| i % NX >= 10 && (i / NX) % 4 == 0 && i % 3 == 0)
+            .filter(|i| i % NX >= 10 && (i / NX).is_multiple_of(4) && i.is_multiple_of(3))
             .collect();
         let d: Vec<Vec<f64>> = anchor_vertices.iter().map(|&a| g.dijkstra(a)).collect();
         let anchors = AnchorDistances {
