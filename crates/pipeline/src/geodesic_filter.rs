@@ -51,6 +51,10 @@ pub struct GeodesicFilterConfig {
     pub rematch: bool,
     /// At most this many of the most similar target cells are tried per source cell.
     pub rematch_candidates: usize,
+    /// A re-match must agree with this share of the inlier anchors (stricter than
+    /// `vote_agreement`: 0.95 halved the wrong re-matches on the dev pairs and lowered the
+    /// error on all four dev sets by 0.01-1.0 per pair, docs/benchmarks.md).
+    pub rematch_agreement: f64,
 }
 
 impl Default for GeodesicFilterConfig {
@@ -63,6 +67,7 @@ impl Default for GeodesicFilterConfig {
             vote_agreement: 0.85,
             rematch: true,
             rematch_candidates: 1024,
+            rematch_agreement: 0.95,
         }
     }
 }

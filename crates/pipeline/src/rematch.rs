@@ -8,8 +8,8 @@
 //! matched again (the cells the cycle check dropped are left alone: re-matched, 5% of them
 //! landed more than a hand's length off, against 0.1% of the filtered matches): the target cells in decreasing
 //! embedding similarity, at most `rematch_candidates` of them, and the first whose 3D match
-//! agrees with the inlier anchors' geodesic distances (the same test as the filter's votes)
-//! is taken. The cell matches become a flow by the same bilinear upsampling as the model's
+//! agrees with the inlier anchors' geodesic distances (the filter's test, with the stricter
+//! share `rematch_agreement`: a re-match is a guess among many candidates) is taken. The cell matches become a flow by the same bilinear upsampling as the model's
 //! ([`flow_from_matches`]) and fill only the pixels that had no valid flow.
 
 use rayon::prelude::*;
@@ -141,9 +141,9 @@ fn rematch_view(
             sims.truncate(k);
         }
         sims.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        let hit = sims
-            .iter()
-            .find(|&&(_, j)| tv[j].is_some_and(|t| anchors.agrees(s, t, cfg, cfg.vote_agreement)));
+        let hit = sims.iter().find(|&&(_, j)| {
+            tv[j].is_some_and(|t| anchors.agrees(s, t, cfg, cfg.rematch_agreement))
+        });
         if let Some(&(sim, j)) = hit {
             m.target[i] = j as u32;
             m.similarity[i] = sim;
