@@ -96,8 +96,9 @@ pub struct FlowVote {
     pub t_vertex: u32,
 }
 
-/// The face corner with the largest barycentric weight of raster pixel `i`.
-fn nearest_corner(r: &Raster, i: usize, f: &[[u32; 3]]) -> u32 {
+/// The face corner with the largest barycentric weight of raster pixel `i` (which must see
+/// a face of `f`).
+pub(crate) fn nearest_corner(r: &Raster, i: usize, f: &[[u32; 3]]) -> u32 {
     let w = r.bary[i];
     let k = if w[0] >= w[1] && w[0] >= w[2] {
         0

@@ -1107,11 +1107,7 @@ impl Job<'_> {
                 &flows,
                 c,
             );
-            for (fl, k) in flows.iter_mut().zip(&keep) {
-                for (valid, &ok) in fl.valid.iter_mut().zip(k) {
-                    *valid &= ok;
-                }
-            }
+            keep_only(&mut flows, &keep);
             timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
         }
         if let Some(g) = &cfg.geodesic_filter {
@@ -1132,11 +1128,7 @@ impl Job<'_> {
                 .zip(&keep)
                 .map(|(fl, k)| fl.valid.iter().zip(k).map(|(&v, &ok)| v && !ok).collect())
                 .collect();
-            for (fl, k) in flows.iter_mut().zip(&keep) {
-                for (valid, &ok) in fl.valid.iter_mut().zip(k) {
-                    *valid &= ok;
-                }
-            }
+            keep_only(&mut flows, &keep);
             timings.insert("geo_s".to_string(), t.elapsed().as_secs_f64());
             timings.insert("geo_votes".to_string(), report.votes as f64);
             timings.insert("geo_kept".to_string(), report.kept as f64);
@@ -1204,6 +1196,15 @@ impl Job<'_> {
                 corr3d_matches: 0,
             },
         })
+    }
+}
+
+/// Invalidates the flow pixels that `keep` (per view, per pixel) does not keep.
+fn keep_only(flows: &mut [SemanticFlow], keep: &[Vec<bool>]) {
+    for (fl, k) in flows.iter_mut().zip(keep) {
+        for (valid, &ok) in fl.valid.iter_mut().zip(k) {
+            *valid &= ok;
+        }
     }
 }
 

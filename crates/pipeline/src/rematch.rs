@@ -19,6 +19,7 @@ use stablescore_infer::matcher::GridMatches;
 use stablescore_infer::model::EmbeddingMap;
 use stablescore_render::{BACKGROUND, Raster};
 
+use crate::consensus::nearest_corner;
 use crate::geodesic_filter::{AnchorDistances, GeodesicFilterConfig};
 
 /// Pixel of a `px`-wide raster under the centre of grid cell `c` of `cells` across.
@@ -26,21 +27,12 @@ fn cell_pixel(c: usize, cells: usize, px: usize) -> usize {
     (((c as f64 + 0.5) * px as f64 / cells as f64) as usize).min(px - 1)
 }
 
-/// The face corner with the largest barycentric weight at raster pixel `p`, if any face.
+/// The face corner nearest to what raster pixel `p` sees, if it sees a face.
 fn vertex_at(r: &Raster, p: usize, f: &[[u32; 3]]) -> Option<usize> {
-    let face = *r.face.get(p)?;
-    if face == BACKGROUND {
-        return None;
-    }
-    let w = r.bary[p];
-    let k = if w[0] >= w[1] && w[0] >= w[2] {
-        0
-    } else if w[1] >= w[2] {
-        1
-    } else {
-        2
-    };
-    f.get(face as usize).map(|c| c[k] as usize)
+    r.face
+        .get(p)
+        .is_some_and(|&face| face != BACKGROUND)
+        .then(|| nearest_corner(r, p, f) as usize)
 }
 
 /// Per grid cell the raster vertex under its centre.
