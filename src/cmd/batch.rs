@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    GeodesicFilterConfig, Guidance, OrientationSearch, PipelineConfig, RotationSearch,
+    GeodesicFilterConfig, Guidance, OrientationSearch, PipelineConfig, RetryConfig, RotationSearch,
     SourcePreparation, SpectralConfig, correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::read_ground_truth;
@@ -98,6 +98,9 @@ pub struct Args {
     /// Keep every flow match (as `register --no-geodesic-filter`).
     #[arg(long)]
     pub no_geodesic_filter: bool,
+    /// Never retry the coarse stage (as `register --no-retry`).
+    #[arg(long)]
+    pub no_retry: bool,
     /// Re-render / re-match stages (as `register --refine`).
     #[arg(long, default_value_t = 0)]
     pub refine: usize,
@@ -627,6 +630,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         refine_rounds: args.refine,
         spectral: args.refine_spectral.then(SpectralConfig::default),
         geodesic_filter: (!args.no_geodesic_filter).then(GeodesicFilterConfig::default),
+        retry: (!args.no_retry).then(RetryConfig::default),
         orientation: match args.orientation.trim().to_ascii_lowercase().as_str() {
             "auto" if args.guidance == Guidance::None || args.search_rotation => None,
             "auto" => Some(OrientationSearch::auto()),
@@ -650,6 +654,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "refine": args.refine,
         "refine_spectral": args.refine_spectral,
         "geodesic_filter": !args.no_geodesic_filter,
+        "retry": !args.no_retry,
         "model": args.model.as_ref().map(|m| m.display().to_string()),
         "backbone_weights": args.backbone_weights.as_ref().map(|m| m.display().to_string()),
     });

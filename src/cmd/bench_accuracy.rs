@@ -50,6 +50,11 @@ pub enum Variant {
     FlowNogeo,
     /// Semantic flow with the geodesic filter but without the guided re-matching.
     FlowNoRematch,
+    /// Semantic flow with the geodesic filter's near-anchor check on from the start
+    /// (12 nearest inlier anchors, share 0.75; the default uses it only in the retry).
+    FlowNear,
+    /// Semantic flow without the retry of a proxy stage whose map looks broken.
+    FlowNoRetry,
 }
 
 /// The variant as spelled on the command line (`flow-rot`, `no-shear`, ...).
@@ -167,6 +172,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let mut orientation = None;
                 let mut oracle = None;
                 let mut geodesic_filter = PipelineConfig::default().geodesic_filter;
+                let mut retry = PipelineConfig::default().retry;
                 let guidance = match variant {
                     Variant::Flow => Guidance::Flow,
                     Variant::None => Guidance::None,
@@ -207,6 +213,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         geodesic_filter = None;
                         Guidance::Flow
                     }
+                    Variant::FlowNear => {
+                        geodesic_filter = geodesic_filter.map(|g| GeodesicFilterConfig {
+                            near_anchors: 12,
+                            near_agreement: 0.75,
+                            ..g
+                        });
+                        Guidance::Flow
+                    }
+                    Variant::FlowNoRetry => {
+                        retry = None;
+                        Guidance::Flow
+                    }
                     Variant::FlowNoRematch => {
                         geodesic_filter = geodesic_filter.map(|g| GeodesicFilterConfig {
                             rematch: false,
@@ -224,6 +242,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     orientation,
                     oracle,
                     geodesic_filter,
+                    retry,
                     match_truth: Some(truth.clone()),
                     ..Default::default()
                 };
@@ -255,7 +274,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let matches: BTreeMap<String, f64> = out
                     .timings
                     .iter()
-                    .filter(|(k, _)| k.contains("match_") || k.contains("geo_"))
+                    .filter(|(k, _)| {
+                        ["match_", "geo_", "check_", "retry_"]
+                            .iter()
+                            .any(|p| k.contains(p))
+                    })
                     .map(|(k, v)| (k.clone(), *v))
                     .collect();
                 let share = |w: &str, n: &str| {

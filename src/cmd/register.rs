@@ -10,7 +10,7 @@ use anyhow::bail;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::park_unreferenced;
 use stablescore_pipeline::{
-    GeodesicFilterConfig, Guidance, OrientationSearch, PipelineConfig, RotationSearch,
+    GeodesicFilterConfig, Guidance, OrientationSearch, PipelineConfig, RetryConfig, RotationSearch,
     SpectralConfig, UpAxis, correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::project_onto;
@@ -76,6 +76,12 @@ pub struct Args {
     /// to the wrong limb).
     #[arg(long)]
     pub no_geodesic_filter: bool,
+    /// Never retry the coarse stage (by default, when the coarse stage's map distorts the
+    /// body's geodesic distances well beyond what the consistent matches show, i.e. a limb
+    /// in the wrong place, the coarse stage runs again with a stricter match filter and
+    /// the less distorted result is kept).
+    #[arg(long)]
+    pub no_retry: bool,
     /// Re-render the deformed source and match it to the target again this many times
     /// (the iterations are split evenly between the stages).
     #[arg(long, default_value_t = 0)]
@@ -197,6 +203,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         refine_rounds: args.refine,
         spectral: args.refine_spectral.then(SpectralConfig::default),
         geodesic_filter: (!args.no_geodesic_filter).then(GeodesicFilterConfig::default),
+        retry: (!args.no_retry).then(RetryConfig::default),
         orientation,
         up,
         ..Default::default()

@@ -340,3 +340,40 @@ impl EdgeGraph {
         }
     }
 }
+
+/// Metric distortion of a vertex map `map: S -> T` (per source vertex a target vertex),
+/// measured from the source vertices `samples`:
+///
+/// `D = mean_{a ∈ samples, i ∈ S} | d_S(a, i) / scale_s - d_T(map(a), map(i)) / scale_t |`
+///
+/// with graph geodesics on both edge graphs (`scale_*` puts both meshes in one unit, e.g.
+/// `sqrt(area)`). An isometry has `D = 0`; a map that sends a limb to the wrong limb, or
+/// tears the surface, pays for it against every sample. Pairs `(a, i)` that are unreachable
+/// on either side are skipped; `f64::NAN` when none is reachable. Panics if a sample or a
+/// map entry is out of range.
+pub fn map_distortion(
+    gs: &EdgeGraph,
+    gt: &EdgeGraph,
+    map: &[u32],
+    samples: &[usize],
+    scale_s: f64,
+    scale_t: f64,
+) -> f64 {
+    let (sum, n) = samples
+        .par_iter()
+        .map(|&a| {
+            let ds = gs.dijkstra(a);
+            let dt = gt.dijkstra(map[a] as usize);
+            let mut acc = (0.0, 0usize);
+            for (i, &x) in ds.iter().enumerate() {
+                let y = dt[map[i] as usize];
+                if x.is_finite() && y.is_finite() {
+                    acc.0 += (x / scale_s - y / scale_t).abs();
+                    acc.1 += 1;
+                }
+            }
+            acc
+        })
+        .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    if n == 0 { f64::NAN } else { sum / n as f64 }
+}

@@ -187,3 +187,42 @@ fn bad_indices_are_an_error() {
     let v = vec![DVec3::ZERO, DVec3::X, DVec3::Y];
     assert!(EdgeGraph::new(&v, &[[0, 1, 3]]).is_err());
 }
+
+#[test]
+fn map_distortion_is_zero_for_isometries_and_closed_form_for_a_collapse() {
+    use stablescore_mesh::geodesic::map_distortion;
+    let (nx, ny) = (9, 6);
+    let (v, f) = primitives::grid(nx, ny, 1.0, 1.0);
+    let g = EdgeGraph::new(&v, &f).unwrap();
+    let n = nx * ny;
+    let identity: Vec<u32> = (0..n as u32).collect();
+    let samples = g.farthest_point_sampling(5, 0);
+    assert_eq!(map_distortion(&g, &g, &identity, &samples, 1.0, 1.0), 0.0);
+    // A copy twice the size is the same shape once each is divided by its scale.
+    let big: Vec<DVec3> = v.iter().map(|p| *p * 2.0).collect();
+    let gb = EdgeGraph::new(&big, &f).unwrap();
+    let d = map_distortion(&g, &gb, &identity, &samples, 1.0, 2.0);
+    assert!(d.abs() < 1e-12, "{d}");
+    // Undivided, every distance is off by itself: D = mean d_S.
+    let d = map_distortion(&g, &gb, &identity, &[0], 1.0, 1.0);
+    // Everything collapsed onto vertex 0, measured from vertex 0: D = mean_i d(0, i), with
+    // the grid's closed form d(0, (i, j)) = min(i, j) √2 + |i - j|.
+    let closed: f64 = (0..ny)
+        .flat_map(|j| (0..nx).map(move |i| (i, j)))
+        .map(|(i, j)| i.min(j) as f64 * 2f64.sqrt() + (i as f64 - j as f64).abs())
+        .sum::<f64>()
+        / n as f64;
+    assert!((d - closed).abs() < 1e-12, "{d} vs {closed}");
+    let collapse = vec![0u32; n];
+    let c = map_distortion(&g, &g, &collapse, &[0], 1.0, 1.0);
+    assert!((c - closed).abs() < 1e-12, "{c} vs {closed}");
+    // A map that mirrors half of the grid onto the other half distorts.
+    let mirror: Vec<u32> = (0..n)
+        .map(|k| {
+            let (i, j) = (k % nx, k / nx);
+            let i = if i > nx / 2 { nx - 1 - i } else { i };
+            (j * nx + i) as u32
+        })
+        .collect();
+    assert!(map_distortion(&g, &g, &mirror, &samples, 1.0, 1.0) > 0.1);
+}

@@ -1,6 +1,6 @@
 //! Whole-pipeline speed on a ~10k-face pair (the project's target: <= 60 s on a 2-core CPU):
-//! render, 2D model + semantic flow, 5000-iteration flow-guided registration, correspondence,
-//! outputs. Both meshes are template bodies of different shape and pose, each re-triangulated
+//! render, 2D model + semantic flow, flow-guided registration (the shipped
+//! coarse-to-fine schedule), correspondence, outputs. Both meshes are template bodies of different shape and pose, each re-triangulated
 //! (edge collapses) to about 10k faces with different topologies.
 //!
 //! `cargo bench -p stablescore-pipeline --bench pipeline`
@@ -21,10 +21,10 @@ use stablescore_pipeline::{PipelineConfig, correspondence_maps, run_pipeline, wr
 use stablescore_register::RunControl;
 
 fn main() -> anyhow::Result<()> {
-    let iters: usize = std::env::var("PIPELINE_BENCH_ITERS")
+    // `None`: the shipped schedule (`RegisterConfig::iterations`).
+    let iters: Option<usize> = std::env::var("PIPELINE_BENCH_ITERS")
         .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(5000);
+        .and_then(|s| s.parse().ok());
     let collapse: f32 = std::env::var("PIPELINE_BENCH_COLLAPSE")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -68,7 +68,7 @@ fn main() -> anyhow::Result<()> {
     let control = RunControl {
         stop: None,
         progress: false,
-        iterations: Some(iters),
+        iterations: iters,
     };
     let t_all = Instant::now();
     let out = run_pipeline(
@@ -95,7 +95,14 @@ fn main() -> anyhow::Result<()> {
     )?;
     let total = t_all.elapsed().as_secs_f64();
     let r = &out.result.timings;
-    let g = |k: &str| out.timings.get(k).copied().unwrap_or(0.0);
+    // A stage's seconds: single-stage runs report `k`, the coarse-to-fine schedule
+    // `proxy_k` and `fine_k` (summed here).
+    let g = |k: &str| {
+        ["", "proxy_", "fine_"]
+            .iter()
+            .filter_map(|p| out.timings.get(&format!("{p}{k}")).copied())
+            .fold(0.0, |a, b| a + b)
+    };
     println!(
         "source {} vertices / {} faces, target {} vertices / {} faces, {} views at {} px, {} iterations, {} threads\n",
         source.v.len(),
@@ -120,12 +127,21 @@ fn main() -> anyhow::Result<()> {
         g("render_s")
     );
     println!("| 2D model + semantic flow | {:.2} |", g("flow_s"));
-    println!(
-        "| registration ({} iterations, {:.2} ms each) | {:.2} |",
-        out.result.iterations_run,
-        r.iteration_ms,
-        g("register_s")
-    );
+    match out.timings.get("proxy_iteration_ms") {
+        Some(proxy_ms) => println!(
+            "| registration ({} iterations: proxy {:.2} ms each, full resolution {:.2} ms each) | {:.2} |",
+            out.result.iterations_run,
+            proxy_ms,
+            r.iteration_ms,
+            g("register_s")
+        ),
+        None => println!(
+            "| registration ({} iterations, {:.2} ms each) | {:.2} |",
+            out.result.iterations_run,
+            r.iteration_ms,
+            g("register_s")
+        ),
+    }
     println!("| correspondence (both directions) | {corr_s:.2} |");
     println!("| outputs (OBJ, maps, previews, report) | {out_s:.2} |");
     println!("| **total (after model load)** | **{total:.2}** |");

@@ -34,7 +34,43 @@ fn main() -> anyhow::Result<()> {
     };
     let base = project_onto(&tgt.v, &tgt.f, &registered.v, "target")?;
     let e = summarize(&geodesic_errors(&tgt.v, &tgt.f, &base, &gt)?);
-    println!("registration: mean {:.3} median {:.3}", e.mean, e.median);
+    // Metric distortion of a map (surface points -> their heaviest corner), unit frames.
+    use stablescore_mesh::geodesic::{EdgeGraph, map_distortion};
+    let gs = EdgeGraph::new(&src.v, &src.f)?;
+    let gtg = EdgeGraph::new(&tgt.v, &tgt.f)?;
+    let area = |m: &stablescore_mesh::Mesh| {
+        stablescore_mesh::ops::face_areas(&m.v, &m.f)
+            .iter()
+            .sum::<f64>()
+            .sqrt()
+    };
+    let (sa, ta) = (area(&src), area(&tgt));
+    let samples = gs.farthest_point_sampling(32, 0);
+    let distortion = |pts: &[stablescore_mesh::geodesic::SurfacePoint]| {
+        let map: Vec<u32> = pts
+            .iter()
+            .map(|(f, w)| {
+                let c = tgt.f[*f as usize];
+                let k = (0..3).max_by(|&a, &b| w[a].total_cmp(&w[b])).unwrap_or(0);
+                c[k]
+            })
+            .collect();
+        map_distortion(&gs, &gtg, &map, &samples, sa, ta)
+    };
+    let gt_map: Vec<u32> = gt.clone();
+    println!(
+        "ground truth: distortion {:.4}",
+        map_distortion(&gs, &gtg, &gt_map, &samples, sa, ta)
+    );
+    println!(
+        "registration: mean {:.3} median {:.3} distortion {:.4}",
+        e.mean,
+        e.median,
+        distortion(&base)
+    );
+    if a.get(3).is_some_and(|x| x == "--distortion-only") {
+        return Ok(());
+    }
     for basis in [SourceBasis::Source, SourceBasis::Registered] {
         for k_max in [50, 100] {
             let cfg = SpectralConfig {
@@ -55,9 +91,10 @@ fn main() -> anyhow::Result<()> {
             )?;
             let e = summarize(&geodesic_errors(&tgt.v, &tgt.f, &r.forward, &gt)?);
             println!(
-                "{basis:?} k_max {k_max}: mean {:.3} median {:.3} ({:.1} s)",
+                "{basis:?} k_max {k_max}: mean {:.3} median {:.3} distortion {:.4} ({:.1} s)",
                 e.mean,
                 e.median,
+                distortion(&r.forward),
                 t.elapsed().as_secs_f64()
             );
         }

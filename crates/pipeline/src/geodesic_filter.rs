@@ -18,7 +18,10 @@
 //!    eigenvector `x` by power iteration (the largest mutually consistent cluster);
 //! 3. anchors taken in decreasing `x`, each accepted when it agrees with at least
 //!    `anchor_agreement` of those accepted before (the inlier anchors);
-//! 4. every vote kept when it agrees with at least `vote_agreement` of the inlier anchors.
+//! 4. every vote kept when it agrees with at least `vote_agreement` of the inlier anchors,
+//!    and, with `near_anchors > 0` (the pipeline's retry uses it), with `near_agreement` of
+//!    the `near_anchors` inlier anchors nearest to its source point: far anchors cannot
+//!    tell a left hand from a right one, near ones can.
 //!
 //! It cannot see a global symmetry (the whole body mirrored left to right preserves every
 //! distance): that is the orientation search's and the 2D model's job.
@@ -55,6 +58,13 @@ pub struct GeodesicFilterConfig {
     /// `vote_agreement`: 0.95 halved the wrong re-matches on the dev pairs and lowered the
     /// error on all four dev sets by 0.01-1.0 per pair, docs/benchmarks.md).
     pub rematch_agreement: f64,
+    /// A match must also agree with `near_agreement` of the `near_anchors` inlier anchors
+    /// nearest to its source point (0: off). Far anchors cannot tell a left hand from a
+    /// right one (the two differ by a shoulder width, within the relative tolerance of a
+    /// long distance), so the share over all anchors lets a mirrored limb through; the
+    /// near anchors' distances are short, their tolerance tight.
+    pub near_anchors: usize,
+    pub near_agreement: f64,
 }
 
 impl Default for GeodesicFilterConfig {
@@ -68,6 +78,8 @@ impl Default for GeodesicFilterConfig {
             rematch: true,
             rematch_candidates: 1024,
             rematch_agreement: 0.95,
+            near_anchors: 0,
+            near_agreement: 0.75,
         }
     }
 }
@@ -81,6 +93,10 @@ pub struct GeodesicFilterReport {
     pub inlier_anchors: usize,
     /// Votes kept.
     pub kept: usize,
+    /// Mean `|d_S - d_T|` over the pairs of inlier anchors (unit frames): how far from
+    /// isometric the consistent matches are, the reference a registered map's distortion is
+    /// judged against ([`crate::pipeline::RetryConfig`]); 0 with fewer than two inliers.
+    pub inlier_distortion: f64,
 }
 
 /// Graph-geodesic distances from the inlier anchors (rows) to every vertex, on the source
@@ -113,7 +129,31 @@ impl AnchorDistances {
             }
         }
         let seen = yes + no;
-        seen == 0 || yes as f64 >= share * seen as f64
+        (seen == 0 || yes as f64 >= share * seen as f64) && self.agrees_near(s, t, cfg)
+    }
+
+    /// Whether `s -> t` agrees with `cfg.near_agreement` of the `cfg.near_anchors` anchors
+    /// nearest to `s` on the source (true when off or none reaches both).
+    fn agrees_near(&self, s: usize, t: usize, cfg: &GeodesicFilterConfig) -> bool {
+        if cfg.near_anchors == 0 {
+            return true;
+        }
+        let mut near: Vec<(f64, f64)> = self
+            .ds
+            .iter()
+            .zip(&self.dt)
+            .map(|(a, b)| (a[s], b[t]))
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
+        if near.is_empty() {
+            return true;
+        }
+        let k = cfg.near_anchors.min(near.len());
+        if k < near.len() {
+            near.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+        }
+        let yes = near[..k].iter().filter(|(x, y)| cfg.agrees(*x, *y)).count();
+        yes as f64 >= cfg.near_agreement * k as f64
     }
 }
 
@@ -215,6 +255,18 @@ pub fn filter_votes(
         }
     }
     report.inlier_anchors = inliers.len();
+    let (mut sum, mut pairs) = (0.0, 0usize);
+    for &i in &inliers {
+        for &j in &inliers {
+            let v = &votes[anchors[j]];
+            let (a, b) = (ds[i][v.s_vertex as usize], dt[i][v.t_vertex as usize]);
+            if i != j && a.is_finite() && b.is_finite() {
+                sum += (a - b).abs();
+                pairs += 1;
+            }
+        }
+    }
+    report.inlier_distortion = if pairs > 0 { sum / pairs as f64 } else { 0.0 };
     if inliers.len() < MIN_INLIERS {
         report.kept = votes.len();
         return (vec![true; votes.len()], report, None);
@@ -355,6 +407,47 @@ mod tests {
         );
         assert!(report.inlier_anchors < report.anchors);
         assert_eq!(report.kept, right_kept);
+    }
+
+    #[test]
+    fn a_limb_a_little_off_passes_the_share_over_all_anchors_but_not_the_near_ones() {
+        // A strip 6.0 long; its end x <= 0.1 (the "limb") is matched 0.2 further along.
+        // Anchors farther than 0.75 from it tolerate the shift (0.2 <= 0.05 + 0.2 d), and
+        // those are ~87% of the anchors: the share over all anchors keeps the limb.
+        let (v, f) = grid(241, 9, 0.025, 0.025);
+        let g = EdgeGraph::new(&v, &f).expect("valid strip");
+        let misplaced = |i: usize| i % 241 <= 4;
+        let votes = votes(&v, |i| if misplaced(i) { i + 8 } else { i });
+        let count = |kept: &[bool], wrong: bool| {
+            (0..v.len())
+                .filter(|&i| misplaced(i) == wrong && kept[i])
+                .count()
+        };
+        let n_wrong = (0..v.len()).filter(|&i| misplaced(i)).count();
+        let n_right = v.len() - n_wrong;
+        let global = GeodesicFilterConfig::default();
+        let (kept, _, _) = filter_votes(&votes, &g, &g, &global);
+        assert!(
+            count(&kept, true) * 2 > n_wrong,
+            "the share over all anchors keeps most of the limb ({} of {n_wrong})",
+            count(&kept, true)
+        );
+        let near = GeodesicFilterConfig {
+            near_anchors: 12,
+            near_agreement: 0.75,
+            ..global
+        };
+        let (kept, _, _) = filter_votes(&votes, &g, &g, &near);
+        assert!(
+            count(&kept, true) * 20 <= n_wrong,
+            "{} of {n_wrong} misplaced matches kept",
+            count(&kept, true)
+        );
+        assert!(
+            count(&kept, false) as f64 >= 0.95 * n_right as f64,
+            "{} of {n_right} correct matches kept",
+            count(&kept, false)
+        );
     }
 
     #[test]

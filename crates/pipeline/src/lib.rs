@@ -30,8 +30,8 @@ pub use oracle::OracleMap;
 pub use orientation::{OrientationChoice, OrientationSearch, search_orientation};
 pub use outputs::{Maps, correspondence_maps, write_outputs};
 pub use pipeline::{
-    Guidance, PipelineConfig, PipelineOutput, RotationChoice, RotationSearch, SourcePreparation,
-    UpAxis, candidate_rotation, has_appearance, render_rgb_views, render_views, run_pipeline,
-    search_rotation,
+    Guidance, PipelineConfig, PipelineOutput, RetryConfig, RotationChoice, RotationSearch,
+    SourcePreparation, UpAxis, candidate_rotation, has_appearance, registration_distortion,
+    render_rgb_views, render_views, run_pipeline, search_rotation,
 };
 pub use spectral::{SourceBasis, SpectralConfig, SpectralRefinement, refine_spectral};

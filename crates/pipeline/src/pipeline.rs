@@ -148,6 +148,85 @@ pub struct PipelineConfig {
     /// model (the oracle diagnostic, [`crate::oracle`]). Needs the input meshes as they are
     /// (no rotation or orientation search, no refinement stages, +Y up).
     pub oracle: Option<std::sync::Arc<OracleMap>>,
+    /// Check the coarse-to-fine proxy stage's map for a broken layout and, when it looks
+    /// broken, run the proxy stage again with the stricter filter ([`RetryConfig`];
+    /// `None`: no check). On by default: on the dev pairs it fired on the three limb
+    /// failures of 20 pairs and on none of the others (docs/benchmarks.md).
+    pub retry: Option<RetryConfig>,
+}
+
+/// A second attempt at the proxy stage when its map breaks the body's geodesic distances
+/// (beyond the paper). A limb registered onto the wrong limb (or folded into the chest)
+/// distorts the distances from the rest of the body to it, so the map's metric distortion
+/// ([`stablescore_mesh::geodesic::map_distortion`], from `samples` source points, unit
+/// frames) rises well above what the consistent 2D matches show on the same pair (the
+/// geodesic filter's `inlier_distortion`, how non-isometric the two bodies are). Above
+/// `ratio` times that reference (1.3: the dev pairs' correct maps reach 0.70-1.29, their
+/// limb failures 1.41-2.25) the proxy stage runs again with the geodesic filter's
+/// near-anchor check (`near_anchors`, `near_agreement`), and the stage whose map distorts
+/// less is kept (the full-resolution stage then uses its filter). Needs the coarse-to-fine
+/// schedule and the geodesic filter; costs one proxy stage on the pairs that trip it.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct RetryConfig {
+    pub ratio: f64,
+    pub samples: usize,
+    pub near_anchors: usize,
+    pub near_agreement: f64,
+}
+
+impl Default for RetryConfig {
+    fn default() -> Self {
+        Self {
+            ratio: 1.3,
+            samples: 32,
+            near_anchors: 12,
+            near_agreement: 0.75,
+        }
+    }
+}
+
+/// Metric distortion (unit frames) of the map `source -> target` that sends each source
+/// vertex to the target vertex nearest its registered position `registered` (the target's
+/// frame), measured from `samples` geodesic farthest-point samples of the source.
+pub fn registration_distortion(
+    source: &Mesh,
+    registered: &[DVec3],
+    target: &Mesh,
+    samples: usize,
+) -> anyhow::Result<f64> {
+    use stablescore_mesh::geodesic::{EdgeGraph, map_distortion};
+    anyhow::ensure!(
+        registered.len() == source.v.len(),
+        "registration_distortion: {} registered positions for {} source vertices",
+        registered.len(),
+        source.v.len()
+    );
+    let knn = stablescore_mesh::knn::PointKnn::new(&target.v)?;
+    let map: Vec<u32> = knn
+        .nearest_many(registered)
+        .iter()
+        .map(|h| h.0 as u32)
+        .collect();
+    let (gs, gt) = rayon::join(
+        || EdgeGraph::new(&source.v, &source.f),
+        || EdgeGraph::new(&target.v, &target.f),
+    );
+    let (gs, gt) = (gs?, gt?);
+    let samples = gs.farthest_point_sampling(samples, 0);
+    let scale = |m: &Mesh| {
+        stablescore_mesh::ops::face_areas(&m.v, &m.f)
+            .iter()
+            .sum::<f64>()
+            .sqrt()
+    };
+    Ok(map_distortion(
+        &gs,
+        &gt,
+        &map,
+        &samples,
+        scale(source),
+        scale(target),
+    ))
 }
 
 /// An up axis of the input meshes.
@@ -211,6 +290,7 @@ impl Default for PipelineConfig {
             up: UpAxis::PosY,
             oracle: None,
             prepared: None,
+            retry: Some(RetryConfig::default()),
         }
     }
 }
@@ -815,7 +895,52 @@ impl Job<'_> {
             control: &coarse_ctl,
             ..self.clone_ref()
         };
-        let coarse = coarse_job.stages(proxy, target)?;
+        let mut coarse = coarse_job.stages(proxy, target)?;
+        let mut fine_filter = self.cfg.geodesic_filter;
+        if let (Some(rc), Some(g)) = (&self.cfg.retry, &self.cfg.geodesic_filter)
+            && let Some(&reference) = coarse.timings.get("geo_inlier_distortion")
+            && reference > 0.0
+            && !coarse.result.stopped_early
+        {
+            let t = Instant::now();
+            let d1 = registration_distortion(proxy, &coarse.result.vertices, target, rc.samples)?;
+            let mut checks = vec![
+                ("check_distortion", d1),
+                ("check_reference", reference),
+                ("check_s", t.elapsed().as_secs_f64()),
+            ];
+            if d1 > rc.ratio * reference {
+                let t = Instant::now();
+                let strict = GeodesicFilterConfig {
+                    near_anchors: rc.near_anchors,
+                    near_agreement: rc.near_agreement,
+                    ..*g
+                };
+                let retry_cfg = PipelineConfig {
+                    geodesic_filter: Some(strict),
+                    ..coarse_cfg.clone()
+                };
+                let retry_job = Job {
+                    cfg: &retry_cfg,
+                    control: &coarse_ctl,
+                    ..self.clone_ref()
+                };
+                let second = retry_job.stages(proxy, target)?;
+                let d2 =
+                    registration_distortion(proxy, &second.result.vertices, target, rc.samples)?;
+                let kept = d2 < d1 && !second.result.stopped_early;
+                checks.push(("retry_distortion", d2));
+                checks.push(("retry_kept", if kept { 1.0 } else { 0.0 }));
+                checks.push(("retry_s", t.elapsed().as_secs_f64()));
+                if kept {
+                    coarse = second;
+                    fine_filter = Some(strict);
+                }
+            }
+            for (k, v) in checks {
+                coarse.timings.insert(k.to_string(), v);
+            }
+        }
         let carry = ProxyDeformation::of(proxy, &coarse.result)?;
         // Stopped during the proxy stage: the full stage sees the stop at once and returns
         // the carried deformation.
@@ -826,6 +951,7 @@ impl Job<'_> {
                 lambda_identity_start: self.cfg.register.lambda_identity_end,
                 ..self.cfg.register.clone()
             },
+            geodesic_filter: fine_filter,
             ..self.cfg.clone()
         };
         let fine_ctl = RunControl {
@@ -1135,6 +1261,10 @@ impl Job<'_> {
             timings.insert(
                 "geo_inlier_anchors".to_string(),
                 report.inlier_anchors as f64,
+            );
+            timings.insert(
+                "geo_inlier_distortion".to_string(),
+                report.inlier_distortion,
             );
             if let (true, Some(anchors), Some(grids)) = (g.rematch, &anchors, &grids) {
                 let t = Instant::now();
