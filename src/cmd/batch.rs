@@ -23,7 +23,8 @@ use serde::{Deserialize, Serialize};
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    GeodesicFilterConfig, Guidance, OrientationSearch, PipelineConfig, RetryConfig, RotationSearch,
+    GeodesicFilterConfig, Guidance, OrientationSearch, PatchFitConfig, PipelineConfig, RetryConfig,
+    RotationSearch,
     SourcePreparation, SpectralConfig, correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::read_ground_truth;
@@ -101,6 +102,9 @@ pub struct Args {
     /// Never retry the coarse stage (as `register --no-retry`).
     #[arg(long)]
     pub no_retry: bool,
+    /// Skip the patch fit (as `register --no-patch-fit`).
+    #[arg(long)]
+    pub no_patch_fit: bool,
     /// Re-render / re-match stages (as `register --refine`).
     #[arg(long, default_value_t = 0)]
     pub refine: usize,
@@ -631,6 +635,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         spectral: args.refine_spectral.then(SpectralConfig::default),
         geodesic_filter: (!args.no_geodesic_filter).then(GeodesicFilterConfig::default),
         retry: (!args.no_retry).then(RetryConfig::default),
+        patch_fit: (!args.no_patch_fit).then(PatchFitConfig::default),
         orientation: match args.orientation.trim().to_ascii_lowercase().as_str() {
             "auto" if args.guidance == Guidance::None || args.search_rotation => None,
             "auto" => Some(OrientationSearch::auto()),
@@ -655,6 +660,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "refine_spectral": args.refine_spectral,
         "geodesic_filter": !args.no_geodesic_filter,
         "retry": !args.no_retry,
+        "patch_fit": !args.no_patch_fit,
         "model": args.model.as_ref().map(|m| m.display().to_string()),
         "backbone_weights": args.backbone_weights.as_ref().map(|m| m.display().to_string()),
     });

@@ -55,6 +55,9 @@ pub enum Variant {
     FlowNear,
     /// Semantic flow without the retry of a proxy stage whose map looks broken.
     FlowNoRetry,
+    /// Semantic flow without the patch fit (the registered mesh as the registration
+    /// leaves it).
+    FlowNoPatchFit,
 }
 
 /// The variant as spelled on the command line (`flow-rot`, `no-shear`, ...).
@@ -173,6 +176,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let mut oracle = None;
                 let mut geodesic_filter = PipelineConfig::default().geodesic_filter;
                 let mut retry = PipelineConfig::default().retry;
+                let mut patch_fit = PipelineConfig::default().patch_fit;
                 let guidance = match variant {
                     Variant::Flow => Guidance::Flow,
                     Variant::None => Guidance::None,
@@ -225,6 +229,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         retry = None;
                         Guidance::Flow
                     }
+                    Variant::FlowNoPatchFit => {
+                        patch_fit = None;
+                        Guidance::Flow
+                    }
                     Variant::FlowNoRematch => {
                         geodesic_filter = geodesic_filter.map(|g| GeodesicFilterConfig {
                             rematch: false,
@@ -243,6 +251,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     oracle,
                     geodesic_filter,
                     retry,
+                    patch_fit,
                     match_truth: Some(truth.clone()),
                     ..Default::default()
                 };
@@ -275,7 +284,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .timings
                     .iter()
                     .filter(|(k, _)| {
-                        ["match_", "geo_", "check_", "retry_"]
+                        ["match_", "geo_", "check_", "retry_", "patch_fit_"]
                             .iter()
                             .any(|p| k.contains(p))
                     })

@@ -10,7 +10,8 @@ use anyhow::bail;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::park_unreferenced;
 use stablescore_pipeline::{
-    GeodesicFilterConfig, Guidance, OrientationSearch, PipelineConfig, RetryConfig, RotationSearch,
+    GeodesicFilterConfig, Guidance, OrientationSearch, PatchFitConfig, PipelineConfig, RetryConfig,
+    RotationSearch,
     SpectralConfig, UpAxis, correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::project_onto;
@@ -82,6 +83,11 @@ pub struct Args {
     /// the less distorted result is kept).
     #[arg(long)]
     pub no_retry: bool,
+    /// Keep the registered mesh as the registration leaves it (by default each part of the
+    /// source, hands turned about the forearm included, is fitted rigidly to the part of
+    /// the target it was registered onto: the patch fit).
+    #[arg(long)]
+    pub no_patch_fit: bool,
     /// Re-render the deformed source and match it to the target again this many times
     /// (the iterations are split evenly between the stages).
     #[arg(long, default_value_t = 0)]
@@ -204,6 +210,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         spectral: args.refine_spectral.then(SpectralConfig::default),
         geodesic_filter: (!args.no_geodesic_filter).then(GeodesicFilterConfig::default),
         retry: (!args.no_retry).then(RetryConfig::default),
+        patch_fit: (!args.no_patch_fit).then(PatchFitConfig::default),
         orientation,
         up,
         ..Default::default()

@@ -302,6 +302,75 @@ impl EdgeGraph {
         out
     }
 
+    /// Geodesic ball: every vertex `i` with `d(center, i) < radius`, with its distance,
+    /// in the order Dijkstra settles them (nearest first). Only the ball is expanded, so
+    /// the cost follows its size, not the mesh's. Panics if `center >= n_vertices()`.
+    pub fn ball(&self, center: usize, radius: f64) -> Vec<(usize, f64)> {
+        let mut dist: std::collections::HashMap<usize, f64> = std::collections::HashMap::new();
+        let mut heap = BinaryHeap::new();
+        let mut out = Vec::new();
+        dist.insert(center, 0.0);
+        heap.push(Entry {
+            dist: 0.0,
+            vertex: center as u32,
+        });
+        while let Some(Entry { dist: d, vertex }) = heap.pop() {
+            let u = vertex as usize;
+            if d > dist.get(&u).copied().unwrap_or(f64::INFINITY) {
+                continue;
+            }
+            out.push((u, d));
+            for (w, len) in self.neighbors_of(u) {
+                let nd = d + len;
+                if nd < radius && nd < dist.get(&w).copied().unwrap_or(f64::INFINITY) {
+                    dist.insert(w, nd);
+                    heap.push(Entry {
+                        dist: nd,
+                        vertex: w as u32,
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// Geodesic farthest point sampling from `start` ([`farthest_point_sampling`](Self::farthest_point_sampling))
+    /// until every vertex lies within `spacing` of a sample (or `max_k` samples): a cover
+    /// of the surface by balls of radius `spacing`. Each connected component is covered
+    /// before the next is entered (at its lowest-index vertex), so the first samples after
+    /// `start` are the farthest points of `start`'s own component.
+    pub fn farthest_point_cover(&self, start: usize, spacing: f64, max_k: usize) -> Vec<usize> {
+        let n = self.n_vertices();
+        let mut dist = vec![f64::INFINITY; n];
+        let mut out = Vec::new();
+        let mut next = start;
+        let mut heap = BinaryHeap::new();
+        while out.len() < max_k.min(n) {
+            out.push(next);
+            dist[next] = 0.0;
+            heap.push(Entry {
+                dist: 0.0,
+                vertex: next as u32,
+            });
+            self.run(&mut dist, &mut heap, |_, _| {}, None);
+            let mut best = (f64::NEG_INFINITY, usize::MAX);
+            for (i, &d) in dist.iter().enumerate() {
+                if d.is_finite() && d > best.0 {
+                    best = (d, i);
+                }
+            }
+            if best.0 < spacing || best.0 <= 0.0 {
+                match dist.iter().position(|d| d.is_infinite()) {
+                    Some(i) => next = i,
+                    None => break,
+                }
+            } else {
+                next = best.1;
+            }
+        }
+        out
+    }
+
     /// Approximate geodesic distance between two surface points `a`, `b` (face,
     /// barycentrics): seeds the corners `c` of `a`'s face with `|p_a - v_c|`, runs a
     /// Dijkstra until the corners of `b`'s face are settled, and returns

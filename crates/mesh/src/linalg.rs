@@ -108,6 +108,69 @@ pub fn polar_rotation(m: DMat3) -> Option<DMat3> {
     Some(closest_rotation(m))
 }
 
+/// A similarity transform `x -> s R x + t` (`R` a rotation, `s > 0`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SimilarityFit {
+    pub rotation: DMat3,
+    pub scale: f64,
+    pub translation: DVec3,
+}
+
+impl SimilarityFit {
+    pub const IDENTITY: Self = Self {
+        rotation: DMat3::IDENTITY,
+        scale: 1.0,
+        translation: DVec3::ZERO,
+    };
+
+    pub fn apply(&self, x: DVec3) -> DVec3 {
+        self.rotation * x * self.scale + self.translation
+    }
+}
+
+/// Weighted least-squares similarity `argmin sum_i w_i |s R p_i + t - q_i|^2` (Umeyama
+/// 1991): with the weighted centroids `p~`, `q~`, the cross-covariance
+/// `H = sum_i w_i (q_i - q~)(p_i - p~)^T` gives `R = closest_rotation(H)` (a reflection is
+/// corrected to the nearest rotation), `s = tr(R^T H) / sum_i w_i |p_i - p~|^2` and
+/// `t = q~ - s R p~`. With `fixed_scale = Some(s)` the scale is not fitted. Degenerate input
+/// (no weight, all `p` at one point) gives the translation of the centroids alone.
+pub fn fit_similarity(
+    p: &[DVec3],
+    q: &[DVec3],
+    w: &[f64],
+    fixed_scale: Option<f64>,
+) -> SimilarityFit {
+    let sw: f64 = w.iter().sum();
+    if p.is_empty() || p.len() != q.len() || p.len() != w.len() || sw <= 0.0 || !sw.is_finite() {
+        return SimilarityFit::IDENTITY;
+    }
+    let pc = p.iter().zip(w).map(|(a, w)| *a * *w).sum::<DVec3>() / sw;
+    let qc = q.iter().zip(w).map(|(a, w)| *a * *w).sum::<DVec3>() / sw;
+    let mut h = DMat3::ZERO;
+    let mut var = 0.0;
+    for ((a, b), w) in p.iter().zip(q).zip(w) {
+        let (a, b) = (*a - pc, *b - qc);
+        h += DMat3::from_cols(b * (a.x * w), b * (a.y * w), b * (a.z * w));
+        var += a.length_squared() * w;
+    }
+    if var <= 1e-300 {
+        return SimilarityFit {
+            translation: qc - pc,
+            ..SimilarityFit::IDENTITY
+        };
+    }
+    let rotation = closest_rotation(h);
+    let rh = rotation.transpose() * h;
+    let scale = fixed_scale
+        .unwrap_or_else(|| (rh.x_axis.x + rh.y_axis.y + rh.z_axis.z) / var)
+        .max(1e-9);
+    SimilarityFit {
+        rotation,
+        scale,
+        translation: qc - rotation * pc * scale,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -134,6 +197,40 @@ mod tests {
         assert_eq!(l.map(|x| (x * 1e9).round() / 1e9), [3.0, 0.25, -1.0]);
         let back = v * DMat3::from_diagonal(DVec3::from(l)) * v.transpose();
         assert!(frobenius(&(back - a)) < 1e-10);
+    }
+
+    #[test]
+    fn fit_similarity_recovers_a_known_transform() {
+        let r = rot(DVec3::new(0.2, -1.0, 0.5), 2.1);
+        let truth = SimilarityFit {
+            rotation: r,
+            scale: 0.37,
+            translation: DVec3::new(1.0, -2.0, 0.5),
+        };
+        let p: Vec<DVec3> = (0..20)
+            .map(|i| {
+                let x = i as f64;
+                DVec3::new((x * 0.7).sin(), (x * 1.3).cos(), x * 0.05)
+            })
+            .collect();
+        let mut q: Vec<DVec3> = p.iter().map(|x| truth.apply(*x)).collect();
+        let mut w = vec![1.0; p.len()];
+        // An outlier with no weight changes nothing.
+        q[3] += DVec3::splat(10.0);
+        w[3] = 0.0;
+        let fit = fit_similarity(&p, &q, &w, None);
+        assert!(frobenius(&(fit.rotation - r)) < 1e-9);
+        assert!((fit.scale - 0.37).abs() < 1e-9);
+        assert!((fit.translation - truth.translation).length() < 1e-9);
+        // A fixed scale is kept, the rotation still found.
+        let fixed = fit_similarity(&p, &q, &w, Some(0.37));
+        assert!(frobenius(&(fixed.rotation - r)) < 1e-9);
+        // Reflected data gives a proper rotation, not a mirror.
+        let mirrored: Vec<DVec3> = p.iter().map(|x| DVec3::new(-x.x, x.y, x.z)).collect();
+        let m = fit_similarity(&p, &mirrored, &vec![1.0; p.len()], None);
+        assert!((m.rotation.determinant() - 1.0).abs() < 1e-9);
+        // No weight: identity.
+        assert_eq!(fit_similarity(&p, &q, &vec![0.0; p.len()], None), SimilarityFit::IDENTITY);
     }
 
     #[test]

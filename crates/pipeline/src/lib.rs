@@ -9,6 +9,8 @@
 //! - [`flow_loss`]: the rendered-flow loss `L_flow = sum_i ||S~^i - S^i||_1` as a fixed
 //!   sparse linear map of the projected deformed vertices;
 //! - [`pipeline`]: the whole job ([`run_pipeline`]) and its configuration;
+//! - [`patch_fit`]: local rigid refinement of the registered mesh (hands turned about
+//!   the forearm, parts slid along the target);
 //! - [`oracle`]: flows from a ground-truth map (the benchmarks' oracle diagnostic);
 //! - [`outputs`]: the files a registration writes.
 
@@ -19,6 +21,7 @@ pub mod geodesic_filter;
 pub mod oracle;
 pub mod orientation;
 pub mod outputs;
+pub mod patch_fit;
 pub mod pipeline;
 pub mod rematch;
 pub mod spectral;
@@ -29,6 +32,7 @@ pub use geodesic_filter::{GeodesicFilterConfig, GeodesicFilterReport, geodesic_c
 pub use oracle::OracleMap;
 pub use orientation::{OrientationChoice, OrientationSearch, search_orientation};
 pub use outputs::{Maps, correspondence_maps, write_outputs};
+pub use patch_fit::{PatchFit, PatchFitConfig, PatchFitReport, fit_patches};
 pub use pipeline::{
     Guidance, PipelineConfig, PipelineOutput, RetryConfig, RotationChoice, RotationSearch,
     SourcePreparation, UpAxis, candidate_rotation, has_appearance, registration_distortion,

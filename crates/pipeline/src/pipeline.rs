@@ -28,6 +28,7 @@ use crate::orientation::{
     OrientationChoice, OrientationSearch, consistency_score, search_orientation,
 };
 use crate::rematch::{RematchView, rematch_unmatched};
+use crate::patch_fit::{PatchFitConfig, fit_patches};
 use crate::spectral::{SpectralConfig, refine_spectral};
 use stablescore_mesh::geodesic::SurfacePoint;
 
@@ -132,6 +133,9 @@ pub struct PipelineConfig {
     pub refine_rounds: usize,
     /// Spectral (ZoomOut) refinement of the final map (`None`: the registration's map).
     pub spectral: Option<SpectralConfig>,
+    /// The patch fit after the registration ([`crate::patch_fit`]; on by default, `None`
+    /// keeps the registered mesh as the registration left it).
+    pub patch_fit: Option<PatchFitConfig>,
     /// The orientation search ([`OrientationSearch`]: [`OrientationSearch::auto`], the
     /// cheap default of `register`, or the full search of 24 axis-aligned + principal-axis
     /// candidates, coarse to fine); takes precedence over `rotation_search`. `None` here
@@ -286,6 +290,7 @@ impl Default for PipelineConfig {
             corr3d_cycle_tolerance: Some(0.1),
             refine_rounds: 0,
             spectral: None,
+            patch_fit: Some(PatchFitConfig::default()),
             orientation: None,
             up: UpAxis::PosY,
             oracle: None,
@@ -647,6 +652,24 @@ pub fn run_pipeline(
         (None, Some(search)) => job.with_rotation_search(source, target, search)?,
         (None, None) => job.resolutions(source, target)?,
     };
+    if let Some(pc) = &cfg.patch_fit
+        && !out.result.stopped_early
+    {
+        let fit = fit_patches(source, target, &out.result.vertices, pc)?;
+        out.result.vertices = fit.vertices;
+        // The registration's Jacobian field no longer describes the vertices.
+        out.result.field = None;
+        let r = &fit.report;
+        for (k, v) in [
+            ("patch_fit_s", r.seconds),
+            ("patch_fit_patches", r.patches as f64),
+            ("patch_fit_turned", r.turned as f64),
+            ("patch_fit_score", r.mean_score),
+            ("patch_fit_shift", r.mean_shift),
+        ] {
+            out.timings.insert(k.to_string(), v);
+        }
+    }
     if let Some(sc) = &cfg.spectral {
         let t = Instant::now();
         // The final stage continues the registration's own Jacobians, which describe a map

@@ -1,0 +1,352 @@
+//! Patch fit: a local rigid refinement of the registration (beyond the paper).
+//!
+//! Why. Body parts move nearly rigidly between two characters (they ride on bones), while
+//! the registration is imprecise at the scale of a hand: the 2D model sees a hand as a few
+//! cells of its 64x64 embedding, so a hand may end turned about the forearm (palm for back,
+//! thumb for little finger) with its surface still on the target's hand, and the flow's
+//! imprecision lets every part slide a little along the target. On dev pairs whose limbs
+//! land right, the hands carry about 60% of the error (docs/benchmarks.md).
+//!
+//! How. The source is covered by geodesic balls (patches). Each patch of the *source's own
+//! shape* is fitted to the part of the target that the registration assigned to it (the
+//! target vertices whose nearest registered vertex lies in the patch) by a symmetric
+//! similarity ICP with normal compatibility, started from the similarity that best maps the
+//! patch onto its registered position; so the fit keeps the registration's layout (which
+//! limb is which) and replaces its local shape by the source's, aligned. At the
+//! extremities (geodesic farthest points from the body's centre: hands, feet, head) the ICP
+//! also starts from turns about the part's long axis, and a turn is taken where the unturned
+//! fit is poor (`turn_min_score`) and a turned one clearly better (`turn_margin`). The new
+//! vertex positions blend the patches' fits, `x_i = sum_p w_p(i) T_p(s_i) / sum_p w_p(i)`
+//! with `w_p(i) = (1 - d_p(i) / r_p)^2` (`d_p` the geodesic distance to the patch's centre).
+
+use std::time::Instant;
+
+use glam::{DMat3, DQuat, DVec3};
+use rayon::prelude::*;
+use stablescore_mesh::Mesh;
+use stablescore_mesh::clean::{CleanOptions, clean};
+use stablescore_mesh::geodesic::EdgeGraph;
+use stablescore_mesh::knn::PointKnn;
+use stablescore_mesh::linalg::{SimilarityFit, fit_similarity};
+use stablescore_mesh::ops::{face_areas, vertex_normals};
+
+/// Settings of the patch fit. Lengths are fractions of `sqrt(area)` of the source, the
+/// ICP's score of the target's.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct PatchFitConfig {
+    /// Extremity patches (geodesic farthest points from the vertex nearest the centroid).
+    pub extremities: usize,
+    /// Geodesic radius of an extremity patch (about a hand, wrist to fingertip).
+    pub extremity_radius: f64,
+    /// Geodesic radius of the patches covering the body.
+    pub cover_radius: f64,
+    /// Spacing of their centres (farthest-point cover: every vertex within this of one).
+    pub cover_spacing: f64,
+    /// At most this many cover patches.
+    pub max_patches: usize,
+    /// Starts of an extremity's ICP: turns by `k / turns` of a full turn about its long axis.
+    pub turns: usize,
+    /// A turn is considered only when the unturned fit scores above this.
+    pub turn_min_score: f64,
+    /// ... and taken when the best turn scores below `turn_margin` times the unturned.
+    pub turn_margin: f64,
+    /// ICP iterations per start.
+    pub iterations: usize,
+    /// Points per side an ICP uses at most (strided subsample of the patch).
+    pub max_points: usize,
+    /// Closest-point pairs whose normals have a smaller dot product count as incompatible
+    /// (weight 0.05, and in the score).
+    pub normal_min_dot: f64,
+    /// Patches with fewer source or target vertices are skipped.
+    pub min_patch_vertices: usize,
+}
+
+impl Default for PatchFitConfig {
+    fn default() -> Self {
+        Self {
+            extremities: 5,
+            extremity_radius: 0.13,
+            cover_radius: 0.12,
+            cover_spacing: 0.09,
+            max_patches: 400,
+            turns: 8,
+            turn_min_score: 0.01,
+            turn_margin: 0.9,
+            iterations: 30,
+            max_points: 800,
+            normal_min_dot: 0.3,
+            min_patch_vertices: 20,
+        }
+    }
+}
+
+/// What the patch fit did.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct PatchFitReport {
+    /// Patches fitted (extremities and cover).
+    pub patches: usize,
+    /// Extremities whose fit took a turn.
+    pub turned: usize,
+    /// Mean ICP score of the fitted patches.
+    pub mean_score: f64,
+    /// Mean displacement of the vertices, as a fraction of `sqrt(area)` of the target.
+    pub mean_shift: f64,
+    pub seconds: f64,
+}
+
+/// The refined registered positions (per input source vertex, target frame).
+pub struct PatchFit {
+    pub vertices: Vec<DVec3>,
+    pub report: PatchFitReport,
+}
+
+/// One patch's fit: its vertices (welded source), their weights and fitted positions.
+struct FittedPatch {
+    vertices: Vec<(usize, f64)>,
+    fit: SimilarityFit,
+    score: f64,
+    turned: bool,
+}
+
+/// The ICP inputs of one patch.
+struct PatchData<'a> {
+    /// Source points (the source's own shape) and normals.
+    sp: Vec<DVec3>,
+    spn: Vec<DVec3>,
+    /// Target points and normals.
+    tp: Vec<DVec3>,
+    tpn: Vec<DVec3>,
+    tknn: PointKnn,
+    cfg: &'a PatchFitConfig,
+    /// `sqrt(area)` of the target (the score's unit).
+    scale: f64,
+}
+
+impl PatchData<'_> {
+    /// Symmetric ICP from `start`: each iteration pairs every source point with its nearest
+    /// target point and every target point with its nearest source point, weights a pair
+    /// 1 (0.05 when the normals disagree) and refits the similarity. Returns the fit and
+    /// its score, `mean distance / scale + 0.05 x share of incompatible pairs`.
+    fn icp(&self, start: SimilarityFit) -> anyhow::Result<(SimilarityFit, f64)> {
+        let mut fit = start;
+        let m = (self.sp.len() + self.tp.len()) as f64;
+        let (mut p, mut q, mut w) = (Vec::new(), Vec::new(), Vec::new());
+        for it in 0..=self.cfg.iterations {
+            let y: Vec<DVec3> = self.sp.iter().map(|x| fit.apply(*x)).collect();
+            let yn: Vec<DVec3> = self.spn.iter().map(|n| fit.rotation * *n).collect();
+            let yknn = PointKnn::new(&y)?;
+            p.clear();
+            q.clear();
+            w.clear();
+            let (mut dist, mut bad) = (0.0, 0usize);
+            let mut pair = |i: usize, j: usize, d: f64| {
+                let ok = yn[i].dot(self.tpn[j]) >= self.cfg.normal_min_dot;
+                dist += d;
+                bad += usize::from(!ok);
+                p.push(self.sp[i]);
+                q.push(self.tp[j]);
+                w.push(if ok { 1.0 } else { 0.05 });
+            };
+            for (i, yi) in y.iter().enumerate() {
+                let (j, d) = self.tknn.nearest(*yi);
+                pair(i, j, d);
+            }
+            for (j, tj) in self.tp.iter().enumerate() {
+                let (i, d) = yknn.nearest(*tj);
+                pair(i, j, d);
+            }
+            let score = dist / m / self.scale + 0.05 * bad as f64 / m;
+            if it == self.cfg.iterations {
+                return Ok((fit, score));
+            }
+            fit = fit_similarity(&p, &q, &w, None);
+        }
+        unreachable!("the last iteration returns")
+    }
+}
+
+/// Every `stride`-th element, so that at most `max` remain.
+fn strided<T: Copy>(v: &[T], max: usize) -> Vec<T> {
+    let stride = v.len().div_ceil(max.max(1)).max(1);
+    v.iter().step_by(stride).copied().collect()
+}
+
+/// Refines `registered` (per input vertex of `source`, the target's frame) by the patch fit
+/// onto `target`. Vertices no fitted patch reaches keep their registered position.
+pub fn fit_patches(
+    source: &Mesh,
+    target: &Mesh,
+    registered: &[DVec3],
+    cfg: &PatchFitConfig,
+) -> anyhow::Result<PatchFit> {
+    let t0 = Instant::now();
+    anyhow::ensure!(
+        registered.len() == source.v.len(),
+        "patch fit: {} registered positions for {} source vertices",
+        registered.len(),
+        source.v.len()
+    );
+    anyhow::ensure!(
+        registered.iter().all(|p| p.is_finite()),
+        "patch fit: the registered positions are not all finite"
+    );
+    // The welded source (UV seams and duplicates merged), its registered positions.
+    let cs = clean(source, &CleanOptions::default());
+    let sm = &cs.mesh;
+    let n = sm.v.len();
+    let mut x = vec![DVec3::ZERO; n];
+    for (i, &k) in cs.vertex_map.iter().enumerate() {
+        if k != u32::MAX {
+            x[k as usize] = registered[i];
+        }
+    }
+    let unchanged = || PatchFit {
+        vertices: registered.to_vec(),
+        report: PatchFitReport {
+            seconds: t0.elapsed().as_secs_f64(),
+            ..Default::default()
+        },
+    };
+    let sa = face_areas(&sm.v, &sm.f).iter().sum::<f64>().sqrt();
+    let ta = face_areas(&target.v, &target.f).iter().sum::<f64>().sqrt();
+    if n == 0 || target.f.is_empty() || !(sa > 0.0) || !(ta > 0.0) {
+        return Ok(unchanged());
+    }
+    let graph = EdgeGraph::new(&sm.v, &sm.f)?;
+    let sn = vertex_normals(&sm.v, &sm.f);
+    let tn = vertex_normals(&target.v, &target.f);
+    // Target vertices (those faces use) grouped by their nearest registered vertex: the
+    // part of the target the registration gave each source vertex.
+    let mut used = vec![false; target.v.len()];
+    for f in &target.f {
+        for &k in f {
+            used[k as usize] = true;
+        }
+    }
+    let xknn = PointKnn::new(&x)?;
+    let mut owner: Vec<(u32, u32)> = (0..target.v.len())
+        .filter(|&j| used[j])
+        .map(|j| (xknn.nearest(target.v[j]).0 as u32, j as u32))
+        .collect();
+    owner.sort_unstable();
+    let mut start = vec![0usize; n + 1];
+    for &(i, _) in &owner {
+        start[i as usize + 1] += 1;
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let owned = |i: usize| owner[start[i]..start[i + 1]].iter().map(|&(_, j)| j as usize);
+
+    // Patches: the extremities (with turns), then a cover of the surface.
+    let centroid = sm.v.iter().sum::<DVec3>() / n as f64;
+    let seed = (0..n)
+        .filter(|&i| graph.neighbors_of(i).next().is_some())
+        .min_by(|&a, &b| {
+            sm.v[a]
+                .distance_squared(centroid)
+                .total_cmp(&sm.v[b].distance_squared(centroid))
+        })
+        .unwrap_or(0);
+    let tips = graph.farthest_point_cover(seed, 0.0, cfg.extremities + 1);
+    let mut patches: Vec<(usize, f64, bool)> = tips
+        .iter()
+        .skip(1)
+        .map(|&t| (t, cfg.extremity_radius * sa, cfg.turns > 1))
+        .collect();
+    for c in graph.farthest_point_cover(seed, cfg.cover_spacing * sa, cfg.max_patches) {
+        patches.push((c, cfg.cover_radius * sa, false));
+    }
+
+    let fitted: Vec<Option<FittedPatch>> = patches
+        .par_iter()
+        .map(|&(centre, radius, turns)| -> anyhow::Result<Option<FittedPatch>> {
+            let ball = graph.ball(centre, radius);
+            let t_idx: Vec<usize> = ball.iter().flat_map(|&(i, _)| owned(i)).collect();
+            if ball.len() < cfg.min_patch_vertices || t_idx.len() < cfg.min_patch_vertices {
+                return Ok(None);
+            }
+            let s_idx: Vec<usize> = strided(&ball, cfg.max_points)
+                .iter()
+                .map(|&(i, _)| i)
+                .collect();
+            let t_idx = strided(&t_idx, cfg.max_points);
+            let tp: Vec<DVec3> = t_idx.iter().map(|&j| target.v[j]).collect();
+            let data = PatchData {
+                sp: s_idx.iter().map(|&i| sm.v[i]).collect(),
+                spn: s_idx.iter().map(|&i| sn[i]).collect(),
+                tpn: t_idx.iter().map(|&j| tn[j]).collect(),
+                tknn: PointKnn::new(&tp)?,
+                tp,
+                cfg,
+                scale: ta,
+            };
+            // The registration's placement of the patch, as a similarity.
+            let xp: Vec<DVec3> = s_idx.iter().map(|&i| x[i]).collect();
+            let placed = fit_similarity(&data.sp, &xp, &vec![1.0; xp.len()], None);
+            let (mut fit, mut score) = data.icp(placed)?;
+            let mut turned = false;
+            if turns && score > cfg.turn_min_score {
+                // Long axis: from the patch's registered centroid to its tip.
+                let yc = xp.iter().sum::<DVec3>() / xp.len() as f64;
+                let axis = (x[centre] - yc).normalize_or_zero();
+                let mut best = (f64::INFINITY, SimilarityFit::IDENTITY);
+                for k in 1..cfg.turns {
+                    let angle = std::f64::consts::TAU * k as f64 / cfg.turns as f64;
+                    let turn = DMat3::from_quat(DQuat::from_axis_angle(axis, angle));
+                    let start = SimilarityFit {
+                        rotation: turn * placed.rotation,
+                        scale: placed.scale,
+                        translation: turn * (placed.translation - yc) + yc,
+                    };
+                    let (f, s) = data.icp(start)?;
+                    if s < best.0 {
+                        best = (s, f);
+                    }
+                }
+                if best.0 < cfg.turn_margin * score {
+                    (score, fit, turned) = (best.0, best.1, true);
+                }
+            }
+            let vertices = ball
+                .iter()
+                .map(|&(i, d)| (i, (1.0 - d / radius).max(0.0).powi(2)))
+                .collect();
+            Ok(Some(FittedPatch {
+                vertices,
+                fit,
+                score,
+                turned,
+            }))
+        })
+        .collect::<anyhow::Result<_>>()?;
+
+    let mut acc = vec![DVec3::ZERO; n];
+    let mut wsum = vec![0.0f64; n];
+    let mut report = PatchFitReport::default();
+    for p in fitted.iter().flatten() {
+        report.patches += 1;
+        report.turned += usize::from(p.turned);
+        report.mean_score += p.score;
+        for &(i, w) in &p.vertices {
+            acc[i] += p.fit.apply(sm.v[i]) * w;
+            wsum[i] += w;
+        }
+    }
+    if report.patches == 0 {
+        return Ok(unchanged());
+    }
+    report.mean_score /= report.patches as f64;
+    let mut vertices = registered.to_vec();
+    let mut shift = 0.0;
+    for (i, &k) in cs.vertex_map.iter().enumerate() {
+        let k = k as usize;
+        if k < n && wsum[k] > 0.0 {
+            vertices[i] = acc[k] / wsum[k];
+        }
+        shift += vertices[i].distance(registered[i]);
+    }
+    report.mean_shift = shift / vertices.len().max(1) as f64 / ta;
+    report.seconds = t0.elapsed().as_secs_f64();
+    Ok(PatchFit { vertices, report })
+}
