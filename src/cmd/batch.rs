@@ -24,8 +24,8 @@ use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
     GeodesicFilterConfig, Guidance, OrientationSearch, PatchFitConfig, PipelineConfig, RetryConfig,
-    RotationSearch,
-    SourcePreparation, SpectralConfig, correspondence_maps, run_pipeline, write_outputs,
+    RotationSearch, SourcePreparation, SpectralConfig, correspondence_maps, run_pipeline,
+    write_outputs,
 };
 use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::eval::{geodesic_errors, summarize};

@@ -11,8 +11,7 @@ use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::park_unreferenced;
 use stablescore_pipeline::{
     GeodesicFilterConfig, Guidance, OrientationSearch, PatchFitConfig, PipelineConfig, RetryConfig,
-    RotationSearch,
-    SpectralConfig, UpAxis, correspondence_maps, run_pipeline, write_outputs,
+    RotationSearch, SpectralConfig, UpAxis, correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::project_onto;
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};

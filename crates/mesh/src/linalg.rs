@@ -230,7 +230,10 @@ mod tests {
         let m = fit_similarity(&p, &mirrored, &vec![1.0; p.len()], None);
         assert!((m.rotation.determinant() - 1.0).abs() < 1e-9);
         // No weight: identity.
-        assert_eq!(fit_similarity(&p, &q, &vec![0.0; p.len()], None), SimilarityFit::IDENTITY);
+        assert_eq!(
+            fit_similarity(&p, &q, &vec![0.0; p.len()], None),
+            SimilarityFit::IDENTITY
+        );
     }
 
     #[test]

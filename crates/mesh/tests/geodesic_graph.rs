@@ -226,3 +226,58 @@ fn map_distortion_is_zero_for_isometries_and_closed_form_for_a_collapse() {
         .collect();
     assert!(map_distortion(&g, &g, &mirror, &samples, 1.0, 1.0) > 0.1);
 }
+
+#[test]
+fn ball_is_the_dijkstra_ball() {
+    let (v, f) = primitives::grid(12, 9, 1.0, 1.0);
+    let g = EdgeGraph::new(&v, &f).unwrap();
+    let full = g.dijkstra(40);
+    for r in [0.5, 2.5, 4.0, 100.0] {
+        let ball = g.ball(40, r);
+        let expect: Vec<usize> = (0..v.len()).filter(|&i| full[i] < r).collect();
+        let mut got: Vec<usize> = ball.iter().map(|&(i, _)| i).collect();
+        got.sort_unstable();
+        assert_eq!(got, expect, "radius {r}");
+        for &(i, d) in &ball {
+            assert!((d - full[i]).abs() < 1e-12);
+        }
+        // Nearest first.
+        assert!(ball.windows(2).all(|w| w[0].1 <= w[1].1));
+    }
+    assert_eq!(g.ball(40, 0.5), vec![(40, 0.0)]);
+}
+
+#[test]
+fn farthest_point_cover_covers_every_component_within_its_spacing() {
+    // Two grids, the second shifted away and not connected.
+    let (mut v, mut f) = primitives::grid(10, 10, 1.0, 1.0);
+    let (v2, f2) = primitives::grid(4, 3, 1.0, 1.0);
+    let off = v.len() as u32;
+    v.extend(v2.iter().map(|p| *p + DVec3::new(50.0, 0.0, 0.0)));
+    f.extend(f2.iter().map(|t| t.map(|k| k + off)));
+    let g = EdgeGraph::new(&v, &f).unwrap();
+    for spacing in [1.5, 3.0, 6.0] {
+        let cover = g.farthest_point_cover(0, spacing, 1000);
+        assert_eq!(cover[0], 0);
+        let (d, _) = g.dijkstra_multi(&cover);
+        assert!(
+            d.iter().all(|&x| x < spacing),
+            "spacing {spacing}: max {}",
+            d.iter().cloned().fold(0.0, f64::max)
+        );
+        // The first component is covered before the second is entered.
+        let first = cover.iter().position(|&i| i >= off as usize).unwrap();
+        assert!(cover[first..].iter().all(|&i| i >= off as usize));
+        // Distinct samples, and fewer for a wider spacing.
+        let mut s = cover.clone();
+        s.sort_unstable();
+        s.dedup();
+        assert_eq!(s.len(), cover.len());
+    }
+    assert!(
+        g.farthest_point_cover(0, 1.5, 1000).len() > g.farthest_point_cover(0, 6.0, 1000).len()
+    );
+    // max_k caps it; the first samples after the start are the farthest points of the start's component.
+    let two = g.farthest_point_cover(0, 0.0, 2);
+    assert_eq!(two, vec![0, 99]);
+}

@@ -58,7 +58,10 @@ fn main() -> anyhow::Result<()> {
         for ((e, p), b) in err.iter().zip(&parts).zip(&bones) {
             bone_err[*b as usize].0 += e;
             bone_err[*b as usize].1 += 1;
-            let k = names.iter().position(|n| *n == format!("{p:?}")).unwrap_or(0);
+            let k = names
+                .iter()
+                .position(|n| *n == format!("{p:?}"))
+                .unwrap_or(0);
             per[k].0 += e;
             per[k].1 += 1;
             total[k].0 += e;
@@ -127,10 +130,7 @@ fn hand_rigidity(
             .collect();
         let q: Vec<DVec3> = idx.iter().map(|&i| tgt.v[gt[i] as usize]).collect();
         let n = p.len() as f64;
-        let (pc, qc) = (
-            p.iter().sum::<DVec3>() / n,
-            q.iter().sum::<DVec3>() / n,
-        );
+        let (pc, qc) = (p.iter().sum::<DVec3>() / n, q.iter().sum::<DVec3>() / n);
         let mut h = DMat3::ZERO;
         for (a, b) in p.iter().zip(&q) {
             let (a, b) = (*a - pc, *b - qc);

@@ -35,6 +35,7 @@ fn main() -> anyhow::Result<()> {
             "iterations" => cfg.iterations = f as usize,
             "max_points" => cfg.max_points = f as usize,
             "normal_min_dot" => cfg.normal_min_dot = f,
+            "rounds" => cfg.rounds = f as usize,
             _ => anyhow::bail!("unknown key {k}"),
         }
     }

@@ -59,23 +59,27 @@ pub struct PatchFitConfig {
     pub normal_min_dot: f64,
     /// Patches with fewer source or target vertices are skipped.
     pub min_patch_vertices: usize,
+    /// Passes: each later pass starts from the previous one's positions (the target part
+    /// of each patch is assigned again).
+    pub rounds: usize,
 }
 
 impl Default for PatchFitConfig {
     fn default() -> Self {
         Self {
             extremities: 5,
-            extremity_radius: 0.13,
-            cover_radius: 0.12,
+            extremity_radius: 0.16,
+            cover_radius: 0.15,
             cover_spacing: 0.09,
             max_patches: 400,
             turns: 8,
             turn_min_score: 0.01,
             turn_margin: 0.9,
-            iterations: 30,
-            max_points: 800,
+            iterations: 60,
+            max_points: 400,
             normal_min_dot: 0.3,
             min_patch_vertices: 20,
+            rounds: 2,
         }
     }
 }
@@ -100,7 +104,8 @@ pub struct PatchFit {
     pub report: PatchFitReport,
 }
 
-/// One patch's fit: its vertices (welded source), their weights and fitted positions.
+/// One patch's fit: its vertices (welded source) with their geodesic distance to the
+/// centre as a fraction of the radius, and the similarity fitted to them.
 struct FittedPatch {
     vertices: Vec<(usize, f64)>,
     fit: SimilarityFit,
@@ -180,6 +185,37 @@ pub fn fit_patches(
     cfg: &PatchFitConfig,
 ) -> anyhow::Result<PatchFit> {
     let t0 = Instant::now();
+    let mut out = fit_patches_once(source, target, registered, cfg)?;
+    for _ in 1..cfg.rounds {
+        let next = fit_patches_once(source, target, &out.vertices, cfg)?;
+        out.report.turned += next.report.turned;
+        out.report.mean_score = next.report.mean_score;
+        out.vertices = next.vertices;
+    }
+    out.report.mean_shift = out
+        .vertices
+        .iter()
+        .zip(registered)
+        .map(|(a, b)| a.distance(*b))
+        .sum::<f64>()
+        / registered.len().max(1) as f64
+        / face_areas(&target.v, &target.f)
+            .iter()
+            .sum::<f64>()
+            .sqrt()
+            .max(1e-300);
+    out.report.seconds = t0.elapsed().as_secs_f64();
+    Ok(out)
+}
+
+/// One pass of [`fit_patches`].
+fn fit_patches_once(
+    source: &Mesh,
+    target: &Mesh,
+    registered: &[DVec3],
+    cfg: &PatchFitConfig,
+) -> anyhow::Result<PatchFit> {
+    let t0 = Instant::now();
     anyhow::ensure!(
         registered.len() == source.v.len(),
         "patch fit: {} registered positions for {} source vertices",
@@ -209,7 +245,8 @@ pub fn fit_patches(
     };
     let sa = face_areas(&sm.v, &sm.f).iter().sum::<f64>().sqrt();
     let ta = face_areas(&target.v, &target.f).iter().sum::<f64>().sqrt();
-    if n == 0 || target.f.is_empty() || !(sa > 0.0) || !(ta > 0.0) {
+    let positive = |a: f64| a.is_finite() && a > 0.0;
+    if n == 0 || target.f.is_empty() || !positive(sa) || !positive(ta) {
         return Ok(unchanged());
     }
     let graph = EdgeGraph::new(&sm.v, &sm.f)?;
@@ -236,7 +273,11 @@ pub fn fit_patches(
     for i in 0..n {
         start[i + 1] += start[i];
     }
-    let owned = |i: usize| owner[start[i]..start[i + 1]].iter().map(|&(_, j)| j as usize);
+    let owned = |i: usize| {
+        owner[start[i]..start[i + 1]]
+            .iter()
+            .map(|&(_, j)| j as usize)
+    };
 
     // Patches: the extremities (with turns), then a cover of the surface.
     let centroid = sm.v.iter().sum::<DVec3>() / n as f64;
@@ -249,77 +290,92 @@ pub fn fit_patches(
         })
         .unwrap_or(0);
     let tips = graph.farthest_point_cover(seed, 0.0, cfg.extremities + 1);
-    let mut patches: Vec<(usize, f64, bool)> = tips
+    let extremities: Vec<(usize, f64, bool)> = tips
         .iter()
         .skip(1)
         .map(|&t| (t, cfg.extremity_radius * sa, cfg.turns > 1))
         .collect();
-    for c in graph.farthest_point_cover(seed, cfg.cover_spacing * sa, cfg.max_patches) {
-        patches.push((c, cfg.cover_radius * sa, false));
-    }
+    let cover: Vec<(usize, f64, bool)> = graph
+        .farthest_point_cover(seed, cfg.cover_spacing * sa, cfg.max_patches)
+        .into_iter()
+        .map(|c| (c, cfg.cover_radius * sa, false))
+        .collect();
 
-    let fitted: Vec<Option<FittedPatch>> = patches
-        .par_iter()
-        .map(|&(centre, radius, turns)| -> anyhow::Result<Option<FittedPatch>> {
-            let ball = graph.ball(centre, radius);
-            let t_idx: Vec<usize> = ball.iter().flat_map(|&(i, _)| owned(i)).collect();
-            if ball.len() < cfg.min_patch_vertices || t_idx.len() < cfg.min_patch_vertices {
-                return Ok(None);
-            }
-            let s_idx: Vec<usize> = strided(&ball, cfg.max_points)
-                .iter()
-                .map(|&(i, _)| i)
-                .collect();
-            let t_idx = strided(&t_idx, cfg.max_points);
-            let tp: Vec<DVec3> = t_idx.iter().map(|&j| target.v[j]).collect();
-            let data = PatchData {
-                sp: s_idx.iter().map(|&i| sm.v[i]).collect(),
-                spn: s_idx.iter().map(|&i| sn[i]).collect(),
-                tpn: t_idx.iter().map(|&j| tn[j]).collect(),
-                tknn: PointKnn::new(&tp)?,
-                tp,
-                cfg,
-                scale: ta,
-            };
-            // The registration's placement of the patch, as a similarity.
-            let xp: Vec<DVec3> = s_idx.iter().map(|&i| x[i]).collect();
-            let placed = fit_similarity(&data.sp, &xp, &vec![1.0; xp.len()], None);
-            let (mut fit, mut score) = data.icp(placed)?;
-            let mut turned = false;
-            if turns && score > cfg.turn_min_score {
-                // Long axis: from the patch's registered centroid to its tip.
-                let yc = xp.iter().sum::<DVec3>() / xp.len() as f64;
-                let axis = (x[centre] - yc).normalize_or_zero();
-                let mut best = (f64::INFINITY, SimilarityFit::IDENTITY);
-                for k in 1..cfg.turns {
-                    let angle = std::f64::consts::TAU * k as f64 / cfg.turns as f64;
-                    let turn = DMat3::from_quat(DQuat::from_axis_angle(axis, angle));
-                    let start = SimilarityFit {
-                        rotation: turn * placed.rotation,
-                        scale: placed.scale,
-                        translation: turn * (placed.translation - yc) + yc,
-                    };
-                    let (f, s) = data.icp(start)?;
-                    if s < best.0 {
-                        best = (s, f);
-                    }
-                }
-                if best.0 < cfg.turn_margin * score {
-                    (score, fit, turned) = (best.0, best.1, true);
+    let fit_one = |centre: usize,
+                   radius: f64,
+                   turns: bool,
+                   x: &[DVec3]|
+     -> anyhow::Result<Option<FittedPatch>> {
+        let ball = graph.ball(centre, radius);
+        let t_idx: Vec<usize> = ball.iter().flat_map(|&(i, _)| owned(i)).collect();
+        if ball.len() < cfg.min_patch_vertices || t_idx.len() < cfg.min_patch_vertices {
+            return Ok(None);
+        }
+        let s_idx: Vec<usize> = strided(&ball, cfg.max_points)
+            .iter()
+            .map(|&(i, _)| i)
+            .collect();
+        let t_idx = strided(&t_idx, cfg.max_points);
+        let tp: Vec<DVec3> = t_idx.iter().map(|&j| target.v[j]).collect();
+        let data = PatchData {
+            sp: s_idx.iter().map(|&i| sm.v[i]).collect(),
+            spn: s_idx.iter().map(|&i| sn[i]).collect(),
+            tpn: t_idx.iter().map(|&j| tn[j]).collect(),
+            tknn: PointKnn::new(&tp)?,
+            tp,
+            cfg,
+            scale: ta,
+        };
+        // The registration's placement of the patch, as a similarity.
+        let xp: Vec<DVec3> = s_idx.iter().map(|&i| x[i]).collect();
+        let placed = fit_similarity(&data.sp, &xp, &vec![1.0; xp.len()], None);
+        let (mut fit, mut score) = data.icp(placed)?;
+        let mut turned = false;
+        if turns && score > cfg.turn_min_score {
+            // Long axis: from the patch's registered centroid to its tip.
+            let yc = xp.iter().sum::<DVec3>() / xp.len() as f64;
+            let axis = (x[centre] - yc).normalize_or_zero();
+            let mut best = (f64::INFINITY, SimilarityFit::IDENTITY);
+            for k in 1..cfg.turns {
+                let angle = std::f64::consts::TAU * k as f64 / cfg.turns as f64;
+                let turn = DMat3::from_quat(DQuat::from_axis_angle(axis, angle));
+                let start = SimilarityFit {
+                    rotation: turn * placed.rotation,
+                    scale: placed.scale,
+                    translation: turn * (placed.translation - yc) + yc,
+                };
+                let (f, s) = data.icp(start)?;
+                if s < best.0 {
+                    best = (s, f);
                 }
             }
-            let vertices = ball
-                .iter()
-                .map(|&(i, d)| (i, (1.0 - d / radius).max(0.0).powi(2)))
-                .collect();
-            Ok(Some(FittedPatch {
-                vertices,
-                fit,
-                score,
-                turned,
-            }))
-        })
-        .collect::<anyhow::Result<_>>()?;
+            if best.0 < cfg.turn_margin * score {
+                (score, fit, turned) = (best.0, best.1, true);
+            }
+        }
+        Ok(Some(FittedPatch {
+            vertices: ball.iter().map(|&(i, d)| (i, d / radius)).collect(),
+            fit,
+            score,
+            turned,
+        }))
+    };
+    let fit_all = |list: &[(usize, f64, bool)], x: &[DVec3]| {
+        list.par_iter()
+            .map(|&(c, r, t)| fit_one(c, r, t, x))
+            .collect::<anyhow::Result<Vec<_>>>()
+    };
+    // The extremities first: the cover patches then start from their fits, so that a hand
+    // turned back is not pulled half-way round again by cover patches placed as it was.
+    let mut fitted = fit_all(&extremities, &x)?;
+    let mut x_start = x.clone();
+    for p in fitted.iter().flatten() {
+        for &(i, t) in &p.vertices {
+            let w = (2.0 * (1.0 - t)).clamp(0.0, 1.0);
+            x_start[i] = x_start[i] * (1.0 - w) + p.fit.apply(sm.v[i]) * w;
+        }
+    }
+    fitted.extend(fit_all(&cover, &x_start)?);
 
     let mut acc = vec![DVec3::ZERO; n];
     let mut wsum = vec![0.0f64; n];
@@ -328,7 +384,8 @@ pub fn fit_patches(
         report.patches += 1;
         report.turned += usize::from(p.turned);
         report.mean_score += p.score;
-        for &(i, w) in &p.vertices {
+        for &(i, t) in &p.vertices {
+            let w = (1.0 - t).max(0.0).powi(2);
             acc[i] += p.fit.apply(sm.v[i]) * w;
             wsum[i] += w;
         }

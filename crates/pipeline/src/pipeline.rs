@@ -27,8 +27,8 @@ use crate::oracle::OracleMap;
 use crate::orientation::{
     OrientationChoice, OrientationSearch, consistency_score, search_orientation,
 };
-use crate::rematch::{RematchView, rematch_unmatched};
 use crate::patch_fit::{PatchFitConfig, fit_patches};
+use crate::rematch::{RematchView, rematch_unmatched};
 use crate::spectral::{SpectralConfig, refine_spectral};
 use stablescore_mesh::geodesic::SurfacePoint;
 
