@@ -36,6 +36,7 @@ fn main() -> anyhow::Result<()> {
             "max_points" => cfg.max_points = f as usize,
             "normal_min_dot" => cfg.normal_min_dot = f,
             "rounds" => cfg.rounds = f as usize,
+            "tolerance" => cfg.tolerance = f,
             _ => anyhow::bail!("unknown key {k}"),
         }
     }

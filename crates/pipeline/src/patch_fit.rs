@@ -50,8 +50,10 @@ pub struct PatchFitConfig {
     pub turn_min_score: f64,
     /// ... and taken when the best turn scores below `turn_margin` times the unturned.
     pub turn_margin: f64,
-    /// ICP iterations per start.
+    /// ICP iterations per start, at most.
     pub iterations: usize,
+    /// ... stopping once the points move less than this per iteration on average.
+    pub tolerance: f64,
     /// Points per side an ICP uses at most (strided subsample of the patch).
     pub max_points: usize,
     /// Closest-point pairs whose normals have a smaller dot product count as incompatible
@@ -76,6 +78,7 @@ impl Default for PatchFitConfig {
             turn_min_score: 0.01,
             turn_margin: 0.9,
             iterations: 60,
+            tolerance: 3e-5,
             max_points: 400,
             normal_min_dot: 0.3,
             min_patch_vertices: 20,
@@ -136,6 +139,7 @@ impl PatchData<'_> {
         let mut fit = start;
         let m = (self.sp.len() + self.tp.len()) as f64;
         let (mut p, mut q, mut w) = (Vec::new(), Vec::new(), Vec::new());
+        let mut converged = false;
         for it in 0..=self.cfg.iterations {
             let y: Vec<DVec3> = self.sp.iter().map(|x| fit.apply(*x)).collect();
             let yn: Vec<DVec3> = self.spn.iter().map(|n| fit.rotation * *n).collect();
@@ -161,10 +165,21 @@ impl PatchData<'_> {
                 pair(i, j, d);
             }
             let score = dist / m / self.scale + 0.05 * bad as f64 / m;
-            if it == self.cfg.iterations {
+            if it == self.cfg.iterations || converged {
                 return Ok((fit, score));
             }
-            fit = fit_similarity(&p, &q, &w, None);
+            let next = fit_similarity(&p, &q, &w, None);
+            // Converged when the points moved less than `tolerance` on average; one more
+            // pass scores the final fit.
+            let moved = self
+                .sp
+                .iter()
+                .zip(&y)
+                .map(|(x, yi)| next.apply(*x).distance(*yi))
+                .sum::<f64>()
+                / self.sp.len().max(1) as f64;
+            converged = moved < self.cfg.tolerance * self.scale;
+            fit = next;
         }
         unreachable!("the last iteration returns")
     }
