@@ -64,9 +64,14 @@ fn geometry_only_registration_writes_outputs_and_reduces_the_error() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     write_pair(dir);
-    // One iteration: the rigid unit-frame alignment only (the starting point).
+    // One iteration: the rigid unit-frame alignment only (the starting point; without
+    // the patch fit, which would already refine it).
     let start = dir.join("start");
-    register_none(dir, &start, "1");
+    register_with(
+        dir,
+        &start,
+        &["--guidance", "none", "--iters", "1", "--no-patch-fit"],
+    );
     let out = dir.join("out");
     register_none(dir, &out, "600");
     for f in [
@@ -111,15 +116,28 @@ fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     write_pair(dir);
+    // Without the patch fit, so that the deformation alone is measured.
     let start = dir.join("start");
-    register_none(dir, &start, "1");
+    register_with(
+        dir,
+        &start,
+        &["--guidance", "none", "--iters", "1", "--no-patch-fit"],
+    );
     let before = eval_mean(dir, &start);
     // Per-vertex displacement baseline (geometry only): reduces the error too.
     let vert = dir.join("vertex");
     register_with(
         dir,
         &vert,
-        &["--guidance", "none", "--deform", "vertex", "--iters", "400"],
+        &[
+            "--guidance",
+            "none",
+            "--deform",
+            "vertex",
+            "--iters",
+            "400",
+            "--no-patch-fit",
+        ],
     );
     let r = report(&vert);
     assert_eq!(r["config"]["deform"], "vertex");

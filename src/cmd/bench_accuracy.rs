@@ -12,7 +12,7 @@ use stablescore_pipeline::{
     GeodesicFilterConfig, Guidance, OracleMap, OrientationSearch, PipelineConfig, RotationSearch,
     SpectralConfig, correspondence_maps, run_pipeline,
 };
-use stablescore_register::correspond::read_ground_truth;
+use stablescore_register::correspond::{project_onto, read_ground_truth};
 use stablescore_register::eval::{geodesic_errors, opposed_face_fraction, summarize};
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
@@ -280,7 +280,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     &target.f,
                 )?;
                 let name = variant_name(variant);
-                let matches: BTreeMap<String, f64> = out
+                let mut matches: BTreeMap<String, f64> = out
                     .timings
                     .iter()
                     .filter(|(k, _)| {
@@ -290,6 +290,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     })
                     .map(|(k, v)| (k.clone(), *v))
                     .collect();
+                // The same registration before the patch fit (one run gives both figures).
+                let before = match &out.before_patch_fit {
+                    Some(v) => {
+                        let pred = project_onto(&target.v, &target.f, v, "target")?;
+                        let b = summarize(&geodesic_errors(&target.v, &target.f, &pred, &gt)?);
+                        let o = opposed_face_fraction(v, &source.f, &target.v, &target.f)?;
+                        matches.insert("patch_fit_before_mean".to_string(), b.mean);
+                        matches.insert("patch_fit_before_opposed".to_string(), o);
+                        format!(
+                            " (before the patch fit {:.2}, opposed {:.2}%)",
+                            b.mean,
+                            100.0 * o
+                        )
+                    }
+                    None => String::new(),
+                };
                 let share = |w: &str, n: &str| {
                     let key = |s: &str| {
                         matches
@@ -305,7 +321,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     }
                 };
                 let line = format!(
-                    "{} {name} [{tier}]: mean {:.2}, PCK@5 {:.1}%, opposed faces {:.2}%, {seconds:.1} s, \
+                    "{} {name} [{tier}]: mean {:.2}{before}, PCK@5 {:.1}%, opposed faces {:.2}%, {seconds:.1} s, \
                      wrong matches {} (unfiltered {})",
                     rec.name,
                     s.mean,

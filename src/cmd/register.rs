@@ -84,7 +84,7 @@ pub struct Args {
     pub no_retry: bool,
     /// Keep the registered mesh as the registration leaves it (by default each part of the
     /// source, hands turned about the forearm included, is fitted rigidly to the part of
-    /// the target it was registered onto: the patch fit).
+    /// the target it was registered onto: the patch fit; `--refine-spectral` replaces it).
     #[arg(long)]
     pub no_patch_fit: bool,
     /// Re-render the deformed source and match it to the target again this many times

@@ -2,7 +2,8 @@
 //! against the ground truth, for comparing its settings without registering again:
 //! `cargo run --release -p stablescore-pipeline --example patch_fit_eval -- PAIRS_DIR BATCH_DIR [KEY=VALUE ...]`
 //! (PAIRS_DIR from `gen-pairs`, BATCH_DIR a `batch --no-patch-fit` output of it; keys are
-//! `PatchFitConfig` fields, e.g. `cover_radius=0.1 turns=1`).
+//! `PatchFitConfig` fields, e.g. `cover_radius=0.1 turns=1`; `PATCH_FIT_OUT=DIR` also writes
+//! the refined `registered.obj` of each pair under `DIR`).
 
 use std::path::PathBuf;
 
@@ -65,6 +66,14 @@ fn main() -> anyhow::Result<()> {
         let (e0, o0) = score(&x.v)?;
         let fit = fit_patches(&src, &tgt, &x.v, &cfg)?;
         let (e1, o1) = score(&fit.vertices)?;
+        // PATCH_FIT_OUT=DIR: also write DIR/<pair>/registered.obj (e.g. for error_parts).
+        if let Ok(out) = std::env::var("PATCH_FIT_OUT") {
+            let d = PathBuf::from(out).join(&name);
+            std::fs::create_dir_all(&d)?;
+            let mut m = x.clone();
+            m.v = fit.vertices.clone();
+            stablescore_mesh::io::save(&d.join("registered.obj"), &m)?;
+        }
         let r = &fit.report;
         println!(
             "{}: {e0:.2} -> {e1:.2} (opposed {:.2}% -> {:.2}%; {} patches, {} turned, score {:.4}, shift {:.4}, {:.2} s)",

@@ -134,7 +134,8 @@ pub struct PipelineConfig {
     /// Spectral (ZoomOut) refinement of the final map (`None`: the registration's map).
     pub spectral: Option<SpectralConfig>,
     /// The patch fit after the registration ([`crate::patch_fit`]; on by default, `None`
-    /// keeps the registered mesh as the registration left it).
+    /// keeps the registered mesh as the registration left it). Not applied with
+    /// [`spectral`](Self::spectral), whose final stage replaces the registered mesh.
     pub patch_fit: Option<PatchFitConfig>,
     /// The orientation search ([`OrientationSearch`]: [`OrientationSearch::auto`], the
     /// cheap default of `register`, or the full search of 24 axis-aligned + principal-axis
@@ -399,6 +400,8 @@ pub struct PipelineOutput {
     /// The spectrally refined maps (forward: per source vertex a target point; backward:
     /// per target vertex a source point), when [`PipelineConfig::spectral`] is set.
     pub refined_maps: Option<(Vec<SurfacePoint>, Vec<SurfacePoint>)>,
+    /// The registered vertices before the patch fit, when it ran (benchmarks compare both).
+    pub before_patch_fit: Option<Vec<DVec3>>,
 }
 
 /// Whether `m` carries an appearance the RGB renders can show: a UV texture (with UVs for
@@ -652,11 +655,14 @@ pub fn run_pipeline(
         (None, Some(search)) => job.with_rotation_search(source, target, search)?,
         (None, None) => job.resolutions(source, target)?,
     };
+    // The spectral refinement (opt-in) continues the registration's own Jacobians and
+    // replaces the registered mesh: it takes the place of the patch fit.
     if let Some(pc) = &cfg.patch_fit
+        && cfg.spectral.is_none()
         && !out.result.stopped_early
     {
         let fit = fit_patches(source, target, &out.result.vertices, pc)?;
-        out.result.vertices = fit.vertices;
+        out.before_patch_fit = Some(std::mem::replace(&mut out.result.vertices, fit.vertices));
         // The registration's Jacobian field no longer describes the vertices.
         out.result.field = None;
         let r = &fit.report;
@@ -1107,6 +1113,7 @@ impl Job<'_> {
             orientation: None,
             corr3d_matches: record.corr3d_matches,
             refined_maps: None,
+            before_patch_fit: None,
         })
     }
 
