@@ -92,7 +92,7 @@ impl Default for PatchFitConfig {
 pub struct PatchFitReport {
     /// Patches fitted (extremities and cover).
     pub patches: usize,
-    /// Extremities whose fit took a turn.
+    /// Extremity fits that took a turn (summed over the passes).
     pub turned: usize,
     /// Mean ICP score of the fitted patches.
     pub mean_score: f64,
@@ -241,6 +241,10 @@ fn fit_patches_once(
         registered.iter().all(|p| p.is_finite()),
         "patch fit: the registered positions are not all finite"
     );
+    stablescore_mesh::ops::check_indices(source.v.len(), &source.f)
+        .map_err(|e| anyhow::anyhow!("patch fit: source: {e}"))?;
+    stablescore_mesh::ops::check_indices(target.v.len(), &target.f)
+        .map_err(|e| anyhow::anyhow!("patch fit: target: {e}"))?;
     // The welded source (UV seams and duplicates merged), its registered positions.
     let cs = clean(source, &CleanOptions::default());
     let sm = &cs.mesh;

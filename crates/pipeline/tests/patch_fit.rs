@@ -154,4 +154,11 @@ fn an_exact_registration_stays_and_bad_input_is_an_error() {
         .map(|e| e.to_string())
         .unwrap_or_default();
     assert!(err.contains("finite"), "{err}");
+    let mut broken = target.clone();
+    broken.f[0][1] = broken.v.len() as u32;
+    let err = fit_patches(&source, &broken, &target.v, &PatchFitConfig::default())
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(err.contains("target"), "{err}");
 }
