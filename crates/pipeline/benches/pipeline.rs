@@ -142,6 +142,13 @@ fn main() -> anyhow::Result<()> {
             g("register_s")
         ),
     }
+    let t = |k: &str| out.timings.get(k).copied().unwrap_or(0.0);
+    println!(
+        "| patch fit ({:.0} patches, {:.0} turned) | {:.2} |",
+        t("patch_fit_patches"),
+        t("patch_fit_turned"),
+        t("patch_fit_s")
+    );
     println!("| correspondence (both directions) | {corr_s:.2} |");
     println!("| outputs (OBJ, maps, previews, report) | {out_s:.2} |");
     println!("| **total (after model load)** | **{total:.2}** |");
