@@ -286,20 +286,22 @@ impl EdgeGraph {
             if out.len() == k {
                 break;
             }
-            heap.push(Entry {
-                dist: 0.0,
-                vertex: next as u32,
-            });
-            self.run(&mut dist, &mut heap, |_, _| {}, None);
-            let mut best = (f64::NEG_INFINITY, usize::MAX);
-            for (i, &d) in dist.iter().enumerate() {
-                if !selected[i] && d > best.0 {
-                    best = (d, i);
-                }
-            }
-            next = best.1;
+            self.grow(&mut dist, &mut heap, next);
+            next = farthest(&dist, |i, _| !selected[i]).1;
         }
         out
+    }
+
+    /// One more sample of a farthest-point loop: `dist` (kept up to date incrementally,
+    /// `min` over the samples so far) is lowered from `sample` by a Dijkstra that expands
+    /// only the vertices it improves.
+    fn grow(&self, dist: &mut [f64], heap: &mut BinaryHeap<Entry>, sample: usize) {
+        dist[sample] = 0.0;
+        heap.push(Entry {
+            dist: 0.0,
+            vertex: sample as u32,
+        });
+        self.run(dist, heap, |_, _| {}, None);
     }
 
     /// Geodesic ball: every vertex `i` with `d(center, i) < radius`, with its distance,
@@ -347,18 +349,8 @@ impl EdgeGraph {
         let mut heap = BinaryHeap::new();
         while out.len() < max_k.min(n) {
             out.push(next);
-            dist[next] = 0.0;
-            heap.push(Entry {
-                dist: 0.0,
-                vertex: next as u32,
-            });
-            self.run(&mut dist, &mut heap, |_, _| {}, None);
-            let mut best = (f64::NEG_INFINITY, usize::MAX);
-            for (i, &d) in dist.iter().enumerate() {
-                if d.is_finite() && d > best.0 {
-                    best = (d, i);
-                }
-            }
+            self.grow(&mut dist, &mut heap, next);
+            let best = farthest(&dist, |_, d| d.is_finite());
             if best.0 < spacing || best.0 <= 0.0 {
                 match dist.iter().position(|d| d.is_infinite()) {
                     Some(i) => next = i,
@@ -445,4 +437,16 @@ pub fn map_distortion(
         })
         .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
     if n == 0 { f64::NAN } else { sum / n as f64 }
+}
+
+/// `(d, i)` with the largest `dist[i]` among the vertices `eligible(i, d)` admits (ties to
+/// the lowest index); `(-inf, usize::MAX)` when none is.
+fn farthest(dist: &[f64], eligible: impl Fn(usize, f64) -> bool) -> (f64, usize) {
+    let mut best = (f64::NEG_INFINITY, usize::MAX);
+    for (i, &d) in dist.iter().enumerate() {
+        if eligible(i, d) && d > best.0 {
+            best = (d, i);
+        }
+    }
+    best
 }

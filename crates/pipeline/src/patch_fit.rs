@@ -230,7 +230,6 @@ fn fit_patches_once(
     registered: &[DVec3],
     cfg: &PatchFitConfig,
 ) -> anyhow::Result<PatchFit> {
-    let t0 = Instant::now();
     anyhow::ensure!(
         registered.len() == source.v.len(),
         "patch fit: {} registered positions for {} source vertices",
@@ -257,10 +256,7 @@ fn fit_patches_once(
     }
     let unchanged = || PatchFit {
         vertices: registered.to_vec(),
-        report: PatchFitReport {
-            seconds: t0.elapsed().as_secs_f64(),
-            ..Default::default()
-        },
+        report: PatchFitReport::default(),
     };
     let sa = face_areas(&sm.v, &sm.f).iter().sum::<f64>().sqrt();
     let ta = face_areas(&target.v, &target.f).iter().sum::<f64>().sqrt();
@@ -413,16 +409,13 @@ fn fit_patches_once(
         return Ok(unchanged());
     }
     report.mean_score /= report.patches as f64;
+    // (`mean_shift` and `seconds` are filled in by `fit_patches`, over all passes.)
     let mut vertices = registered.to_vec();
-    let mut shift = 0.0;
     for (i, &k) in cs.vertex_map.iter().enumerate() {
         let k = k as usize;
         if k < n && wsum[k] > 0.0 {
             vertices[i] = acc[k] / wsum[k];
         }
-        shift += vertices[i].distance(registered[i]);
     }
-    report.mean_shift = shift / vertices.len().max(1) as f64 / ta;
-    report.seconds = t0.elapsed().as_secs_f64();
     Ok(PatchFit { vertices, report })
 }
