@@ -109,6 +109,24 @@ fn flow_guided_registration_runs_with_the_embedded_model() {
     assert!(report["final_losses"]["flow"].as_f64().unwrap().is_finite());
     assert!(out.join("flow/view_00_matches.png").exists());
     assert!(out.join("flow/view_01_flow.png").exists());
+    // The layout prior placed the source from the filter's anchors, unless switched off.
+    let timings = &report["timings"]["pipeline_s"];
+    assert!(
+        timings["prior_matches"].as_f64().unwrap() > 0.0,
+        "{timings}"
+    );
+    let off = dir.join("off");
+    register_with(
+        dir,
+        &off,
+        &["--iters", "50", "--views", "0:0,90:0", "--no-layout-prior"],
+    );
+    let report = self::report(&off);
+    assert!(
+        report["timings"]["pipeline_s"]
+            .get("prior_matches")
+            .is_none()
+    );
 }
 
 #[test]

@@ -23,9 +23,9 @@ use serde::{Deserialize, Serialize};
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
-    GeodesicFilterConfig, Guidance, OrientationSearch, PatchFitConfig, PipelineConfig, RetryConfig,
-    RotationSearch, SourcePreparation, SpectralConfig, correspondence_maps, run_pipeline,
-    write_outputs,
+    GeodesicFilterConfig, Guidance, LayoutPriorConfig, OrientationSearch, PatchFitConfig,
+    PipelineConfig, RetryConfig, RotationSearch, SourcePreparation, SpectralConfig,
+    correspondence_maps, run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::eval::{geodesic_errors, summarize};
@@ -105,6 +105,9 @@ pub struct Args {
     /// Skip the patch fit (as `register --no-patch-fit`).
     #[arg(long)]
     pub no_patch_fit: bool,
+    /// No layout prior (as `register --no-layout-prior`).
+    #[arg(long)]
+    pub no_layout_prior: bool,
     /// Re-render / re-match stages (as `register --refine`).
     #[arg(long, default_value_t = 0)]
     pub refine: usize,
@@ -636,6 +639,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         geodesic_filter: (!args.no_geodesic_filter).then(GeodesicFilterConfig::default),
         retry: (!args.no_retry).then(RetryConfig::default),
         patch_fit: (!args.no_patch_fit).then(PatchFitConfig::default),
+        layout_prior: (!args.no_layout_prior).then(LayoutPriorConfig::default),
         orientation: match args.orientation.trim().to_ascii_lowercase().as_str() {
             "auto" if args.guidance == Guidance::None || args.search_rotation => None,
             "auto" => Some(OrientationSearch::auto()),
@@ -661,6 +665,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "geodesic_filter": !args.no_geodesic_filter,
         "retry": !args.no_retry,
         "patch_fit": !args.no_patch_fit,
+        "layout_prior": !args.no_layout_prior,
         "model": args.model.as_ref().map(|m| m.display().to_string()),
         "backbone_weights": args.backbone_weights.as_ref().map(|m| m.display().to_string()),
     });

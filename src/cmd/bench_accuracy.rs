@@ -58,6 +58,9 @@ pub enum Variant {
     /// Semantic flow without the patch fit (the registered mesh as the registration
     /// leaves it).
     FlowNoPatchFit,
+    /// Semantic flow without the layout prior (the geodesic trilateration pull of the proxy
+    /// stage).
+    FlowNoPrior,
 }
 
 /// The variant as spelled on the command line (`flow-rot`, `no-shear`, ...).
@@ -177,6 +180,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let mut geodesic_filter = PipelineConfig::default().geodesic_filter;
                 let mut retry = PipelineConfig::default().retry;
                 let mut patch_fit = PipelineConfig::default().patch_fit;
+                let mut layout_prior = PipelineConfig::default().layout_prior;
                 let guidance = match variant {
                     Variant::Flow => Guidance::Flow,
                     Variant::None => Guidance::None,
@@ -233,6 +237,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         patch_fit = None;
                         Guidance::Flow
                     }
+                    Variant::FlowNoPrior => {
+                        layout_prior = None;
+                        Guidance::Flow
+                    }
                     Variant::FlowNoRematch => {
                         geodesic_filter = geodesic_filter.map(|g| GeodesicFilterConfig {
                             rematch: false,
@@ -252,6 +260,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     geodesic_filter,
                     retry,
                     patch_fit,
+                    layout_prior,
                     match_truth: Some(truth.clone()),
                     ..Default::default()
                 };
@@ -284,7 +293,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .timings
                     .iter()
                     .filter(|(k, _)| {
-                        ["match_", "geo_", "check_", "retry_", "patch_fit_"]
+                        ["match_", "geo_", "check_", "retry_", "patch_fit_", "prior_"]
                             .iter()
                             .any(|p| k.contains(p))
                     })

@@ -10,8 +10,9 @@ use anyhow::bail;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::park_unreferenced;
 use stablescore_pipeline::{
-    GeodesicFilterConfig, Guidance, OrientationSearch, PatchFitConfig, PipelineConfig, RetryConfig,
-    RotationSearch, SpectralConfig, UpAxis, correspondence_maps, run_pipeline, write_outputs,
+    GeodesicFilterConfig, Guidance, LayoutPriorConfig, OrientationSearch, PatchFitConfig,
+    PipelineConfig, RetryConfig, RotationSearch, SpectralConfig, UpAxis, correspondence_maps,
+    run_pipeline, write_outputs,
 };
 use stablescore_register::correspond::project_onto;
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
@@ -87,6 +88,11 @@ pub struct Args {
     /// the target it was registered onto: the patch fit; `--refine-spectral` replaces it).
     #[arg(long)]
     pub no_patch_fit: bool,
+    /// No layout prior (by default the coarse stage is pulled, early on and fading, towards
+    /// a placement of every source vertex made from the geodesic distances to the matches
+    /// that agree, so that a limb the 2D model sees poorly goes to the right limb).
+    #[arg(long)]
+    pub no_layout_prior: bool,
     /// Re-render the deformed source and match it to the target again this many times
     /// (the iterations are split evenly between the stages).
     #[arg(long, default_value_t = 0)]
@@ -210,6 +216,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         geodesic_filter: (!args.no_geodesic_filter).then(GeodesicFilterConfig::default),
         retry: (!args.no_retry).then(RetryConfig::default),
         patch_fit: (!args.no_patch_fit).then(PatchFitConfig::default),
+        layout_prior: (!args.no_layout_prior).then(LayoutPriorConfig::default),
         orientation,
         up,
         ..Default::default()

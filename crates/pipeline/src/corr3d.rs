@@ -157,6 +157,7 @@ pub struct Corr3dLoss {
     /// `[M]` weights summing to 1.
     weight: Tensor<1>,
     eps: f64,
+    name: &'static str,
 }
 
 impl Corr3dLoss {
@@ -196,13 +197,19 @@ impl Corr3dLoss {
             goal: Tensor::<2>::from_data(TensorData::new(goal, [m, 3]), device),
             weight: Tensor::<1>::from_data(TensorData::new(w, [m]), device),
             eps,
+            name: "corr3d",
         })
+    }
+
+    /// The same term reported under another name (e.g. the layout prior's pull).
+    pub fn named(self, name: &'static str) -> Self {
+        Self { name, ..self }
     }
 }
 
 impl Loss for Corr3dLoss {
     fn name(&self) -> &str {
-        "corr3d"
+        self.name
     }
 
     fn loss(&self, phi: &Tensor<2>, _iter: usize) -> Tensor<1> {

@@ -105,6 +105,8 @@ pub struct GeodesicFilterReport {
 pub struct AnchorDistances {
     pub ds: Vec<Vec<f64>>,
     pub dt: Vec<Vec<f64>>,
+    /// The anchors' `(source vertex, target vertex)`, row by row.
+    pub pairs: Vec<(u32, u32)>,
 }
 
 impl AnchorDistances {
@@ -280,6 +282,10 @@ pub fn filter_votes(
         dt: inliers
             .iter()
             .map(|&i| std::mem::take(&mut dt[i]))
+            .collect(),
+        pairs: inliers
+            .iter()
+            .map(|&i| (votes[anchors[i]].s_vertex, votes[anchors[i]].t_vertex))
             .collect(),
     };
     let kept: Vec<bool> = votes

@@ -5,6 +5,8 @@
 //! - [`consensus`]: multi-view consistency filter of the flows;
 //! - [`geodesic_filter`]: geodesic consistency filter of the flows (limbs matched to the
 //!   wrong limb);
+//! - [`layout_prior`]: geodesic trilateration of the source from the filter's anchors, a
+//!   fading 3D pull that puts poorly matched limbs on the right limb;
 //! - [`rematch`]: geodesically guided re-matching of the cells left without a match;
 //! - [`flow_loss`]: the rendered-flow loss `L_flow = sum_i ||S~^i - S^i||_1` as a fixed
 //!   sparse linear map of the projected deformed vertices;
@@ -18,6 +20,7 @@ pub mod consensus;
 pub mod corr3d;
 pub mod flow_loss;
 pub mod geodesic_filter;
+pub mod layout_prior;
 pub mod oracle;
 pub mod orientation;
 pub mod outputs;
@@ -29,6 +32,7 @@ pub mod spectral;
 pub use consensus::{ConsensusConfig, multiview_consensus};
 pub use flow_loss::{FlowLoss, FlowTarget};
 pub use geodesic_filter::{GeodesicFilterConfig, GeodesicFilterReport, geodesic_consistency};
+pub use layout_prior::{LayoutPriorConfig, trilaterate};
 pub use oracle::OracleMap;
 pub use orientation::{OrientationChoice, OrientationSearch, search_orientation};
 pub use outputs::{Maps, correspondence_maps, write_outputs};

@@ -23,6 +23,9 @@ use crate::consensus::{ConsensusConfig, flow_votes, multiview_consensus};
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
 use crate::geodesic_filter::{GeodesicFilterConfig, geodesic_consistency};
+use crate::layout_prior::{
+    LayoutPriorConfig, consistent_anchors, prior_matches, select_anchors, trilaterate,
+};
 use crate::oracle::OracleMap;
 use crate::orientation::{
     OrientationChoice, OrientationSearch, consistency_score, search_orientation,
@@ -158,6 +161,12 @@ pub struct PipelineConfig {
     /// `None`: no check). On by default: on the dev pairs it fired on the three limb
     /// failures of 20 pairs and on none of the others (docs/benchmarks.md).
     pub retry: Option<RetryConfig>,
+    /// A fading 3D pull of every source vertex towards its geodesic trilateration from the
+    /// filter's inlier anchors ([`crate::layout_prior`]; `None`: none). Needs the geodesic
+    /// filter; applied in the coarse-to-fine schedule's proxy stage (and its retry), not in
+    /// the full-resolution stage. On by default: on the dev pairs it put every limb that the
+    /// registration alone put in the wrong place on the right limb (docs/benchmarks.md).
+    pub layout_prior: Option<LayoutPriorConfig>,
 }
 
 /// A second attempt at the proxy stage when its map breaks the body's geodesic distances
@@ -297,6 +306,7 @@ impl Default for PipelineConfig {
             oracle: None,
             prepared: None,
             retry: Some(RetryConfig::default()),
+            layout_prior: Some(LayoutPriorConfig::default()),
         }
     }
 }
@@ -724,6 +734,8 @@ struct Job<'a> {
 /// The semantic guidance of one stage: the loss term and what it was made from.
 struct Guide {
     loss: Box<dyn stablescore_register::Loss>,
+    /// The layout prior's pull and its `(weight, fade)`.
+    prior: Option<(Box<dyn stablescore_register::Loss>, f64, f64)>,
     record: GuideRecord,
 }
 
@@ -981,6 +993,7 @@ impl Job<'_> {
                 ..self.cfg.register.clone()
             },
             geodesic_filter: fine_filter,
+            layout_prior: None,
             ..self.cfg.clone()
         };
         let fine_ctl = RunControl {
@@ -1095,6 +1108,9 @@ impl Job<'_> {
         let record = match guide {
             Some(g) => {
                 reg.add_loss(self.cfg.register.lambda_flow, g.loss);
+                if let Some((loss, weight, fade)) = g.prior {
+                    reg.add_fading_loss(weight, fade, loss);
+                }
                 g.record
             }
             None => GuideRecord::default(),
@@ -1208,6 +1224,7 @@ impl Job<'_> {
         timings.insert("corr3d_s".to_string(), t.elapsed().as_secs_f64());
         Ok(Guide {
             loss: Box::new(loss),
+            prior: None,
             record: GuideRecord {
                 source_views: r.source_images,
                 target_views: r.target_images,
@@ -1266,6 +1283,7 @@ impl Job<'_> {
             keep_only(&mut flows, &keep);
             timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
         }
+        let mut prior = None;
         if let Some(g) = &cfg.geodesic_filter {
             let t = Instant::now();
             let (keep, report, anchors) = geodesic_consistency(
@@ -1320,6 +1338,57 @@ impl Job<'_> {
                 timings.insert("geo_rematched".to_string(), n as f64);
                 timings.insert("geo_rematch_s".to_string(), t.elapsed().as_secs_f64());
             }
+            if let (Some(lp), Some(anchors)) = (&cfg.layout_prior, &anchors) {
+                let t = Instant::now();
+                let keep = consistent_anchors(anchors, g, lp.check_near, lp.check_share);
+                timings.insert("prior_anchors".to_string(), keep.len() as f64);
+                let clean = select_anchors(anchors, &keep);
+                if let Some(truth) = &cfg.match_truth {
+                    let truth = truth.truth_of(sv, &reg.source_frame(), &reg.target_frame());
+                    let tv = reg.target_vertices();
+                    let wrong = |pairs: &[(u32, u32)]| {
+                        pairs
+                            .iter()
+                            .filter(|(s, t)| {
+                                tv[*t as usize].distance(truth[*s as usize]) > WRONG_MATCH_DISTANCE
+                            })
+                            .count() as f64
+                    };
+                    timings.insert("prior_anchors_in".to_string(), anchors.pairs.len() as f64);
+                    timings.insert("prior_anchors_in_wrong".to_string(), wrong(&anchors.pairs));
+                    timings.insert("prior_anchors_wrong".to_string(), wrong(&clean.pairs));
+                }
+                let placements = trilaterate(&clean, g, lp.near, lp.max_candidates);
+                let matches = prior_matches(&placements, lp.max_residual);
+                timings.insert("prior_matches".to_string(), matches.len() as f64);
+                if let Some(truth) = &cfg.match_truth {
+                    let truth = truth.truth_of(sv, &reg.source_frame(), &reg.target_frame());
+                    let tv = reg.target_vertices();
+                    let d: Vec<f64> = matches
+                        .iter()
+                        .map(|m| tv[m.target as usize].distance(truth[m.source as usize]))
+                        .collect();
+                    let n = d.len().max(1) as f64;
+                    let wrong = d.iter().filter(|&&x| x > WRONG_MATCH_DISTANCE).count();
+                    timings.insert("prior_match_error".to_string(), d.iter().sum::<f64>() / n);
+                    timings.insert("prior_match_wrong".to_string(), wrong as f64 / n);
+                }
+                if !matches.is_empty() {
+                    let loss = Corr3dLoss::new(
+                        &matches,
+                        reg.target_vertices(),
+                        cfg.register.chamfer.eps,
+                        &self.device,
+                    )?
+                    .named("layout_prior");
+                    prior = Some((
+                        Box::new(loss) as Box<dyn stablescore_register::Loss>,
+                        lp.weight,
+                        lp.fade,
+                    ));
+                }
+                timings.insert("prior_s".to_string(), t.elapsed().as_secs_f64());
+            }
         }
         if let Some(truth) = &cfg.match_truth {
             let (n, wrong, err, coverage) = wrong_matches(truth, reg, &r, &flows);
@@ -1348,6 +1417,7 @@ impl Job<'_> {
         )?;
         Ok(Guide {
             loss: Box::new(loss),
+            prior,
             record: GuideRecord {
                 source_views: r.source_images,
                 target_views: r.target_images,

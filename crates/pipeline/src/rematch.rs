@@ -223,6 +223,10 @@ mod tests {
         let anchors = AnchorDistances {
             ds: d.clone(),
             dt: d,
+            pairs: anchor_vertices
+                .iter()
+                .map(|&a| (a as u32, a as u32))
+                .collect(),
         };
         let (r, pf) = raster();
         let (gs, gt) = grids();

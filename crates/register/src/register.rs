@@ -66,6 +66,9 @@ enum Weight {
     Geometry(f64),
     /// The identity term: `lambda_identity_start` decaying to `lambda_identity_end`.
     IdentityDecay,
+    /// `(w, fade)`: `w` falling linearly to 0 at `fade` of the run (a prior that should
+    /// only steer the start).
+    Fading(f64, f64),
 }
 
 impl Weight {
@@ -74,6 +77,14 @@ impl Weight {
             Weight::Constant(w) => w,
             Weight::Geometry(w) => w * cfg.geometry_ramp(it, n_iter),
             Weight::IdentityDecay => cfg.lambda_identity(it, n_iter),
+            Weight::Fading(w, fade) => {
+                let end = fade * n_iter as f64;
+                if end <= 0.0 {
+                    0.0
+                } else {
+                    w * (1.0 - it as f64 / end).max(0.0)
+                }
+            }
         }
     }
 }
@@ -396,6 +407,15 @@ impl Registrar {
         });
     }
 
+    /// Adds a term whose weight falls linearly from `weight` to 0 at `fade` (a share of
+    /// the run's iterations); once faded it is no longer evaluated.
+    pub fn add_fading_loss(&mut self, weight: f64, fade: f64, loss: Box<dyn Loss>) {
+        self.losses.push(WeightedLoss {
+            weight: Weight::Fading(weight, fade),
+            loss,
+        });
+    }
+
     pub fn config(&self) -> &RegisterConfig {
         &self.cfg
     }
@@ -576,12 +596,12 @@ impl Registrar {
                 });
             };
             for wl in &self.losses {
+                let w = wl.weight.at(cfg, it, n_iter);
+                if w == 0.0 && matches!(wl.weight, Weight::Fading(..)) {
+                    continue; // a faded prior costs nothing
+                }
                 let t = Instant::now();
-                add(
-                    wl.loss.name(),
-                    wl.loss.loss(&phi, it),
-                    wl.weight.at(cfg, it, n_iter),
-                );
+                add(wl.loss.name(), wl.loss.loss(&phi, it), w);
                 clock.add_loss(wl.loss.name(), t);
             }
             let t = Instant::now();
@@ -685,6 +705,19 @@ pub fn register(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_fading_weight_falls_linearly_to_zero() {
+        let cfg = RegisterConfig::default();
+        let w = Weight::Fading(2.0, 0.5);
+        let at = |it| w.at(&cfg, it, 100);
+        assert_eq!(at(0), 2.0);
+        assert!((at(25) - 1.0).abs() < 1e-12);
+        assert!((at(40) - 0.4).abs() < 1e-12);
+        assert_eq!(at(50), 0.0);
+        assert_eq!(at(99), 0.0);
+        assert_eq!(Weight::Fading(2.0, 0.0).at(&cfg, 0, 100), 0.0);
+    }
 
     #[test]
     fn convergence_stops_on_a_plateau_only_when_enabled() {
