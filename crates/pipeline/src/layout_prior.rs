@@ -51,7 +51,7 @@ pub struct LayoutPriorConfig {
 impl Default for LayoutPriorConfig {
     fn default() -> Self {
         Self {
-            weight: 50.0,
+            weight: 100.0,
             fade: 0.5,
             near: 24,
             max_residual: 1.0,
