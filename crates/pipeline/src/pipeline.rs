@@ -22,7 +22,7 @@ use stablescore_render::{self as render, BACKGROUND, Camera, Raster, RigConfig, 
 use crate::consensus::{ConsensusConfig, flow_votes, multiview_consensus};
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
-use crate::geodesic_filter::{GeodesicFilterConfig, geodesic_consistency};
+use crate::geodesic_filter::{AnchorDistances, GeodesicFilterConfig, geodesic_consistency};
 use crate::layout_prior::{
     LayoutPriorConfig, consistent_anchors, prior_matches, select_anchors, trilaterate,
 };
@@ -734,9 +734,16 @@ struct Job<'a> {
 /// The semantic guidance of one stage: the loss term and what it was made from.
 struct Guide {
     loss: Box<dyn stablescore_register::Loss>,
-    /// The layout prior's pull and its `(weight, fade)`.
-    prior: Option<(Box<dyn stablescore_register::Loss>, f64, f64)>,
+    prior: Option<Prior>,
     record: GuideRecord,
+}
+
+/// The layout prior's pull: its term, starting weight and the share of the run over which
+/// the weight fades to 0.
+struct Prior {
+    loss: Box<dyn stablescore_register::Loss>,
+    weight: f64,
+    fade: f64,
 }
 
 /// What a guidance term was made from (reported in [`PipelineOutput`]).
@@ -1108,8 +1115,8 @@ impl Job<'_> {
         let record = match guide {
             Some(g) => {
                 reg.add_loss(self.cfg.register.lambda_flow, g.loss);
-                if let Some((loss, weight, fade)) = g.prior {
-                    reg.add_fading_loss(weight, fade, loss);
+                if let Some(p) = g.prior {
+                    reg.add_fading_loss(p.weight, p.fade, p.loss);
                 }
                 g.record
             }
@@ -1339,55 +1346,7 @@ impl Job<'_> {
                 timings.insert("geo_rematch_s".to_string(), t.elapsed().as_secs_f64());
             }
             if let (Some(lp), Some(anchors)) = (&cfg.layout_prior, &anchors) {
-                let t = Instant::now();
-                let keep = consistent_anchors(anchors, g, lp.check_near, lp.check_share);
-                timings.insert("prior_anchors".to_string(), keep.len() as f64);
-                let clean = select_anchors(anchors, &keep);
-                if let Some(truth) = &cfg.match_truth {
-                    let truth = truth.truth_of(sv, &reg.source_frame(), &reg.target_frame());
-                    let tv = reg.target_vertices();
-                    let wrong = |pairs: &[(u32, u32)]| {
-                        pairs
-                            .iter()
-                            .filter(|(s, t)| {
-                                tv[*t as usize].distance(truth[*s as usize]) > WRONG_MATCH_DISTANCE
-                            })
-                            .count() as f64
-                    };
-                    timings.insert("prior_anchors_in".to_string(), anchors.pairs.len() as f64);
-                    timings.insert("prior_anchors_in_wrong".to_string(), wrong(&anchors.pairs));
-                    timings.insert("prior_anchors_wrong".to_string(), wrong(&clean.pairs));
-                }
-                let placements = trilaterate(&clean, g, lp.near, lp.max_candidates);
-                let matches = prior_matches(&placements, lp.max_residual);
-                timings.insert("prior_matches".to_string(), matches.len() as f64);
-                if let Some(truth) = &cfg.match_truth {
-                    let truth = truth.truth_of(sv, &reg.source_frame(), &reg.target_frame());
-                    let tv = reg.target_vertices();
-                    let d: Vec<f64> = matches
-                        .iter()
-                        .map(|m| tv[m.target as usize].distance(truth[m.source as usize]))
-                        .collect();
-                    let n = d.len().max(1) as f64;
-                    let wrong = d.iter().filter(|&&x| x > WRONG_MATCH_DISTANCE).count();
-                    timings.insert("prior_match_error".to_string(), d.iter().sum::<f64>() / n);
-                    timings.insert("prior_match_wrong".to_string(), wrong as f64 / n);
-                }
-                if !matches.is_empty() {
-                    let loss = Corr3dLoss::new(
-                        &matches,
-                        reg.target_vertices(),
-                        cfg.register.chamfer.eps,
-                        &self.device,
-                    )?
-                    .named("layout_prior");
-                    prior = Some((
-                        Box::new(loss) as Box<dyn stablescore_register::Loss>,
-                        lp.weight,
-                        lp.fade,
-                    ));
-                }
-                timings.insert("prior_s".to_string(), t.elapsed().as_secs_f64());
+                prior = self.layout_prior(reg, anchors, g, lp, timings)?;
             }
         }
         if let Some(truth) = &cfg.match_truth {
@@ -1426,6 +1385,63 @@ impl Job<'_> {
                 corr3d_matches: 0,
             },
         })
+    }
+
+    /// The layout prior's pull ([`crate::layout_prior`]) from the filter's inlier anchors:
+    /// the anchors checked on both meshes, every source vertex trilaterated, the placements
+    /// as a 3D correspondence term (`None` when nothing could be placed). With
+    /// `match_truth`, the anchors' and placements' errors go into `timings` (`prior_*`).
+    fn layout_prior(
+        &self,
+        reg: &Registrar,
+        anchors: &AnchorDistances,
+        filter: &GeodesicFilterConfig,
+        lp: &LayoutPriorConfig,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<Option<Prior>> {
+        let t = Instant::now();
+        let keep = consistent_anchors(anchors, filter, lp.check_near, lp.check_share);
+        let clean = select_anchors(anchors, &keep);
+        let placements = trilaterate(&clean, filter, lp.near, lp.max_candidates);
+        let matches = prior_matches(&placements, lp.max_residual);
+        timings.insert("prior_anchors".to_string(), keep.len() as f64);
+        timings.insert("prior_matches".to_string(), matches.len() as f64);
+        let tv = reg.target_vertices();
+        if let Some(truth) = &self.cfg.match_truth {
+            let truth = truth.truth_of(
+                reg.source_vertices(),
+                &reg.source_frame(),
+                &reg.target_frame(),
+            );
+            let off = |s: u32, t: u32| tv[t as usize].distance(truth[s as usize]);
+            let wrong = |pairs: &[(u32, u32)]| {
+                pairs
+                    .iter()
+                    .filter(|(s, t)| off(*s, *t) > WRONG_MATCH_DISTANCE)
+                    .count() as f64
+            };
+            let d: Vec<f64> = matches.iter().map(|m| off(m.source, m.target)).collect();
+            let n = d.len().max(1) as f64;
+            let far = d.iter().filter(|&&x| x > WRONG_MATCH_DISTANCE).count() as f64;
+            timings.insert("prior_anchors_in".to_string(), anchors.pairs.len() as f64);
+            timings.insert("prior_anchors_in_wrong".to_string(), wrong(&anchors.pairs));
+            timings.insert("prior_anchors_wrong".to_string(), wrong(&clean.pairs));
+            timings.insert("prior_match_error".to_string(), d.iter().sum::<f64>() / n);
+            timings.insert("prior_match_wrong".to_string(), far / n);
+        }
+        let prior = if matches.is_empty() {
+            None
+        } else {
+            let loss = Corr3dLoss::new(&matches, tv, self.cfg.register.chamfer.eps, &self.device)?
+                .named("layout_prior");
+            Some(Prior {
+                loss: Box::new(loss),
+                weight: lp.weight,
+                fade: lp.fade,
+            })
+        };
+        timings.insert("prior_s".to_string(), t.elapsed().as_secs_f64());
+        Ok(prior)
     }
 }
 
