@@ -67,9 +67,9 @@ impl Default for LayoutPriorConfig {
 /// small group of consistently wrong anchors (a hand matched to the hip it hangs against)
 /// passes; the anchors *near the wrong place on the target* (the hip's) see it: its source
 /// distance to them is an arm's length, its target distance none. Each anchor's agreement is
-/// the smaller of two shares: of its `near` nearest other anchors on the source (by `d_S`
-/// from its source vertex) and of its `near` nearest on the target (by `d_T` from its target
-/// vertex), each judged by the filter's `agrees`, averaged. The anchor with the lowest
+/// the mean of two shares: of its `near` nearest other anchors on the source (by `d_S` from
+/// its source vertex) and of its `near` nearest on the target (by `d_T` from its target
+/// vertex) that agree with it by the filter's `agrees`. The anchor with the lowest
 /// agreement is removed while it is below `share`, one at a time with the neighbourhoods
 /// recomputed: a wrong anchor disagrees with its neighbours on both meshes, a right one
 /// next to the place the wrong ones were sent to only on the target, so the wrong ones go

@@ -164,7 +164,8 @@ pub struct PipelineConfig {
     /// A fading 3D pull of every source vertex towards its geodesic trilateration from the
     /// filter's inlier anchors ([`crate::layout_prior`]; `None`: none). Needs the geodesic
     /// filter; applied in the coarse-to-fine schedule's proxy stage (and its retry), not in
-    /// the full-resolution stage. On by default: on the dev pairs it put every limb that the
+    /// the full-resolution stage (a source too small for the proxy gets it in its one
+    /// stage, and `refine_rounds` stages each get it). On by default: on the dev pairs it put every limb that the
     /// registration alone put in the wrong place on the right limb (docs/benchmarks.md).
     pub layout_prior: Option<LayoutPriorConfig>,
 }
