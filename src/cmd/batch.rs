@@ -22,6 +22,7 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
+use stablescore_pipeline::batch_pairs::{Pair, folder_pairs, gen_pairs, read_manifest};
 use stablescore_pipeline::{
     GeodesicFilterConfig, Guidance, LayoutPriorConfig, OrientationSearch, PatchFitConfig,
     PipelineConfig, RetryConfig, RotationSearch, SourcePreparation, SpectralConfig,
@@ -31,10 +32,8 @@ use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::eval::{geodesic_errors, summarize};
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
+use super::common::InputArgs;
 use super::common::{self, Backend};
-
-/// Mesh file extensions that `--targets DIR` picks up (lower case).
-const MESH_EXTENSIONS: [&str; 5] = ["obj", "off", "ply", "gltf", "glb"];
 
 /// The marker written last into a finished pair's folder.
 const DONE: &str = "done.json";
@@ -126,6 +125,8 @@ pub struct Args {
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 fn parse_shard(s: &str) -> Result<(usize, usize), String> {
@@ -144,36 +145,6 @@ fn parse_shard(s: &str) -> Result<(usize, usize), String> {
         return Err(format!("'{s}': need 0 <= I < N"));
     }
     Ok((i, n))
-}
-
-/// One manifest entry.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Entry {
-    source: PathBuf,
-    target: PathBuf,
-    #[serde(default)]
-    gt: Option<PathBuf>,
-    /// The pair's output folder (relative to OUT); also its name.
-    #[serde(default, alias = "name")]
-    out: Option<PathBuf>,
-}
-
-#[derive(Deserialize)]
-#[serde(untagged)]
-enum ManifestFile {
-    List(Vec<Entry>),
-    Table { pairs: Vec<Entry> },
-}
-
-/// A pair to run, paths resolved.
-#[derive(Clone, Debug)]
-struct Pair {
-    name: String,
-    source: PathBuf,
-    target: PathBuf,
-    gt: Option<PathBuf>,
-    dir: PathBuf,
 }
 
 /// Outcome of one pair.
@@ -246,202 +217,6 @@ impl Record {
     }
 }
 
-fn stem(p: &Path) -> String {
-    p.file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "mesh".into())
-}
-
-fn parent_name(p: &Path) -> String {
-    p.parent()
-        .and_then(|d| d.file_name())
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default()
-}
-
-/// A folder name: characters other than letters, digits, `.`, `_`, `-` become `_`.
-fn sanitize(s: &str) -> String {
-    let t: String = s
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    if t.is_empty() || t.chars().all(|c| c == '.') {
-        "pair".into()
-    } else {
-        t
-    }
-}
-
-/// A way to name a pair from its source and target paths.
-type NameScheme = dyn Fn(&Path, &Path) -> String;
-
-/// Default names: the first scheme under which all names differ (target stem; source and
-/// target stems; with the target's folder), else numbered.
-fn default_names(pairs: &[(PathBuf, PathBuf)]) -> Vec<String> {
-    let schemes: [&NameScheme; 3] = [
-        &|_s, t| stem(t),
-        &|s, t| format!("{}__{}", stem(s), stem(t)),
-        &|s, t| format!("{}__{}__{}", parent_name(t), stem(s), stem(t)),
-    ];
-    for scheme in schemes {
-        let names: Vec<String> = pairs.iter().map(|(s, t)| sanitize(&scheme(s, t))).collect();
-        let set: HashSet<&String> = names.iter().collect();
-        if set.len() == names.len() {
-            return names;
-        }
-    }
-    pairs
-        .iter()
-        .enumerate()
-        .map(|(k, (_, t))| sanitize(&format!("pair_{k:04}_{}", stem(t))))
-        .collect()
-}
-
-/// Reads a manifest (JSON or TOML by extension; other extensions: JSON, then TOML).
-fn read_manifest(path: &Path, out: &Path) -> anyhow::Result<Vec<Pair>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read manifest {}", path.display()))?;
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_lowercase())
-        .unwrap_or_default();
-    let parsed: ManifestFile = match ext.as_str() {
-        "json" => serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a JSON manifest", path.display()))?,
-        "toml" => toml::from_str(&text)
-            .with_context(|| format!("{}: not a TOML manifest", path.display()))?,
-        _ => match serde_json::from_str(&text) {
-            Ok(m) => m,
-            Err(_) => toml::from_str(&text).with_context(|| {
-                format!("{}: neither a JSON nor a TOML manifest", path.display())
-            })?,
-        },
-    };
-    let entries = match parsed {
-        ManifestFile::List(v) => v,
-        ManifestFile::Table { pairs } => pairs,
-    };
-    let base = path.parent().unwrap_or(Path::new(""));
-    let resolve = |p: &Path| {
-        if p.is_absolute() {
-            p.to_path_buf()
-        } else {
-            base.join(p)
-        }
-    };
-    let st: Vec<(PathBuf, PathBuf)> = entries
-        .iter()
-        .map(|e| (resolve(&e.source), resolve(&e.target)))
-        .collect();
-    let names = default_names(&st);
-    let mut pairs = Vec::new();
-    for (k, e) in entries.iter().enumerate() {
-        let (name, dir) = match &e.out {
-            Some(o) if o.is_absolute() => (o.display().to_string(), o.clone()),
-            Some(o) => {
-                if o.components()
-                    .any(|c| !matches!(c, std::path::Component::Normal(_)))
-                {
-                    bail!(
-                        "{}: pair {k}: out '{}' must be a plain relative folder (no '..')",
-                        path.display(),
-                        o.display()
-                    );
-                }
-                (o.display().to_string(), out.join(o))
-            }
-            None => (names[k].clone(), out.join(&names[k])),
-        };
-        pairs.push(Pair {
-            name,
-            source: st[k].0.clone(),
-            target: st[k].1.clone(),
-            gt: e.gt.as_deref().map(resolve),
-            dir,
-        });
-    }
-    Ok(pairs)
-}
-
-/// `--source S --targets DIR`: every mesh file of DIR (sorted), the source itself excluded.
-fn folder_pairs(source: &Path, dir: &Path, out: &Path) -> anyhow::Result<Vec<Pair>> {
-    let rd = std::fs::read_dir(dir)
-        .with_context(|| format!("cannot read the targets folder {}", dir.display()))?;
-    let src_canon = std::fs::canonicalize(source).ok();
-    let mut targets = Vec::new();
-    for e in rd {
-        let p = e
-            .with_context(|| format!("cannot list {}", dir.display()))?
-            .path();
-        let ext = p
-            .extension()
-            .map(|e| e.to_string_lossy().to_lowercase())
-            .unwrap_or_default();
-        if !p.is_file() || !MESH_EXTENSIONS.contains(&ext.as_str()) {
-            continue;
-        }
-        if src_canon.is_some() && std::fs::canonicalize(&p).ok() == src_canon {
-            continue;
-        }
-        targets.push(p);
-    }
-    targets.sort();
-    let mut seen: HashMap<String, usize> = HashMap::new();
-    for t in &targets {
-        *seen.entry(stem(t)).or_default() += 1;
-    }
-    Ok(targets
-        .into_iter()
-        .map(|t| {
-            let name = if seen[&stem(&t)] > 1 {
-                sanitize(
-                    &t.file_name()
-                        .map(|n| n.to_string_lossy())
-                        .unwrap_or_default(),
-                )
-            } else {
-                sanitize(&stem(&t))
-            };
-            Pair {
-                dir: out.join(&name),
-                name,
-                source: source.to_path_buf(),
-                target: t,
-                gt: None,
-            }
-        })
-        .collect())
-}
-
-/// `--pairs DIR`: a gen-pairs folder (its `pairs.json`).
-fn gen_pairs(dir: &Path, out: &Path) -> anyhow::Result<Vec<Pair>> {
-    let index_path = dir.join("pairs.json");
-    let text = std::fs::read_to_string(&index_path)
-        .with_context(|| format!("cannot read {} (run gen-pairs first)", index_path.display()))?;
-    let index: stablescore_data_gen::pairs::PairsIndex = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a gen-pairs index", index_path.display()))?;
-    Ok(index
-        .pairs
-        .iter()
-        .map(|r| {
-            let pdir = dir.join(&r.name);
-            Pair {
-                name: r.name.clone(),
-                source: pdir.join("source.obj"),
-                target: pdir.join("target.obj"),
-                gt: Some(pdir.join("gt.txt")),
-                dir: out.join(sanitize(&r.name)),
-            }
-        })
-        .collect())
-}
-
 /// The pair's `done.json`, if it is complete for these settings.
 fn completed(p: &Pair, settings: &serde_json::Value) -> Option<Record> {
     let text = std::fs::read_to_string(p.dir.join(DONE)).ok()?;
@@ -464,6 +239,7 @@ fn completed(p: &Pair, settings: &serde_json::Value) -> Option<Record> {
 /// What every job shares.
 struct Shared<'a> {
     cfg: PipelineConfig,
+    inputs: InputArgs,
     model: Option<&'a LoadedModel>,
     infer: burn::tensor::Device,
     control: RunControl,
@@ -482,7 +258,7 @@ fn run_pair(p: &Pair, sh: &Shared) -> anyhow::Result<Record> {
         Some(Err(e)) => bail!("source {e}"),
         None => bail!("source {} was not loaded", p.source.display()),
     };
-    let target = stablescore_mesh::io::load(&p.target)?;
+    let target = sh.inputs.load(&p.target)?;
     let gt = match &p.gt {
         Some(g) => {
             let gt = read_ground_truth(g, target.v.len())?;
@@ -690,7 +466,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for &k in &todo {
         let s = &mine[k].source;
         if !sources.contains_key(s) {
-            let m = stablescore_mesh::io::load(s).map_err(|e| format!("{e}"));
+            let m = args.inputs.load(s).map_err(|e| format!("{e:#}"));
             sources.insert(s.clone(), m);
         }
     }
@@ -728,6 +504,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .unwrap_or_else(|| (cores / jobs).max(1));
     let shared = Shared {
         cfg,
+        inputs: args.inputs,
         model: model.as_ref(),
         infer,
         control: RunControl {
@@ -938,7 +715,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some((i, n)) if n > 1 => format!("batch_summary_shard_{i}_of_{n}.json"),
         _ => "batch_summary.json".to_string(),
     };
-    let summary_path = out_dir.join(summary_name);
+    let summary_path = stablescore_mesh::io::output_path(&out_dir, Path::new(&summary_name))
+        .map_err(anyhow::Error::msg)?;
     stablescore_mesh::io::atomic_write(
         &summary_path,
         serde_json::to_string_pretty(&summary)?.as_bytes(),

@@ -72,3 +72,30 @@ pub fn stop_flag() -> Arc<AtomicBool> {
     });
     stop
 }
+
+/// How the files that a mesh names (textures, material libraries, glTF buffers) are read.
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub struct InputArgs {
+    /// Let meshes read the files they name (glTF buffers and images, OBJ mtllib and
+    /// map_Kd) from outside their own folder: absolute paths, `..` above it, symlinks that
+    /// leave it. RISK: a mesh from elsewhere can then make this run read any file you can
+    /// read, and a texture read that way is embedded in the files `transfer` and `retopo`
+    /// write. Off by default (such references are refused with a warning). Devices, FIFOs
+    /// and files over the size caps are refused either way.
+    #[arg(long)]
+    pub allow_external_refs: bool,
+}
+
+impl InputArgs {
+    /// The loader's options.
+    pub fn options(&self) -> stablescore_mesh::io::LoadOptions {
+        stablescore_mesh::io::LoadOptions {
+            allow_external_refs: self.allow_external_refs,
+        }
+    }
+
+    /// Load a mesh under these rules (warnings printed); errors name the file.
+    pub fn load(&self, path: &std::path::Path) -> anyhow::Result<stablescore_mesh::Mesh> {
+        Ok(stablescore_mesh::io::load_with(path, &self.options())?)
+    }
+}

@@ -62,14 +62,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let pair = generate_pair(&template, &pair_cfg, 0);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    stablescore_mesh::io::save(&args.out.join("source.obj"), &pair.source)?;
-    stablescore_mesh::io::save(&args.out.join("target.obj"), &pair.target)?;
+    stablescore_mesh::io::save(&out_file(&args.out, "source.obj")?, &pair.source)?;
+    stablescore_mesh::io::save(&out_file(&args.out, "target.obj")?, &pair.target)?;
     stablescore_mesh::io::atomic_write(
-        &args.out.join("gt.txt"),
+        &out_file(&args.out, "gt.txt")?,
         gt_to_string(&pair.gt).as_bytes(),
     )?;
     let character = super::gen_pairs::source_character(&template, &pair, 1024)?;
-    stablescore_mesh::io::save(&args.out.join("source_character.glb"), &character)?;
+    stablescore_mesh::io::save(&out_file(&args.out, "source_character.glb")?, &character)?;
     eprintln!(
         "demo pair: source {} vertices / {} faces, target {} vertices / {} faces",
         pair.source.v.len(),
@@ -139,15 +139,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 fn applications(out: &Path, remesh: bool) -> anyhow::Result<()> {
     use stablescore_apply::jobs::{Direction, RigJob, TextureJob};
     use stablescore_apply::preview::PreviewConfig;
-    let character = out.join("source_character.glb");
-    let target = out.join("target.obj");
-    let back = out.join("target_to_source.txt");
+    let character = out_file(out, "source_character.glb")?;
+    let target = out_file(out, "target.obj")?;
+    let back = out_file(out, "target_to_source.txt")?;
     let tex = TextureJob {
+        inputs: Default::default(),
         source: character.clone(),
         target: target.clone(),
         corr: back.clone(),
         direction: Direction::ToTarget,
-        out: out.join("texture"),
+        out: out_file(out, "texture")?,
         bake: Default::default(),
         vertex_colors: remesh,
         preview: Some(PreviewConfig::default()),
@@ -157,7 +158,7 @@ fn applications(out: &Path, remesh: bool) -> anyhow::Result<()> {
     println!(
         "texture transfer: {} -> {} ({})",
         character.display(),
-        out.join("texture").display(),
+        out_file(out, "texture")?.display(),
         if tex.vertex_colors {
             "vertex colours on the remeshed target".to_string()
         } else {
@@ -165,11 +166,12 @@ fn applications(out: &Path, remesh: bool) -> anyhow::Result<()> {
         }
     );
     let rig = RigJob {
+        inputs: Default::default(),
         source: character.clone(),
-        registered: out.join("registered.obj"),
+        registered: out_file(out, "registered.obj")?,
         target: Some(target),
         corr_back: Some(back),
-        out: out.join("rig"),
+        out: out_file(out, "rig")?,
         config: Default::default(),
         preview: Some(PreviewConfig::default()),
     }
@@ -185,7 +187,12 @@ fn applications(out: &Path, remesh: bool) -> anyhow::Result<()> {
         "rig transfer: {} joints refitted (mean move {:.3} m) -> {}",
         rig.joints.len(),
         moved,
-        out.join("rig").display()
+        out_file(out, "rig")?.display()
     );
     Ok(())
+}
+
+/// `out/name` through the one output-path check.
+fn out_file(out: &Path, name: &str) -> anyhow::Result<std::path::PathBuf> {
+    stablescore_mesh::io::output_path(out, Path::new(name)).map_err(anyhow::Error::msg)
 }

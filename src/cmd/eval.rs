@@ -7,6 +7,7 @@
 
 use std::path::PathBuf;
 
+use super::common::InputArgs;
 use anyhow::bail;
 use stablescore_register::correspond::{read_correspondence, read_ground_truth};
 use stablescore_register::eval::{geodesic_errors, summarize};
@@ -28,11 +29,13 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let source = stablescore_mesh::io::load(&args.source)?;
-    let target = stablescore_mesh::io::load(&args.target)?;
+    let source = args.inputs.load(&args.source)?;
+    let target = args.inputs.load(&args.target)?;
     let pred = read_correspondence(&args.pred, target.f.len())?;
     let gt = read_ground_truth(&args.gt, target.v.len())?;
     if pred.len() != source.v.len() {

@@ -11,13 +11,13 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use super::common::InputArgs;
 use anyhow::Context;
 use burn::prelude::Device;
 use stablescore_infer::flow::{FlowConfig, semantic_flows};
 use stablescore_infer::model::LoadedModel;
 use stablescore_infer::viz::{flow_color_image, matches_image, write_flow_npy};
 use stablescore_infer::{MatchFilter, ViewImage};
-use stablescore_mesh::io;
 use stablescore_render as render;
 
 #[derive(clap::Args)]
@@ -54,6 +54,8 @@ pub struct Args {
     /// Match lines drawn per view.
     #[arg(long, default_value_t = 300)]
     pub lines: usize,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -68,10 +70,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.backbone_weights.as_deref(),
         &device,
     )?;
-    let src =
-        io::load(&args.source).with_context(|| format!("cannot load {}", args.source.display()))?;
-    let tgt =
-        io::load(&args.target).with_context(|| format!("cannot load {}", args.target.display()))?;
+    let src = args
+        .inputs
+        .load(&args.source)
+        .with_context(|| format!("cannot load {}", args.source.display()))?;
+    let tgt = args
+        .inputs
+        .load(&args.target)
+        .with_context(|| format!("cannot load {}", args.target.display()))?;
     let load_s = t_load.elapsed().as_secs_f64();
     let views = match &args.views {
         Some(s) => render::parse_views(s).with_context(|| format!("bad --views '{s}'"))?,

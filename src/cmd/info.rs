@@ -2,8 +2,9 @@
 
 use std::path::PathBuf;
 
+use super::common::InputArgs;
 use anyhow::Context;
-use stablescore_mesh::{clean, io};
+use stablescore_mesh::clean;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -12,11 +13,15 @@ pub struct Args {
     /// Print the report as JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mesh =
-        io::load(&args.mesh).with_context(|| format!("cannot load {}", args.mesh.display()))?;
+    let mesh = args
+        .inputs
+        .load(&args.mesh)
+        .with_context(|| format!("cannot load {}", args.mesh.display()))?;
     let report = clean::topology_report(&mesh);
     let (lo, hi) = mesh.bounding_box();
     let area = mesh.area();

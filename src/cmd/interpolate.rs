@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use stablescore_apply::jobs::{Blend, InterpolateJob};
 use stablescore_apply::preview::Shading;
 
+use super::common::InputArgs;
 use super::transfer::PreviewArgs;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -40,6 +41,8 @@ pub struct Args {
     pub shading: ShadingArg,
     #[command(flatten)]
     pub preview: PreviewArgs,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -53,6 +56,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ShadingArg::Normal => Shading::Normal,
     };
     let out = InterpolateJob {
+        inputs: args.inputs.options(),
         a: args.a,
         b: args.b,
         out: args.out,

@@ -17,6 +17,7 @@ use stablescore_pipeline::{
 use stablescore_register::correspond::project_onto;
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
+use super::common::InputArgs;
 use super::common::{self, Backend};
 
 #[derive(clap::Args)]
@@ -113,6 +114,8 @@ pub struct Args {
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 /// The orientation handling asked for by `--orientation`, `--search-orientation`,
@@ -146,10 +149,6 @@ fn orientation_mode(args: &Args, auto_up: bool) -> anyhow::Result<Option<Orienta
     )
 }
 
-fn load(path: &Path) -> anyhow::Result<Mesh> {
-    Ok(stablescore_mesh::io::load(path)?)
-}
-
 /// The mesh with its unreferenced vertices parked on the surface
 /// ([`park_unreferenced`]), and their numbers; says so on stderr when there are any.
 fn park(mesh: &Mesh, path: &Path) -> (Mesh, Vec<u32>) {
@@ -181,8 +180,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.iters == Some(0) {
         bail!("--iters must be at least 1");
     }
-    let source = load(&args.source)?;
-    let target = load(&args.target)?;
+    let source = args.inputs.load(&args.source)?;
+    let target = args.inputs.load(&args.target)?;
     // Vertices no face uses take no part in the registration, but cameras and bounds are
     // made from all vertices: a far stray would shrink the meshes in every view. The
     // registration cleans the source itself (its strays follow the rough alignment in

@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
+use super::common::InputArgs;
 use anyhow::Context;
-use stablescore_mesh::io;
 use stablescore_render as render;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -30,11 +30,15 @@ pub struct Args {
     /// What to write per view.
     #[arg(long, value_enum, default_value_t = Mode::Normal)]
     pub mode: Mode,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mesh =
-        io::load(&args.mesh).with_context(|| format!("cannot load {}", args.mesh.display()))?;
+    let mesh = args
+        .inputs
+        .load(&args.mesh)
+        .with_context(|| format!("cannot load {}", args.mesh.display()))?;
     anyhow::ensure!(
         args.size >= 8 && args.size <= 8192,
         "--size must be between 8 and 8192"

@@ -4,6 +4,7 @@
 
 use std::path::PathBuf;
 
+use super::common::InputArgs;
 use stablescore_apply::jobs::{Direction, RetopoJob, RigJob, TextureJob};
 use stablescore_apply::preview::{PreviewConfig, Shading};
 use stablescore_apply::retopo::RetopoConfig;
@@ -94,6 +95,8 @@ pub struct RetopoArgs {
     /// Surface samples per mesh for the Chamfer distance.
     #[arg(long, default_value_t = 20_000)]
     pub samples: usize,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -134,6 +137,8 @@ pub struct TextureArgs {
     pub vertex_colors: bool,
     #[command(flatten)]
     pub preview: PreviewArgs,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 #[derive(clap::Args)]
@@ -161,6 +166,8 @@ pub struct RigArgs {
     pub keep_orientations: bool,
     #[command(flatten)]
     pub preview: PreviewArgs,
+    #[command(flatten)]
+    pub inputs: InputArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -180,6 +187,7 @@ fn print_files(files: &[PathBuf]) {
 fn retopo(a: RetopoArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.samples > 0, "--samples must be positive");
     let out = RetopoJob {
+        inputs: a.inputs.options(),
         registered: a.registered,
         source: a.source,
         target: a.target,
@@ -200,6 +208,7 @@ fn retopo(a: RetopoArgs) -> anyhow::Result<()> {
 
 fn texture(a: TextureArgs) -> anyhow::Result<()> {
     let out = TextureJob {
+        inputs: a.inputs.options(),
         source: a.source,
         target: a.target,
         corr: a.corr,
@@ -234,6 +243,7 @@ fn rig(a: RigArgs) -> anyhow::Result<()> {
         "--anchors must be at least 4 (an affine fit needs 4 points)"
     );
     let out = RigJob {
+        inputs: a.inputs.options(),
         source: a.source,
         registered: a.registered,
         target: a.target,

@@ -1,7 +1,7 @@
 //! Texture baking and rig refit timings on a dense synthetic arm:
 //! `cargo bench -p stablescore-apply --bench bake` (prints a markdown table).
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/it/common/mod.rs"]
 mod common;
 
 use std::time::Instant;

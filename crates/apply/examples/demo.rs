@@ -2,7 +2,7 @@
 //! outputs (meshes, reports, preview PNGs) to a directory:
 //! `cargo run --release -p stablescore-apply --example demo -- OUT_DIR`.
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/it/common/mod.rs"]
 mod common;
 
 use std::path::PathBuf;
@@ -61,6 +61,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..PreviewConfig::default()
     });
     let r = RetopoJob {
+        inputs: Default::default(),
         registered: reg.join("registered.obj"),
         source: source_path.clone(),
         target: target_path.clone(),
@@ -71,6 +72,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("{}", r.report.to_table());
     for direction in [Direction::ToSource, Direction::ToTarget] {
         let t = TextureJob {
+            inputs: Default::default(),
             source: source_path.clone(),
             target: target_path.clone(),
             corr: reg.join(if direction == Direction::ToSource {
@@ -88,6 +90,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("texture {direction:?}: {:?}", t.files);
     }
     let rig = RigJob {
+        inputs: Default::default(),
         source: source_path.clone(),
         registered: reg.join("registered.obj"),
         target: Some(target_path.clone()),
@@ -104,6 +107,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     io::save(&root.join("b.obj"), &b)?;
     let i = InterpolateJob {
+        inputs: Default::default(),
         a: reg.join("registered.obj"),
         b: root.join("b.obj"),
         out: root.join("interp"),

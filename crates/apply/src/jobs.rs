@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 use stablescore_mesh::Mesh;
+use stablescore_mesh::io::LoadOptions;
 
 use crate::correspondence::load_correspondence;
 use crate::error::{ApplyError, Result, Role};
@@ -18,14 +19,23 @@ use crate::texture::{
 };
 use crate::topology::{conform_to_count, conform_to_topology};
 
-/// Load a mesh (any format the mesh crate reads); errors name the file.
-pub fn load_mesh(path: &Path) -> Result<Mesh> {
-    Ok(stablescore_mesh::io::load(path)?)
+/// Load a mesh (any format the mesh crate reads; the files it names follow `inputs`);
+/// errors name the file.
+pub fn load_mesh(path: &Path, inputs: &LoadOptions) -> Result<Mesh> {
+    Ok(stablescore_mesh::io::load_with(path, inputs)?)
 }
 
 /// Save a mesh by extension (obj: with MTL + PNG when textured; ply; glb).
 pub fn save_mesh(path: &Path, mesh: &Mesh) -> Result<()> {
     Ok(stablescore_mesh::io::save(path, mesh)?)
+}
+
+/// `dir/name`, checked by the one output-path check (plain relative, no symlink out).
+fn out_file(dir: &Path, name: impl AsRef<Path>) -> Result<PathBuf> {
+    stablescore_mesh::io::output_path(dir, name.as_ref()).map_err(|message| ApplyError::Io {
+        path: dir.to_path_buf(),
+        message,
+    })
 }
 
 /// Create the output directory (and parents).
@@ -63,6 +73,8 @@ fn obj_companions(obj: &Path, mesh: &Mesh) -> Vec<PathBuf> {
 /// `transfer retopo`: report on a registration and re-export it.
 #[derive(Clone, Debug)]
 pub struct RetopoJob {
+    /// How the files the meshes name are read (textures: in their own folder by default).
+    pub inputs: LoadOptions,
     pub registered: PathBuf,
     pub source: PathBuf,
     pub target: PathBuf,
@@ -84,9 +96,9 @@ impl RetopoJob {
     /// or colours when it has them), `registered_textured.obj` (+ MTL + PNG) when the
     /// source is textured, and `retopo_report.json`.
     pub fn run(&self) -> Result<RetopoOutput> {
-        let registered = load_mesh(&self.registered)?;
-        let source = load_mesh(&self.source)?;
-        let target = load_mesh(&self.target)?;
+        let registered = load_mesh(&self.registered, &self.inputs)?;
+        let source = load_mesh(&self.source, &self.inputs)?;
+        let target = load_mesh(&self.target, &self.inputs)?;
         let source = conform_to_topology(&source, &registered, Role::Registered).map_err(|e| {
             with_files(
                 e,
@@ -111,15 +123,15 @@ impl RetopoJob {
             ),
             Err(e) => return Err(e),
         };
-        let glb = self.out.join("registered.glb");
+        let glb = out_file(&self.out, "registered.glb")?;
         save_mesh(&glb, &export)?;
         files.push(glb);
         if export.texture.is_some() {
-            let obj = self.out.join("registered_textured.obj");
+            let obj = out_file(&self.out, "registered_textured.obj")?;
             save_mesh(&obj, &export)?;
             files.extend(obj_companions(&obj, &export));
         }
-        let json = self.out.join("retopo_report.json");
+        let json = out_file(&self.out, "retopo_report.json")?;
         write_json(&json, &report)?;
         files.push(json);
         Ok(RetopoOutput {
@@ -159,6 +171,8 @@ pub enum Direction {
 /// `transfer texture`: bake one mesh's appearance into the other's UV layout.
 #[derive(Clone, Debug)]
 pub struct TextureJob {
+    /// How the files the meshes name are read (textures: in their own folder by default).
+    pub inputs: LoadOptions,
     pub source: PathBuf,
     pub target: PathBuf,
     /// Per receiving vertex a donor surface point.
@@ -186,8 +200,8 @@ impl TextureJob {
     /// texture) and `<receiver>_textured.glb`, or with `vertex_colors` and no UVs
     /// `<receiver>_colored.ply` / `.obj`; plus `texture_preview.png` (donor | result).
     pub fn run(&self) -> Result<TextureOutput> {
-        let source = load_mesh(&self.source)?;
-        let target = load_mesh(&self.target)?;
+        let source = load_mesh(&self.source, &self.inputs)?;
+        let target = load_mesh(&self.target, &self.inputs)?;
         let corr = load_correspondence(&self.corr, None)?;
         let (receiver, receiver_path, donor, donor_path, name) = match self.direction {
             Direction::ToSource => (source, &self.source, target, &self.target, "source"),
@@ -233,7 +247,7 @@ impl TextureJob {
                 ..receiver.clone()
             };
             for ext in ["ply", "obj"] {
-                let p = self.out.join(format!("{name}_colored.{ext}"));
+                let p = out_file(&self.out, format!("{name}_colored.{ext}"))?;
                 save_mesh(&p, &mesh)?;
                 files.push(p);
             }
@@ -261,10 +275,10 @@ impl TextureJob {
                 skin: None,
                 ..with_texture(&receiver, baked.image)
             };
-            let obj = self.out.join(format!("{name}_textured.obj"));
+            let obj = out_file(&self.out, format!("{name}_textured.obj"))?;
             save_mesh(&obj, &mesh)?;
             files.extend(obj_companions(&obj, &mesh));
-            let glb = self.out.join(format!("{name}_textured.glb"));
+            let glb = out_file(&self.out, format!("{name}_textured.glb"))?;
             save_mesh(&glb, &mesh)?;
             files.push(glb);
             (mesh, stats)
@@ -276,7 +290,7 @@ impl TextureJob {
             };
             let result_name = format!("{name} (BAKED)");
             let img = preview_strip_labelled(&[&donor, &result], &[donor_name, &result_name], cfg)?;
-            let p = self.out.join("texture_preview.png");
+            let p = out_file(&self.out, "texture_preview.png")?;
             save_png(&p, &img)?;
             files.push(p);
         }
@@ -290,6 +304,8 @@ impl TextureJob {
 /// `transfer rig`: carry a skin onto the registered mesh and (optionally) the target.
 #[derive(Clone, Debug)]
 pub struct RigJob {
+    /// How the files the meshes name are read (textures: in their own folder by default).
+    pub inputs: LoadOptions,
     /// The rigged source (glTF / GLB with a skin).
     pub source: PathBuf,
     pub registered: PathBuf,
@@ -330,7 +346,7 @@ impl RigJob {
                 ));
             }
         };
-        let source = load_mesh(&self.source)?;
+        let source = load_mesh(&self.source, &self.inputs)?;
         if source.skin.is_none() {
             return Err(ApplyError::missing(
                 Role::Source,
@@ -339,7 +355,7 @@ impl RigJob {
             )
             .name_file(Role::Source, &self.source));
         }
-        let registered = load_mesh(&self.registered)?;
+        let registered = load_mesh(&self.registered, &self.inputs)?;
         let source = conform_to_topology(&source, &registered, Role::Registered).map_err(|e| {
             with_files(
                 e,
@@ -350,16 +366,16 @@ impl RigJob {
             .map_err(|e| e.name_file(Role::Source, &self.source))?;
         ensure_dir(&self.out)?;
         let mut files = Vec::new();
-        let p = self.out.join("registered_rigged.glb");
+        let p = out_file(&self.out, "registered_rigged.glb")?;
         save_mesh(&p, &rigged)?;
         files.push(p);
         let mut target_mesh = None;
         if let Some((t, c)) = target_pair {
-            let target = load_mesh(t)?;
+            let target = load_mesh(t, &self.inputs)?;
             let corr = load_correspondence(c, Some(target.v.len()))?;
             corr.check_faces(registered.f.len(), &c.display().to_string())?;
             let rigged_target = rig_target(&target, &refit.skin, &registered.f, &corr)?;
-            let p = self.out.join("target_rigged.glb");
+            let p = out_file(&self.out, "target_rigged.glb")?;
             save_mesh(&p, &rigged_target)?;
             files.push(p);
             target_mesh = Some(rigged_target);
@@ -375,11 +391,11 @@ impl RigJob {
                 &["SOURCE", "REGISTERED (RIGGED)", "TARGET (RIGGED)"],
                 cfg,
             )?;
-            let p = self.out.join("rig_preview.png");
+            let p = out_file(&self.out, "rig_preview.png")?;
             save_png(&p, &img)?;
             files.push(p);
         }
-        let json = self.out.join("rig_report.json");
+        let json = out_file(&self.out, "rig_report.json")?;
         files.push(json.clone());
         let out = RigOutput {
             files,
@@ -406,6 +422,8 @@ pub enum Blend {
 /// `interpolate`: blend two registrations of one source.
 #[derive(Clone, Debug)]
 pub struct InterpolateJob {
+    /// How the files the meshes name are read (textures: in their own folder by default).
+    pub inputs: LoadOptions,
     pub a: PathBuf,
     pub b: PathBuf,
     pub out: PathBuf,
@@ -424,8 +442,8 @@ impl InterpolateJob {
     /// Writes `blend_t<t>.obj` (single weight, 3 decimals) or `frame_000.obj`, ...
     /// and `interpolation_preview.png` (frames side by side, shared framing).
     pub fn run(&self) -> Result<InterpolateOutput> {
-        let a = load_mesh(&self.a)?;
-        let b = load_mesh(&self.b)?;
+        let a = load_mesh(&self.a, &self.inputs)?;
+        let b = load_mesh(&self.b, &self.inputs)?;
         let times = match self.blend {
             Blend::At(t) => {
                 if !(0.0..=1.0).contains(&t) {
@@ -447,7 +465,7 @@ impl InterpolateJob {
                 Blend::At(_) => format!("blend_t{t:.3}.obj"),
                 Blend::Frames(_) => format!("frame_{i:03}.obj"),
             };
-            let p = self.out.join(name);
+            let p = out_file(&self.out, name)?;
             save_mesh(&p, m)?;
             files.extend(obj_companions(&p, m));
         }
@@ -469,7 +487,7 @@ impl InterpolateJob {
             };
             let names: Vec<&str> = names.iter().map(String::as_str).collect();
             let img = preview_strip_labelled(&refs, &names, &cfg)?;
-            let p = self.out.join("interpolation_preview.png");
+            let p = out_file(&self.out, "interpolation_preview.png")?;
             save_png(&p, &img)?;
             files.push(p);
         }

@@ -130,6 +130,12 @@ fn quality(a: DVec3, b: DVec3, c: DVec3) -> f64 {
     2.0 * 3f64.sqrt() * (b - a).cross(c - a).length() / s
 }
 
+/// A face's vertex set as a key.
+fn sorted(mut t: [u32; 3]) -> [u32; 3] {
+    t.sort_unstable();
+    t
+}
+
 struct State<'a> {
     v: &'a [DVec3],
     faces: Vec<[u32; 3]>,
@@ -178,6 +184,15 @@ impl State<'_> {
         if common != 2 {
             return false;
         }
+        // No face may take the vertex set of another (a tetrahedron, the last state of a
+        // small closed part, would fold into a double-sided triangle that cleaning drops).
+        let mut around_b: Vec<[u32; 3]> = self
+            .live_faces(b)
+            .map(|f| self.faces[f as usize])
+            .filter(|t| !t.contains(&a))
+            .map(sorted)
+            .collect();
+        around_b.sort_unstable();
         let pb = self.v[b as usize];
         for f in self.live_faces(a) {
             let t = self.faces[f as usize];
@@ -193,6 +208,12 @@ impl State<'_> {
                 return false;
             }
             if quality(q[0], q[1], q[2]) < opts.min_quality {
+                return false;
+            }
+            if around_b
+                .binary_search(&sorted(t.map(|i| if i == a { b } else { i })))
+                .is_ok()
+            {
                 return false;
             }
         }

@@ -28,7 +28,7 @@ use glam::{DMat4, DVec3, Vec2, Vec3};
 use stablescore_mesh::{Mesh, Skin, io};
 
 mod fuzz_common;
-use fuzz_common::{NUMBERS, Rng, mutate, mutate_once, number_spans};
+use fuzz_common::{NUMBERS, ReadWatch, Rng, hostile_path, mutate, mutate_once, number_spans};
 
 // ---------------------------------------------------------------------------------
 // Counting allocator: current and peak bytes of the whole process.
@@ -262,6 +262,93 @@ fn mutate_glb_json(rng: &mut Rng, glb: &[u8]) -> (Vec<u8>, String) {
     (out, format!("GLB JSON: {}", what.join(", ")))
 }
 
+/// The colour of the image outside the asset folder of [`Reader::GltfRefs`].
+const SECRET_COLOR: [u8; 4] = [201, 7, 99, 255];
+
+/// A glTF JSON naming an external buffer `seed.bin` and texture `tex.png` (written beside
+/// it by [`hostile_layout`]), from the seed GLB.
+fn gltf_with_external_files(glb: &[u8]) -> (Vec<u8>, Vec<u8>, std::ops::Range<usize>) {
+    let json_len = u32::from_le_bytes([glb[12], glb[13], glb[14], glb[15]]) as usize;
+    let bin_at = 20 + json_len;
+    let bin_len = u32::from_le_bytes([
+        glb[bin_at],
+        glb[bin_at + 1],
+        glb[bin_at + 2],
+        glb[bin_at + 3],
+    ]) as usize;
+    let bin = glb[bin_at + 8..bin_at + 8 + bin_len].to_vec();
+    let mut root: serde_json::Value =
+        serde_json::from_slice(&glb[20..20 + json_len]).expect("seed GLB JSON");
+    root["buffers"][0]["uri"] = serde_json::json!("seed.bin");
+    root["images"] = serde_json::json!([{"uri": "tex.png"}]);
+    // The bytes of the POSITION accessor (tightly packed vec3 f32).
+    let acc = &root["accessors"][root["meshes"][0]["primitives"][0]["attributes"]["POSITION"]
+        .as_u64()
+        .expect("seed POSITION") as usize];
+    let view = &root["bufferViews"][acc["bufferView"].as_u64().expect("seed view") as usize];
+    let start = (view["byteOffset"].as_u64().unwrap_or(0) + acc["byteOffset"].as_u64().unwrap_or(0))
+        as usize;
+    let positions = start..start + 12 * acc["count"].as_u64().expect("seed count") as usize;
+    (
+        serde_json::to_vec_pretty(&root).expect("seed glTF JSON"),
+        bin,
+        positions,
+    )
+}
+
+/// `dir/asset/` with the seed buffer and texture, FIFOs, folders and symlinks that lead
+/// out; `dir/secret.png` and `dir/secret.bin` outside it (the secret buffer is the seed's
+/// with its positions moved by 1000, so geometry read from it is recognisable).
+fn hostile_layout(dir: &Path, bin: &[u8], positions: std::ops::Range<usize>, png: &[u8]) {
+    let asset = dir.join("asset");
+    std::fs::create_dir_all(asset.join("a_dir")).expect("asset dir");
+    std::fs::write(asset.join("seed.bin"), bin).expect("seed.bin");
+    std::fs::write(asset.join("tex.png"), png).expect("tex.png");
+    let secret = image::RgbaImage::from_pixel(8, 8, image::Rgba(SECRET_COLOR));
+    std::fs::write(
+        dir.join("secret.png"),
+        encode_image(&secret, image::ImageFormat::Png),
+    )
+    .expect("secret.png");
+    let mut scaled = bin.to_vec();
+    for c in scaled[positions].chunks_exact_mut(4) {
+        let x = f32::from_le_bytes([c[0], c[1], c[2], c[3]]) * 1000.0 + 1000.0;
+        c.copy_from_slice(&x.to_le_bytes());
+    }
+    std::fs::write(dir.join("secret.bin"), scaled).expect("secret.bin");
+    #[cfg(unix)]
+    {
+        let _ = std::os::unix::fs::symlink(dir.join("secret.png"), asset.join("link_out.png"));
+        let _ = std::os::unix::fs::symlink(dir, asset.join("link_out_dir"));
+        let _ = std::process::Command::new("mkfifo")
+            .arg(asset.join("fifo.png"))
+            .status();
+    }
+}
+
+/// The glTF seed with its buffer and / or image `uri` replaced by hostile paths, and
+/// sometimes a byte-level mutation on top.
+fn mutate_uris(rng: &mut Rng, seed: &[u8], abs: &str) -> (Vec<u8>, String) {
+    let mut root: serde_json::Value = serde_json::from_slice(seed).expect("seed JSON");
+    let mut what = Vec::new();
+    let which = rng.below(3);
+    if which != 1 {
+        let uri = hostile_path(rng, abs);
+        what.push(format!("buffer uri {uri:?}"));
+        root["buffers"][0]["uri"] = serde_json::json!(uri);
+    }
+    if which != 0 {
+        let uri = hostile_path(rng, abs);
+        what.push(format!("image uri {uri:?}"));
+        root["images"][0]["uri"] = serde_json::json!(uri);
+    }
+    let mut data = serde_json::to_vec(&root).expect("JSON");
+    if rng.below(4) == 0 {
+        what.push(mutate_once(rng, &mut data, true));
+    }
+    (data, what.join(", "))
+}
+
 /// Headers that claim a billion (or 2^64 - 1) elements.
 fn huge_claims(name: &str, seed: &[u8]) -> Vec<Vec<u8>> {
     let text = String::from_utf8_lossy(seed).into_owned();
@@ -397,6 +484,9 @@ enum Reader {
     Mtl,
     /// `load` of an OBJ whose texture file is the input (named by `ext`).
     Texture(&'static str),
+    /// `load` of a glTF file beside its external buffer and texture, with files outside
+    /// its folder that it must never read.
+    GltfRefs,
 }
 
 struct Case {
@@ -440,6 +530,25 @@ fn run_case(reader: Reader, data: &[u8], dir: &Path) -> Outcome {
             Reader::Mtl => {
                 std::fs::write(dir.join("seed.mtl"), data).expect("write fuzz MTL");
                 io::load_with_warnings(&dir.join("mesh.obj")).is_ok()
+            }
+            Reader::GltfRefs => {
+                let asset = dir.join("asset");
+                std::fs::write(asset.join("mesh.gltf"), data).expect("write fuzz glTF");
+                let watches =
+                    [dir.join("secret.png"), dir.join("secret.bin")].map(|p| ReadWatch::new(&p));
+                let loaded = io::load_with_warnings(&asset.join("mesh.gltf"));
+                // The outside files: read at all (access time), or a texture of their
+                // colour.
+                let secret_texture = loaded.as_ref().is_ok_and(|(m, _)| {
+                    m.texture
+                        .as_ref()
+                        .is_some_and(|t| t.get_pixel(0, 0).0 == SECRET_COLOR)
+                });
+                assert!(
+                    !secret_texture && !watches.iter().any(ReadWatch::was_read),
+                    "a file outside the asset's folder was read"
+                );
+                loaded.is_ok()
             }
             Reader::Texture(ext) => {
                 std::fs::write(
@@ -497,6 +606,7 @@ fn save_failure(name: &str, case: &Case) -> PathBuf {
         Reader::Gltf => "glb",
         Reader::Mtl => "mtl",
         Reader::Texture(e) => e,
+        Reader::GltfRefs => "gltf",
     };
     let path = dir.join(format!("fuzz_fail_{name}.{ext}"));
     let _ = std::fs::write(&path, &case.data);
@@ -545,8 +655,12 @@ fn fuzz_mesh_readers() {
     for (ext, bytes) in textures {
         seeds.push((format!("texture_{ext}"), Reader::Texture(ext), bytes, false));
     }
+    let (gltf_refs, gltf_bin, positions) = gltf_with_external_files(&glb);
+    seeds.push(("gltf_refs".into(), Reader::GltfRefs, gltf_refs, true));
 
     let dir = tempfile::tempdir().expect("temp dir");
+    hostile_layout(dir.path(), &gltf_bin, positions, &png);
+    let abs_secret = dir.path().join("secret.png").display().to_string();
     std::fs::write(dir.path().join("mesh.obj"), &obj).expect("write OBJ");
     std::fs::write(dir.path().join("tex.png"), &png).expect("write PNG");
 
@@ -600,6 +714,8 @@ fn fuzz_mesh_readers() {
                 (c, "header claims a huge count".to_string())
             } else if name == "glb" && i % 2 == 0 {
                 mutate_glb_json(&mut rng, seed_bytes)
+            } else if name == "gltf_refs" && i % 4 != 3 {
+                mutate_uris(&mut rng, seed_bytes, &abs_secret)
             } else {
                 mutate(&mut rng, seed_bytes, *text)
             };

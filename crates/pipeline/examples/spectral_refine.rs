@@ -31,6 +31,7 @@ fn main() -> anyhow::Result<()> {
         source_frame: frame,
         target_frame: frame,
         field: None,
+        kept_faces: (0..registered.f.len() as u32).collect(),
     };
     let base = project_onto(&tgt.v, &tgt.f, &registered.v, "target")?;
     let e = summarize(&geodesic_errors(&tgt.v, &tgt.f, &base, &gt)?);

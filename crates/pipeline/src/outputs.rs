@@ -86,7 +86,11 @@ pub fn write_outputs(
     let t = Instant::now();
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create output directory {}", dir.display()))?;
-    stablescore_mesh::io::save(&dir.join("registered.obj"), &maps.registered)?;
+    // Every path written goes through the one output check (no symlink on the way out).
+    let file = |rel: &str| -> anyhow::Result<std::path::PathBuf> {
+        stablescore_mesh::io::output_path(dir, Path::new(rel)).map_err(anyhow::Error::msg)
+    };
+    stablescore_mesh::io::save(&file("registered.obj")?, &maps.registered)?;
     let header = |what: &str| {
         vec![
             format!("stablescore register: {what}"),
@@ -106,29 +110,29 @@ pub fn write_outputs(
         ]
     };
     write_correspondence(
-        &dir.join("correspondence.txt"),
+        &file("correspondence.txt")?,
         &header("each source vertex on a target face"),
         &maps.forward,
     )?;
     write_correspondence(
-        &dir.join("target_to_source.txt"),
+        &file("target_to_source.txt")?,
         &header("each target vertex on a source face (of the registered mesh)"),
         &maps.backward,
     )?;
     let views = [(0.0, 10.0), (90.0, 10.0), (180.0, 10.0), (270.0, 10.0)];
     let img = preview(source, target, &maps.backward, &views, 256)?;
-    save_png(&dir.join("preview.png"), &img)?;
+    save_png(&file("preview.png")?, &img)?;
     if !out.flows.is_empty() {
-        let fdir = dir.join("flow");
+        let fdir = file("flow")?;
         std::fs::create_dir_all(&fdir)
             .with_context(|| format!("cannot create {}", fdir.display()))?;
         for (i, fl) in out.flows.iter().enumerate() {
             let s = view_to_rgb(&out.source_views[i]);
             let t = view_to_rgb(&out.target_views[i]);
             let m = matches_image(&s, &t, fl, 300);
-            save_png(&fdir.join(format!("view_{i:02}_matches.png")), &m)?;
+            save_png(&file(&format!("flow/view_{i:02}_matches.png"))?, &m)?;
             save_png(
-                &fdir.join(format!("view_{i:02}_flow.png")),
+                &file(&format!("flow/view_{i:02}_flow.png"))?,
                 &flow_color_image(fl, None),
             )?;
         }
@@ -158,6 +162,6 @@ pub fn write_outputs(
         r.extend(e);
     }
     let text = serde_json::to_string_pretty(&report)?;
-    stablescore_mesh::io::atomic_write(&dir.join("report.json"), text.as_bytes())?;
+    stablescore_mesh::io::atomic_write(&file("report.json")?, text.as_bytes())?;
     Ok(t.elapsed().as_secs_f64())
 }

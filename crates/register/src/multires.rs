@@ -45,9 +45,20 @@ impl ProxyDeformation {
                 .into(),
         })?;
         let (frame, tf) = (result.source_frame, result.target_frame);
+        // The field has one Jacobian per face the registrar kept after cleaning (not per
+        // face of `proxy`: a duplicate or degenerate face is dropped there).
+        let faces: Vec<[u32; 3]> = result
+            .kept_faces
+            .iter()
+            .map(|&f| proxy.f.get(f as usize).copied())
+            .collect::<Option<_>>()
+            .ok_or_else(|| RegisterError::BadMesh {
+                what: "proxy deformation".into(),
+                msg: "the registration's kept faces do not index the proxy".into(),
+            })?;
         Ok(Self {
             vertices: proxy.v.iter().map(|&p| frame.to_unit(p)).collect(),
-            faces: proxy.f.clone(),
+            faces,
             frame,
             field,
             deformed: result.vertices.iter().map(|&p| tf.to_unit(p)).collect(),

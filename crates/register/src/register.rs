@@ -183,6 +183,10 @@ pub struct RegistrationResult {
     /// The final Jacobians and translations (NJF deformation only).
     #[serde(skip)]
     pub field: Option<JacobianField>,
+    /// The input source face of each face of the cleaned source, in the order of
+    /// `field`'s Jacobians (cleaning drops degenerate and duplicate faces).
+    #[serde(skip)]
+    pub kept_faces: Vec<u32>,
 }
 
 /// A prepared registration of one source onto one target.
@@ -191,6 +195,8 @@ pub struct Registrar {
     device: Device,
     /// Input source vertex -> vertex of the cleaned source (`u32::MAX` if dropped).
     vertex_map: Vec<u32>,
+    /// Cleaned source face -> input source face.
+    face_map: Vec<u32>,
     /// Input source vertices (for the ones cleaning dropped).
     input_source_v: Vec<DVec3>,
     source_frame: Similarity,
@@ -353,6 +359,7 @@ impl Registrar {
             cfg,
             device,
             vertex_map: cleaned.vertex_map,
+            face_map: cleaned.face_map,
             input_source_v: source.v.clone(),
             source_frame,
             target_frame,
@@ -669,6 +676,7 @@ impl Registrar {
             source_frame: self.source_frame,
             target_frame: self.target_frame,
             field,
+            kept_faces: self.face_map.clone(),
         })
     }
 

@@ -20,7 +20,7 @@
 
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use ::gltf::json;
 use glam::{DMat4, DQuat, DVec3, DVec4, Vec2, Vec3};
@@ -28,6 +28,10 @@ use json::Index;
 use json::accessor::{ComponentType, GenericComponentType, Type};
 use json::validation::{Checked, USize64};
 
+use super::untrusted::{
+    LoadOptions, MAX_BUFFER_BYTES, MAX_TEXTURE_FILE_BYTES, PrefixError, read_regular_file,
+    read_regular_prefix, resolve_reference,
+};
 use super::{atomic_write, obj::validate_for_write, validated};
 use crate::error::{MeshError, MeshErrorKind, Result};
 use crate::mesh::{Mesh, Skin};
@@ -111,23 +115,47 @@ fn percent_decode(uri: &str) -> String {
     String::from_utf8_lossy(&out).into_owned()
 }
 
-/// The bytes a URI points to: a base64 `data:` URI or a file relative to `base_dir`.
-fn resolve_uri(uri: &str, base_dir: Option<&Path>, what: &str) -> Result<Vec<u8>> {
-    if let Some(rest) = uri.strip_prefix("data:") {
-        let Some((_, payload)) = rest.split_once(";base64,") else {
-            return Err(invalid(format!(
-                "{what}: only base64 data URIs are supported"
-            )));
-        };
-        return super::base64::decode(payload).map_err(|e| invalid(format!("{what}: {e}")));
-    }
-    let Some(dir) = base_dir else {
+/// Where a non-`data:` URI may be read from: the folder of the file that names it, and
+/// whether references may leave it.
+#[derive(Clone, Copy)]
+struct Refs<'p> {
+    base_dir: Option<&'p Path>,
+    opts: &'p LoadOptions,
+}
+
+/// The file an external URI names, checked by [`resolve_reference`] (percent-decoded
+/// first, as the glTF spec asks); the error says why it is refused. Nothing is read.
+fn external_file(uri: &str, refs: Refs, what: &str) -> Result<PathBuf> {
+    let Some(dir) = refs.base_dir else {
         return Err(invalid(format!(
             "{what} refers to external file '{uri}', but no base directory was given"
         )));
     };
-    let file = dir.join(percent_decode(uri));
-    std::fs::read(&file).map_err(|e| {
+    resolve_reference(dir, &percent_decode(uri), refs.opts).map_err(|why| {
+        MeshError::new(MeshErrorKind::Io(format!(
+            "{what}: reference '{uri}' refused: {why}"
+        )))
+    })
+}
+
+/// Decode a base64 `data:` URI (`rest` is what follows `data:`).
+fn data_uri(rest: &str, what: &str) -> Result<Vec<u8>> {
+    let Some((_, payload)) = rest.split_once(";base64,") else {
+        return Err(invalid(format!(
+            "{what}: only base64 data URIs are supported"
+        )));
+    };
+    super::base64::decode(payload).map_err(|e| invalid(format!("{what}: {e}")))
+}
+
+/// The bytes an image URI points to: a base64 `data:` URI or a texture file beside the
+/// asset (at most [`MAX_TEXTURE_FILE_BYTES`]).
+fn image_bytes(uri: &str, refs: Refs, what: &str) -> Result<Vec<u8>> {
+    if let Some(rest) = uri.strip_prefix("data:") {
+        return data_uri(rest, what);
+    }
+    let file = external_file(uri, refs, what)?;
+    read_regular_file(&file, MAX_TEXTURE_FILE_BYTES).map_err(|e| {
         MeshError::new(MeshErrorKind::Io(format!(
             "{what}: cannot read '{}': {e}",
             file.display()
@@ -136,22 +164,37 @@ fn resolve_uri(uri: &str, base_dir: Option<&Path>, what: &str) -> Result<Vec<u8>
 }
 
 /// The data of every buffer (GLB BIN chunk, data URI or external file), each checked
-/// to be at least `byteLength` long.
+/// to be at least `byteLength` long; an external file is read up to `byteLength` only.
 fn load_buffers<'a>(
     root: &json::Root,
     bin: Option<&'a [u8]>,
-    base_dir: Option<&Path>,
+    refs: Refs,
 ) -> Result<Vec<Cow<'a, [u8]>>> {
     let mut out = Vec::with_capacity(root.buffers.len());
     for (i, buffer) in root.buffers.iter().enumerate() {
         let what = format!("buffer {i}");
-        let data: Cow<[u8]> = match &buffer.uri {
-            None => Cow::Borrowed(bin.ok_or_else(|| {
-                invalid(format!("{what} has no uri and there is no GLB BIN chunk"))
-            })?),
-            Some(uri) => Cow::Owned(resolve_uri(uri, base_dir, &what)?),
-        };
         let need = buffer.byte_length.0;
+        let data: Cow<[u8]> =
+            match &buffer.uri {
+                None => Cow::Borrowed(bin.ok_or_else(|| {
+                    invalid(format!("{what} has no uri and there is no GLB BIN chunk"))
+                })?),
+                Some(uri) => match uri.strip_prefix("data:") {
+                    Some(rest) => Cow::Owned(data_uri(rest, &what)?),
+                    None => {
+                        let file = external_file(uri, refs, &what)?;
+                        let at = |e: String| format!("{what}: '{}': {e}", file.display());
+                        Cow::Owned(read_regular_prefix(&file, need, MAX_BUFFER_BYTES).map_err(
+                            |e| match e {
+                                PrefixError::Short(e) => truncated(at(e)),
+                                PrefixError::Refused(e) => MeshError::new(MeshErrorKind::Io(
+                                    format!("cannot read {}", at(e)),
+                                )),
+                            },
+                        )?)
+                    }
+                },
+            };
         if (data.len() as u64) < need {
             return Err(truncated(format!(
                 "{what} has {} bytes, but its byteLength is {need}",
@@ -703,7 +746,7 @@ fn add_primitive(
 fn base_color_texture(
     root: &json::Root,
     buffers: &[Cow<[u8]>],
-    base_dir: Option<&Path>,
+    refs: Refs,
     used: &[usize],
     warnings: &mut Vec<String>,
 ) -> Option<image::RgbaImage> {
@@ -750,7 +793,7 @@ fn base_color_texture(
             }
         }
     } else if let Some(uri) = img.uri.as_deref() {
-        match resolve_uri(uri, base_dir, "image") {
+        match image_bytes(uri, refs, "image") {
             Ok(bytes) => Cow::Owned(bytes),
             Err(e) => {
                 warn(format!("{name} cannot be read: {}", e.kind));
@@ -792,6 +835,18 @@ pub fn parse_gltf_with_warnings(
     base_dir: Option<&Path>,
     warnings: &mut Vec<String>,
 ) -> Result<Mesh> {
+    parse_gltf_with_options(bytes, base_dir, &LoadOptions::default(), warnings)
+}
+
+/// [`parse_gltf_with_warnings`] with the rules for referenced files given by `opts`
+/// (by default they must stay inside `base_dir`; see [`super::untrusted`]).
+pub fn parse_gltf_with_options(
+    bytes: &[u8],
+    base_dir: Option<&Path>,
+    opts: &LoadOptions,
+    warnings: &mut Vec<String>,
+) -> Result<Mesh> {
+    let refs = Refs { base_dir, opts };
     if bytes.iter().all(u8::is_ascii_whitespace) {
         return Err(MeshError::new(MeshErrorKind::Empty));
     }
@@ -813,7 +868,7 @@ pub fn parse_gltf_with_warnings(
         };
         MeshError::new(kind)
     })?;
-    let buffers = load_buffers(&root, bin, base_dir)?;
+    let buffers = load_buffers(&root, bin, refs)?;
     let parent = node_parents(&root)?;
     let world = world_matrices(&root, &parent)?;
     let mut out = Builder::default();
@@ -840,7 +895,7 @@ pub fn parse_gltf_with_warnings(
     if out.uv.iter().any(Option::is_some) {
         mesh.uv = Some(out.uv.iter().map(|t| t.unwrap_or(Vec2::ZERO)).collect());
         mesh.f_uv = Some(mesh.f.clone());
-        mesh.texture = base_color_texture(&root, &buffers, base_dir, &out.materials, warnings);
+        mesh.texture = base_color_texture(&root, &buffers, refs, &out.materials, warnings);
     }
     if out.color.iter().any(Option::is_some) {
         mesh.color = Some(out.color.iter().map(|c| c.unwrap_or(Vec3::ONE)).collect());

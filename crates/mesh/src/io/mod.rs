@@ -18,6 +18,7 @@ pub mod gltf;
 pub mod obj;
 pub mod off;
 pub mod ply;
+pub mod untrusted;
 
 use std::path::Path;
 
@@ -27,12 +28,15 @@ use crate::error::{MeshError, MeshErrorKind, Result};
 use crate::mesh::Mesh;
 
 pub use atomic::atomic_write;
-pub use gltf::{glb_to_bytes, parse_gltf, parse_gltf_with_warnings, write_glb};
+pub use gltf::{
+    glb_to_bytes, parse_gltf, parse_gltf_with_options, parse_gltf_with_warnings, write_glb,
+};
 pub use obj::{
     load_obj_group, obj_group_names, obj_to_string, parse_obj, parse_obj_group, write_obj,
 };
 pub use off::parse_off;
 pub use ply::{parse_ply, ply_to_bytes, write_ply};
+pub use untrusted::{LoadOptions, output_path};
 
 /// The file formats known to [`load`] / [`save`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -87,20 +91,28 @@ pub fn load(path: &Path) -> Result<Mesh> {
 /// [`load`], returning the warnings (textures that could not be used, each naming the
 /// mesh file and the texture) instead of printing them.
 pub fn load_with_warnings(path: &Path) -> Result<(Mesh, Vec<String>)> {
+    load_with_options(path, &LoadOptions::default())
+}
+
+/// [`load_with_warnings`] with the rules for the files a mesh names given by `opts`. The
+/// mesh file itself must be a regular file of at most
+/// [`untrusted::MAX_MESH_FILE_BYTES`]; referenced files must by default stay in its
+/// folder (a refused texture is a warning, a refused glTF buffer an error).
+pub fn load_with_options(path: &Path, opts: &LoadOptions) -> Result<(Mesh, Vec<String>)> {
     let format = Format::from_path(path).map_err(|k| MeshError::at(path, k))?;
-    let bytes = std::fs::read(path)
-        .map_err(|e| MeshError::at(path, MeshErrorKind::Io(format!("cannot read file: {e}"))))?;
+    let bytes = untrusted::read_regular_file(path, untrusted::MAX_MESH_FILE_BYTES)
+        .map_err(|e| MeshError::at(path, MeshErrorKind::Io(e)))?;
     if bytes.iter().all(u8::is_ascii_whitespace) {
         return Err(MeshError::at(path, MeshErrorKind::Empty));
     }
     let base_dir = path.parent();
     let mut warnings = Vec::new();
     let mesh = match format {
-        Format::Obj => obj::parse_obj_bytes(&bytes, base_dir, None, &mut warnings),
+        Format::Obj => obj::parse_obj_bytes(&bytes, base_dir, None, opts, &mut warnings),
         Format::Off => parse_off(&String::from_utf8_lossy(&bytes)),
         Format::Ply => parse_ply(&bytes),
         Format::Gltf | Format::Glb => {
-            gltf::parse_gltf_with_warnings(&bytes, base_dir, &mut warnings)
+            gltf::parse_gltf_with_options(&bytes, base_dir, opts, &mut warnings)
         }
     };
     let mesh = mesh.map_err(|e| e.with_path(path))?;
@@ -109,6 +121,13 @@ pub fn load_with_warnings(path: &Path) -> Result<(Mesh, Vec<String>)> {
         .map(|w| format!("{}: {w}", path.display()))
         .collect();
     Ok((mesh, warnings))
+}
+
+/// [`load`] with the rules for referenced files given by `opts` (warnings printed).
+pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
+    let (mesh, warnings) = load_with_options(path, opts)?;
+    print_warnings(&warnings);
+    Ok(mesh)
 }
 
 /// Print loader warnings on stderr, one `warning: ...` line each.

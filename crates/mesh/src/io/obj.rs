@@ -6,10 +6,14 @@
 //! and `\` line continuations; normals, curves, lines and points are ignored.
 
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use glam::{DVec3, Vec2, Vec3};
 
+use super::untrusted::{
+    LoadOptions, MAX_MESH_FILE_BYTES, MAX_MTL_FILE_BYTES, MAX_TEXTURE_FILE_BYTES,
+    read_regular_file, resolve_reference,
+};
 use super::{atomic_write, parse_error, triangulate_polygon, validated};
 use crate::error::{MeshError, MeshErrorKind, Result};
 use crate::mesh::Mesh;
@@ -260,22 +264,25 @@ fn build_mesh(obj: &ObjFile) -> Result<Mesh> {
 
 /// Find the `map_Kd` texture of the first used material (or the first material with
 /// one) in the `mtllib` files next to the OBJ, and decode it. Textures are optional: a
-/// material library or texture that cannot be read or decoded gives `None` and a
-/// warning naming the file.
+/// material library or texture that cannot be read, decoded or is refused (it leaves the
+/// OBJ's folder, is not a regular file or is over the size cap; see
+/// [`super::untrusted`]) gives `None` and a warning naming the file.
 fn load_texture(
     obj: &ObjFile,
     base_dir: &Path,
+    opts: &LoadOptions,
     warnings: &mut Vec<String>,
 ) -> Option<image::RgbaImage> {
-    let mut maps: Vec<(String, String)> = Vec::new();
+    // (material, map_Kd reference, folder of the MTL that names it)
+    let mut maps: Vec<(String, String, PathBuf)> = Vec::new();
     for lib in &obj.mtllibs {
-        let lib_path = base_dir.join(lib.replace('\\', "/"));
-        let bytes = match std::fs::read(&lib_path) {
-            Ok(bytes) => bytes,
+        let read = resolve_reference(base_dir, lib, opts)
+            .and_then(|p| read_regular_file(&p, MAX_MTL_FILE_BYTES).map(|b| (p, b)));
+        let (lib_dir, bytes) = match read {
+            Ok((p, bytes)) => (p.parent().unwrap_or(base_dir).to_path_buf(), bytes),
             Err(e) => {
                 warnings.push(format!(
-                    "material library '{}' cannot be read ({e}); its textures are not loaded",
-                    lib_path.display()
+                    "material library '{lib}' cannot be used ({e}); its textures are not loaded"
                 ));
                 continue;
             }
@@ -295,29 +302,42 @@ fn load_texture(
                     rest
                 };
                 if !file.is_empty() {
-                    maps.push((current.clone(), file.replace('\\', "/")));
+                    maps.push((current.clone(), file.replace('\\', "/"), lib_dir.clone()));
                 }
             }
         }
     }
-    let chosen = obj
+    let (material, reference, lib_dir) = obj
         .materials_used
         .iter()
-        .find_map(|m| maps.iter().find(|(name, _)| name == m))
+        .find_map(|m| maps.iter().find(|(name, _, _)| name == m))
         .or(maps.first())?;
-    let file = Path::new(&chosen.1);
-    let candidates = [
-        base_dir.join(file),
-        base_dir.join(file.file_name().unwrap_or(file.as_os_str())),
-    ];
-    let Some((path, bytes)) = candidates
-        .iter()
-        .find_map(|p| std::fs::read(p).ok().map(|b| (p, b)))
-    else {
+    // The reference as written, against the folder of the MTL that names it; then its
+    // file name there and beside the OBJ (exporters often write the absolute path of the
+    // artist's machine).
+    let mut candidates = vec![(lib_dir.as_path(), reference.clone())];
+    if let Some(name) = Path::new(reference).file_name().and_then(|n| n.to_str())
+        && name != reference
+    {
+        candidates.push((lib_dir.as_path(), name.to_string()));
+        candidates.push((base_dir, name.to_string()));
+    }
+    let mut first_error = None;
+    let found = candidates.iter().find_map(|(dir, c)| {
+        match resolve_reference(dir, c, opts)
+            .and_then(|p| read_regular_file(&p, MAX_TEXTURE_FILE_BYTES).map(|b| (p, b)))
+        {
+            Ok(hit) => Some(hit),
+            Err(e) => {
+                first_error.get_or_insert(e);
+                None
+            }
+        }
+    });
+    let Some((path, bytes)) = found else {
         warnings.push(format!(
-            "texture '{}' (map_Kd of material '{}') cannot be read: no such file; loaded without a texture",
-            candidates[0].display(),
-            chosen.0
+            "texture '{reference}' (map_Kd of material '{material}') cannot be used: {}; loaded without a texture",
+            first_error.unwrap_or_default()
         ));
         return None;
     };
@@ -338,6 +358,7 @@ pub(crate) fn parse_obj_bytes(
     bytes: &[u8],
     base_dir: Option<&Path>,
     group: Option<&str>,
+    opts: &LoadOptions,
     warnings: &mut Vec<String>,
 ) -> Result<Mesh> {
     let text = String::from_utf8_lossy(bytes);
@@ -359,30 +380,43 @@ pub(crate) fn parse_obj_bytes(
     if let Some(dir) = base_dir
         && mesh.uv.is_some()
     {
-        mesh.texture = load_texture(&obj, dir, warnings);
+        mesh.texture = load_texture(&obj, dir, opts, warnings);
     }
     validated(mesh)
 }
 
 /// Parse OBJ text (no texture lookup: there is no directory to look in).
 pub fn parse_obj(text: &str) -> Result<Mesh> {
-    parse_obj_bytes(text.as_bytes(), None, None, &mut Vec::new())
+    parse_obj_bytes(
+        text.as_bytes(),
+        None,
+        None,
+        &LoadOptions::default(),
+        &mut Vec::new(),
+    )
 }
 
 /// Parse OBJ text keeping only the faces of group / object `group` (`g group` or
 /// `o group`; `o` resets the current groups), with unused vertices and UVs dropped.
 pub fn parse_obj_group(text: &str, group: &str) -> Result<Mesh> {
-    parse_obj_bytes(text.as_bytes(), None, Some(group), &mut Vec::new())
+    parse_obj_bytes(
+        text.as_bytes(),
+        None,
+        Some(group),
+        &LoadOptions::default(),
+        &mut Vec::new(),
+    )
 }
 
 /// Load the faces of group / object `group` of an OBJ file (e.g. `body` of MakeHuman's
 /// `base.obj`), dropping vertices and UVs no kept face uses; the texture is looked up
 /// as in [`super::load`].
 pub fn load_obj_group(path: &Path, group: &str) -> Result<Mesh> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| MeshError::at(path, MeshErrorKind::Io(format!("cannot read file: {e}"))))?;
+    let bytes = read_regular_file(path, MAX_MESH_FILE_BYTES)
+        .map_err(|e| MeshError::at(path, MeshErrorKind::Io(e)))?;
     let mut warnings = Vec::new();
-    let mesh = parse_obj_bytes(&bytes, path.parent(), Some(group), &mut warnings)
+    let opts = LoadOptions::default();
+    let mesh = parse_obj_bytes(&bytes, path.parent(), Some(group), &opts, &mut warnings)
         .map_err(|e| e.with_path(path))?;
     let warnings: Vec<String> = warnings
         .into_iter()

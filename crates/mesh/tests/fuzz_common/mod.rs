@@ -300,3 +300,110 @@ pub fn mutate_toml(rng: &mut Rng, seed: &[u8]) -> (Vec<u8>, String) {
     }
     (join_lines(&lines), what.join(", "))
 }
+
+/// Path and URI values that try to leave a folder, name a device, or are malformed:
+/// for `uri` fields of glTF files and `out` fields of batch manifests. `{abs}` is
+/// replaced by an absolute path outside the folder under test.
+pub const HOSTILE_PATHS: &[&str] = &[
+    "/dev/zero",
+    "/dev/urandom",
+    "/proc/self/mem",
+    "/etc/passwd",
+    "{abs}",
+    "file://{abs}",
+    "file:///dev/zero",
+    "http://example.com/x.png",
+    "../secret.png",
+    "../secret.bin",
+    "../../../../../../../../dev/zero",
+    "%2e%2e/secret.png",
+    "%2E%2E%2Fsecret.bin",
+    "..%2fsecret.png",
+    "..%5csecret.png",
+    "%2e%2e%5c%2e%2e%5csecret.png",
+    "sub/../../secret.png",
+    "./../secret.png",
+    "....//secret.png",
+    "..\\secret.png",
+    "C:\\secret.png",
+    "c:secret.png",
+    "\\\\server\\share\\secret.png",
+    "//server/share/secret.png",
+    "%2fdev%2fzero",
+    "link_out.png",
+    "link_out_dir/secret.png",
+    "fifo.png",
+    "a_dir",
+    ".",
+    "..",
+    "",
+    "%",
+    "%zz",
+    "%00",
+    "sub/../seed.bin",
+    "seed.bin",
+    "tex.png",
+];
+
+/// `HOSTILE_PATHS` entry `k` with `{abs}` filled in, sometimes percent-encoded further
+/// or with a `./` prefix.
+pub fn hostile_path(rng: &mut Rng, abs: &str) -> String {
+    let base = rng.pick(HOSTILE_PATHS).replace("{abs}", abs);
+    match rng.below(6) {
+        0 => format!("./{base}"),
+        1 => base.replace('.', "%2e"),
+        2 => base.replace('/', "%2F"),
+        _ => base,
+    }
+}
+
+/// Tells whether a file was read since [`ReadWatch::arm`]: its access time is set before
+/// its modification time, so the next read moves it (Linux `relatime` and `strictatime`
+/// both do). [`ReadWatch::new`] checks that the file system does, and says so when it
+/// does not (then `was_read` is always false and the callers' content checks remain).
+pub struct ReadWatch {
+    path: std::path::PathBuf,
+    pub works: bool,
+}
+
+impl ReadWatch {
+    pub fn new(path: &std::path::Path) -> Self {
+        let mut w = ReadWatch {
+            path: path.to_path_buf(),
+            works: true,
+        };
+        w.arm();
+        let _ = std::fs::read(path);
+        w.works = w.was_read();
+        if !w.works {
+            eprintln!(
+                "ReadWatch: reading {} does not change its access time here (noatime?): reads are checked by content only",
+                path.display()
+            );
+        }
+        w.arm();
+        w
+    }
+
+    /// Access time one hour before the modification time.
+    pub fn arm(&self) {
+        let now = std::time::SystemTime::now();
+        let times = std::fs::FileTimes::new()
+            .set_accessed(now - std::time::Duration::from_secs(7200))
+            .set_modified(now - std::time::Duration::from_secs(3600));
+        if let Ok(f) = std::fs::File::options().write(true).open(&self.path) {
+            let _ = f.set_times(times);
+        }
+    }
+
+    /// Whether the file was read since the last [`arm`](Self::arm).
+    pub fn was_read(&self) -> bool {
+        let Ok(m) = std::fs::metadata(&self.path) else {
+            return false;
+        };
+        match (m.accessed(), m.modified()) {
+            (Ok(a), Ok(md)) => a > md,
+            _ => false,
+        }
+    }
+}

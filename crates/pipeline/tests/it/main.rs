@@ -1,0 +1,16 @@
+//! The package's integration tests, one module per file, linked into one binary
+//! (one link of Burn instead of one per file).
+
+mod flow_loss;
+#[path = "../../../mesh/tests/fuzz_common/mod.rs"]
+mod fuzz_common;
+mod fuzz_manifest;
+mod geodesic_filter;
+mod layout_prior;
+mod multires_large;
+mod orientation_auto;
+mod patch_fit;
+mod retry;
+mod rgb_input;
+mod rotation_search;
+mod spectral_refine;

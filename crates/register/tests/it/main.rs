@@ -1,0 +1,10 @@
+//! The package's integration tests, one module per file, linked into one binary
+//! (one link of Burn instead of one per file).
+
+mod end_to_end;
+#[path = "../../../mesh/tests/fuzz_common/mod.rs"]
+mod fuzz_common;
+mod fuzz_config;
+mod losses;
+mod multires;
+mod poisson_op;

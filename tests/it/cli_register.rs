@@ -1,0 +1,291 @@
+//! End-to-end tests of `register`, `eval` and `demo` through the binary.
+
+use std::path::Path;
+
+use stablescore_mesh::Mesh;
+use stablescore_register::shapes::{bend_stretch, closed_cylinder};
+
+use crate::common;
+use common::{ok, run};
+
+/// A closed cylinder and a bent, stretched copy (same vertex order: gt = identity).
+fn write_pair(dir: &Path) {
+    let (v, f) = closed_cylinder(24, 12, 2.0);
+    let src = Mesh::new(v.clone(), f.clone());
+    let tgt = Mesh::new(v.iter().map(|&p| bend_stretch(p, 1.2, 0.2)).collect(), f);
+    stablescore_mesh::io::save(&dir.join("source.obj"), &src).unwrap();
+    stablescore_mesh::io::save(&dir.join("target.obj"), &tgt).unwrap();
+    let gt: String = (0..v.len()).map(|i| format!("{i}\n")).collect();
+    std::fs::write(dir.join("gt.txt"), gt).unwrap();
+}
+
+fn eval_mean(dir: &Path, out: &Path) -> f64 {
+    let s = ok(&run(&[
+        "eval",
+        "--source",
+        dir.join("source.obj").to_str().unwrap(),
+        "--target",
+        dir.join("target.obj").to_str().unwrap(),
+        "--pred",
+        out.join("correspondence.txt").to_str().unwrap(),
+        "--gt",
+        dir.join("gt.txt").to_str().unwrap(),
+        "--json",
+    ]));
+    let j: serde_json::Value = serde_json::from_str(&s).unwrap();
+    j["mean"].as_f64().unwrap()
+}
+
+/// `register DIR/source.obj DIR/target.obj --out OUT --quiet EXTRA...`, which must succeed.
+fn register_with(dir: &Path, out: &Path, extra: &[&str]) {
+    let (src, tgt) = (dir.join("source.obj"), dir.join("target.obj"));
+    let mut args = vec![
+        "register",
+        src.to_str().unwrap(),
+        tgt.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ];
+    args.extend_from_slice(extra);
+    ok(&run(&args));
+}
+
+fn register_none(dir: &Path, out: &Path, iters: &str) {
+    register_with(dir, out, &["--guidance", "none", "--iters", iters]);
+}
+
+fn report(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn geometry_only_registration_writes_outputs_and_reduces_the_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    // One iteration: the rigid unit-frame alignment only (the starting point; without
+    // the patch fit, which would already refine it).
+    let start = dir.join("start");
+    register_with(
+        dir,
+        &start,
+        &["--guidance", "none", "--iters", "1", "--no-patch-fit"],
+    );
+    let out = dir.join("out");
+    register_none(dir, &out, "600");
+    for f in [
+        "registered.obj",
+        "correspondence.txt",
+        "target_to_source.txt",
+        "report.json",
+        "preview.png",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let n = stablescore_mesh::io::load(&dir.join("source.obj"))
+        .unwrap()
+        .v
+        .len();
+    let corr = std::fs::read_to_string(out.join("correspondence.txt")).unwrap();
+    assert_eq!(corr.lines().filter(|l| !l.starts_with('#')).count(), n);
+    let before = eval_mean(dir, &start);
+    let after = eval_mean(dir, &out);
+    assert!(
+        after < 0.6 * before && after < 3.0,
+        "error x100 before {before}, after {after}"
+    );
+}
+
+#[test]
+fn flow_guided_registration_runs_with_the_embedded_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    let out = dir.join("out");
+    register_with(dir, &out, &["--iters", "50", "--views", "0:0,90:0"]);
+    let report = report(&out);
+    assert_eq!(report["guidance"], "flow");
+    assert!(report["final_losses"]["flow"].as_f64().unwrap().is_finite());
+    assert!(out.join("flow/view_00_matches.png").exists());
+    assert!(out.join("flow/view_01_flow.png").exists());
+    // The layout prior placed the source from the filter's anchors, unless switched off.
+    let timings = &report["timings"]["pipeline_s"];
+    assert!(
+        timings["prior_matches"].as_f64().unwrap() > 0.0,
+        "{timings}"
+    );
+    let off = dir.join("off");
+    register_with(
+        dir,
+        &off,
+        &["--iters", "50", "--views", "0:0,90:0", "--no-layout-prior"],
+    );
+    let report = self::report(&off);
+    assert!(
+        report["timings"]["pipeline_s"]
+            .get("prior_matches")
+            .is_none()
+    );
+}
+
+#[test]
+fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    // Without the patch fit, so that the deformation alone is measured.
+    let start = dir.join("start");
+    register_with(
+        dir,
+        &start,
+        &["--guidance", "none", "--iters", "1", "--no-patch-fit"],
+    );
+    let before = eval_mean(dir, &start);
+    // Per-vertex displacement baseline (geometry only): reduces the error too.
+    let vert = dir.join("vertex");
+    register_with(
+        dir,
+        &vert,
+        &[
+            "--guidance",
+            "none",
+            "--deform",
+            "vertex",
+            "--iters",
+            "400",
+            "--no-patch-fit",
+        ],
+    );
+    let r = report(&vert);
+    assert_eq!(r["config"]["deform"], "vertex");
+    assert!(r["final_losses"]["laplacian"].as_f64().unwrap().is_finite());
+    assert!(r["final_losses"].get("shear").is_none());
+    let after = eval_mean(dir, &vert);
+    assert!(after < 0.8 * before, "vertex mode: {before} -> {after}");
+
+    // 3D-correspondence guidance without the shear term.
+    let c3 = dir.join("corr3d");
+    register_with(
+        dir,
+        &c3,
+        &[
+            "--guidance",
+            "corr3d",
+            "--no-shear",
+            "--iters",
+            "30",
+            "--views",
+            "0:0,90:0,180:0",
+        ],
+    );
+    let r = report(&c3);
+    assert_eq!(r["guidance"], "corr3d");
+    assert_eq!(r["config"]["lambda_shear"], 0.0);
+    assert!(r["corr3d_matches"].as_u64().unwrap() > 0);
+    assert!(r["final_losses"]["corr3d"].as_f64().unwrap().is_finite());
+
+    // One refinement stage: the iterations are split over two flow stages.
+    let rf = dir.join("refine");
+    register_with(
+        dir,
+        &rf,
+        &["--refine", "1", "--iters", "31", "--views", "0:0,90:0"],
+    );
+    let r = report(&rf);
+    assert_eq!(r["iterations_run"], 31);
+    assert_eq!(r["timings"]["pipeline_s"]["refine_stages"], 2.0);
+    assert!(r["final_losses"]["flow"].as_f64().unwrap().is_finite());
+}
+
+#[test]
+fn register_rejects_bad_input_naming_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    std::fs::write(dir.join("bad.obj"), "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n").unwrap();
+    let out = run(&[
+        "register",
+        dir.join("source.obj").to_str().unwrap(),
+        dir.join("bad.obj").to_str().unwrap(),
+        "--out",
+        dir.join("o").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.obj"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn demo_makes_scores_and_writes_a_template_pair() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let s = ok(&run(&[
+        "demo",
+        "--out",
+        out.to_str().unwrap(),
+        "--iters",
+        "150",
+        "--quiet",
+    ]));
+    assert!(s.contains("mean geodesic error x100"), "{s}");
+    for f in [
+        "source.obj",
+        "target.obj",
+        "gt.txt",
+        "registered.obj",
+        "preview.png",
+        "report.json",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let mean = report["geodesic_error_x100"]["mean"].as_f64().unwrap();
+    assert!(mean.is_finite() && mean > 0.0 && mean < 50.0, "{mean}");
+}
+
+#[test]
+fn bench_accuracy_prints_a_table_and_writes_json() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pairs = tmp.path().join("pairs");
+    ok(&run(&[
+        "gen-pairs",
+        "--out",
+        pairs.to_str().unwrap(),
+        "--n",
+        "1",
+        "--seed",
+        "5",
+    ]));
+    let json = tmp.path().join("bench.json");
+    let table = ok(&run(&[
+        "bench-accuracy",
+        "--pairs",
+        pairs.to_str().unwrap(),
+        "--variants",
+        "none,vertex",
+        "--iters",
+        "20",
+        "--json",
+        json.to_str().unwrap(),
+    ]));
+    assert!(table.contains("| variant | tier |"), "{table}");
+    let rows: Vec<&str> = table
+        .lines()
+        .filter(|l| l.starts_with("| none") || l.starts_with("| vertex"))
+        .collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = j["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        let mean = r["mean"].as_f64().unwrap();
+        assert!(mean.is_finite() && mean > 0.0, "{r}");
+        let opposed = r["opposed"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&opposed), "{r}");
+    }
+    assert_eq!(rows[1]["variant"], "vertex");
+}
