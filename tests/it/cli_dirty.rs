@@ -341,7 +341,8 @@ fn dirty(m: &mut Mesh, nv: usize, nf: usize, dirt: Dirt) {
     }
 }
 
-/// `stablescore register SRC TGT --out OUT --iters ITERS --quiet` (flow guidance).
+/// `stablescore register SRC TGT --out OUT --iters ITERS --quiet --orientation off`
+/// (flow guidance; the template pairs face the same way).
 fn register(src: &Path, tgt: &Path, out: &Path) -> Output {
     run(&[
         "register",
@@ -352,6 +353,8 @@ fn register(src: &Path, tgt: &Path, out: &Path) -> Output {
         "--iters",
         ITERS,
         "--quiet",
+        "--orientation",
+        "off",
     ])
 }
 

@@ -36,7 +36,8 @@ fn eval_mean(dir: &Path, out: &Path) -> f64 {
     j["mean"].as_f64().unwrap()
 }
 
-/// `register DIR/source.obj DIR/target.obj --out OUT --quiet EXTRA...`, which must succeed.
+/// `register DIR/source.obj DIR/target.obj --out OUT --quiet --orientation off EXTRA...`,
+/// which must succeed (the pair faces the same way; orientation has tests of its own).
 fn register_with(dir: &Path, out: &Path, extra: &[&str]) {
     let (src, tgt) = (dir.join("source.obj"), dir.join("target.obj"));
     let mut args = vec![
@@ -46,6 +47,8 @@ fn register_with(dir: &Path, out: &Path, extra: &[&str]) {
         "--out",
         out.to_str().unwrap(),
         "--quiet",
+        "--orientation",
+        "off",
     ];
     args.extend_from_slice(extra);
     ok(&run(&args));
