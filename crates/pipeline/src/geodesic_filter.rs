@@ -95,7 +95,7 @@ pub struct GeodesicFilterReport {
     pub kept: usize,
     /// Mean `|d_S - d_T|` over the pairs of inlier anchors (unit frames): how far from
     /// isometric the consistent matches are, the reference a registered map's distortion is
-    /// judged against ([`crate::pipeline::RetryConfig`]); 0 with fewer than two inliers.
+    /// judged against ([`crate::config::RetryConfig`]); 0 with fewer than two inliers.
     pub inlier_distortion: f64,
 }
 

@@ -17,6 +17,7 @@
 //! - [`outputs`]: the files a registration writes.
 
 pub mod batch_pairs;
+pub mod config;
 pub mod consensus;
 pub mod corr3d;
 pub mod flow_loss;
@@ -27,8 +28,10 @@ pub mod orientation;
 pub mod outputs;
 pub mod patch_fit;
 pub mod pipeline;
+pub mod prepare;
 pub mod rematch;
 pub mod spectral;
+pub mod views;
 
 pub use consensus::{ConsensusConfig, multiview_consensus};
 pub use flow_loss::{FlowLoss, FlowTarget};

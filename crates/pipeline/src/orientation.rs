@@ -34,95 +34,10 @@ use stablescore_render::{BACKGROUND, Raster};
 use stablescore_infer::flow::{embedding_grids, flow_from_matches};
 use stablescore_infer::match_grids_on;
 
+pub use crate::config::OrientationSearch;
+use crate::config::{PipelineConfig, UpAxis};
 use crate::consensus::{ConsensusConfig, multiview_consensus};
-use crate::pipeline::{Input, PipelineConfig, UpAxis, render_pair, render_rgb_views, render_views};
-
-/// Settings of [`search_orientation`]. [`Default`] is the full search (`register
-/// --orientation full`); [`OrientationSearch::auto`] the cheap default of `register`.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
-pub struct OrientationSearch {
-    /// Views of the coarse round, `(azimuth, elevation)` degrees.
-    pub coarse_views: Vec<(f64, f64)>,
-    /// Render size of the coarse round.
-    pub coarse_size: u32,
-    /// Matching grid of the coarse round (the flow's `match_size`; smaller is cheaper).
-    pub coarse_match_size: usize,
-    /// Candidates re-scored with the full rig.
-    pub keep: usize,
-    /// Turns about the vertical axis tried around the best candidate, degrees (one round
-    /// after the other, each around the best so far).
-    pub refine_yaw_deg: Vec<f64>,
-    /// Refinement turns are scored on the coarse rig (cheap) instead of the full one.
-    pub refine_coarse: bool,
-    /// Also try the principal-axis alignments.
-    pub principal_axes: bool,
-    /// A margin below this is reported as thin (a warning).
-    pub thin_margin: f64,
-    /// The aligned fast path: unless a mesh's long principal axis is clear
-    /// (`min_elongation`) and more than `up_tolerance_deg` off the vertical, score the identity against the half and quarter
-    /// yaws and the two upside-down turns on the coarse rig (the close ones again on the
-    /// full rig), and keep the identity (no search) when it leads them all by
-    /// `quick_margin` and scores at least `quick_min_score`.
-    pub quick: bool,
-    pub quick_margin: f64,
-    pub quick_min_score: f64,
-    /// Rivals whose coarse score comes within this of the identity's are compared with it
-    /// on the full rig.
-    pub quick_band: f64,
-    /// When the longest principal axes are clear (variance ratio to the second at least
-    /// `min_elongation`: humans are tall), only candidates that take the source's long
-    /// axis onto the target's (either sign) are searched, at `yaw_steps` turns about it,
-    /// instead of the 24 axis-aligned rotations.
-    pub up_from_shape: bool,
-    pub up_tolerance_deg: f64,
-    pub min_elongation: f64,
-    pub yaw_steps: usize,
-    /// A turn replaces the identity only when its score exceeds the identity's by this
-    /// (aligned meshes stay unturned whatever the noise of the scores).
-    pub turn_prior: f64,
-    pub consensus: ConsensusConfig,
-}
-
-impl Default for OrientationSearch {
-    fn default() -> Self {
-        Self {
-            coarse_views: vec![(0.0, 0.0), (90.0, 0.0), (180.0, 0.0), (270.0, 0.0)],
-            coarse_size: 128,
-            coarse_match_size: 64,
-            keep: 2,
-            refine_yaw_deg: vec![-15.0, 15.0],
-            refine_coarse: false,
-            principal_axes: true,
-            thin_margin: 0.03,
-            quick: false,
-            quick_margin: 0.03,
-            quick_min_score: 0.5,
-            quick_band: 0.1,
-            up_from_shape: false,
-            up_tolerance_deg: 25.0,
-            min_elongation: 1.5,
-            yaw_steps: 8,
-            turn_prior: 0.02,
-            consensus: ConsensusConfig::default(),
-        }
-    }
-}
-
-impl OrientationSearch {
-    /// The cheap default: the aligned fast path, then (only when it fails) the search
-    /// restricted by the long axis, refined on the coarse rig.
-    pub fn auto() -> Self {
-        Self {
-            quick: true,
-            up_from_shape: true,
-            refine_coarse: false,
-            refine_yaw_deg: vec![-20.0, 20.0, -10.0, 10.0],
-            turn_prior: 0.05,
-            keep: 2,
-            ..Self::default()
-        }
-    }
-}
+use crate::views::{Input, render_pair, render_rgb_views, render_views};
 
 /// One scored candidate.
 #[derive(Clone, Debug, serde::Serialize)]

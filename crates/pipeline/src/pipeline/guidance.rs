@@ -1,0 +1,342 @@
+//! The semantic guidance of a stage: flows from the 2D model (filtered, re-matched), 3D
+//! correspondences, and the layout prior.
+
+use super::job::*;
+use crate::config::*;
+use crate::consensus::{flow_votes, multiview_consensus};
+use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
+use crate::flow_loss::{FlowLoss, FlowTarget};
+use crate::geodesic_filter::{AnchorDistances, GeodesicFilterConfig, geodesic_consistency};
+use crate::layout_prior::{
+    LayoutPriorConfig, consistent_anchors, prior_matches, select_anchors, trilaterate,
+};
+use crate::oracle::OracleMap;
+use crate::rematch::{RematchView, rematch_unmatched};
+use rayon::prelude::*;
+use stablescore_infer::ViewImage;
+use stablescore_infer::flow::{SemanticFlow, embedding_grids, flows_from_grids, pair_grids};
+use stablescore_infer::model::LoadedModel;
+use stablescore_mesh::Mesh;
+use stablescore_register::Registrar;
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+impl Job<'_> {
+    /// The guidance term of the configured kind (semantic flow, or 3D matches).
+    pub(super) fn guidance(
+        &self,
+        reg: &Registrar,
+        source: &Mesh,
+        target: &Mesh,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<Guide> {
+        let model = self.model("semantic guidance")?;
+        let t = Instant::now();
+        let renders = self.render(model, reg, source, target)?;
+        timings.insert("render_s".to_string(), t.elapsed().as_secs_f64());
+        match self.cfg.guidance {
+            Guidance::Corr3d => self.corr3d_guidance(model, reg, renders, timings),
+            _ => self.flow_guidance(model, reg, renders, timings),
+        }
+    }
+
+    /// The paper's Diff3F-style baseline: embeddings back-projected to the vertices and
+    /// matched in 3D.
+    pub(super) fn corr3d_guidance(
+        &self,
+        model: &LoadedModel,
+        reg: &Registrar,
+        r: Renders,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<Guide> {
+        let cfg = self.cfg;
+        let t = Instant::now();
+        let views: Vec<&ViewImage> = r.source_images.iter().chain(&r.target_images).collect();
+        let grids = embedding_grids(
+            model,
+            &views,
+            cfg.flow.match_size,
+            cfg.flow.batch,
+            self.infer_device,
+        )?;
+        let k = r.source_images.len();
+        let (sv, sf) = (reg.source_vertices(), reg.source_faces());
+        let (tv, tf) = (reg.target_vertices(), reg.target_faces());
+        let (se, te) = rayon::join(
+            || back_project(sv.len(), sf, &r.source_rasters, &grids[..k]),
+            || back_project(tv.len(), tf, &r.target_rasters, &grids[k..]),
+        );
+        let matches = match_vertices(
+            &se?,
+            sv,
+            &te?,
+            cfg.corr3d_cycle_tolerance,
+            self.infer_device,
+        );
+        let loss = Corr3dLoss::new(&matches, tv, cfg.register.chamfer.eps, &self.device)?;
+        timings.insert("corr3d_s".to_string(), t.elapsed().as_secs_f64());
+        Ok(Guide {
+            loss: Box::new(loss),
+            prior: None,
+            record: GuideRecord {
+                source_views: r.source_images,
+                target_views: r.target_images,
+                flows: Vec::new(),
+                cameras: r.cameras,
+                corr3d_matches: matches.len(),
+            },
+        })
+    }
+
+    /// The paper's method: multi-view semantic flow (optionally filtered by the multi-view
+    /// consensus) as a 2D flow loss.
+    pub(super) fn flow_guidance(
+        &self,
+        model: &LoadedModel,
+        reg: &Registrar,
+        r: Renders,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<Guide> {
+        let cfg = self.cfg;
+        let t = Instant::now();
+        let pairs: Vec<(&ViewImage, &ViewImage)> =
+            r.source_images.iter().zip(&r.target_images).collect();
+        let (sv, sf) = (reg.source_vertices(), reg.source_faces());
+        let mut grids = None;
+        let mut flows = match &cfg.oracle {
+            Some(o) => {
+                let truth = o.truth_of(sv, &reg.source_frame(), &reg.target_frame());
+                o.flows(sf, &truth, &r.cameras, &r.source_rasters, &r.target_rasters)
+            }
+            None => {
+                let g = pair_grids(model, &pairs, &cfg.flow, self.infer_device)?;
+                let f = flows_from_grids(&g, &pairs, &cfg.flow, self.infer_device);
+                grids = Some(g);
+                f
+            }
+        };
+        timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
+        let filtered = cfg.consensus.is_some() || cfg.geodesic_filter.is_some();
+        let before = match &cfg.match_truth {
+            Some(truth) if filtered => Some(wrong_matches(truth, reg, &r, &flows)),
+            _ => None,
+        };
+        if let Some(c) = &cfg.consensus {
+            let t = Instant::now();
+            let keep = multiview_consensus(
+                &r.source_rasters,
+                sv,
+                sf,
+                &r.target_rasters,
+                reg.target_vertices(),
+                reg.target_faces(),
+                &flows,
+                c,
+            );
+            keep_only(&mut flows, &keep);
+            timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
+        }
+        let mut prior = None;
+        if let Some(g) = &cfg.geodesic_filter {
+            let t = Instant::now();
+            let (keep, report, anchors) = geodesic_consistency(
+                &r.source_rasters,
+                sv,
+                sf,
+                &r.target_rasters,
+                reg.target_vertices(),
+                reg.target_faces(),
+                &flows,
+                g,
+            )?;
+            // Pixels the filter drops (valid before, not after): the re-matching's work.
+            let dropped: Vec<Vec<bool>> = flows
+                .iter()
+                .zip(&keep)
+                .map(|(fl, k)| fl.valid.iter().zip(k).map(|(&v, &ok)| v && !ok).collect())
+                .collect();
+            keep_only(&mut flows, &keep);
+            timings.insert("geo_s".to_string(), t.elapsed().as_secs_f64());
+            timings.insert("geo_votes".to_string(), report.votes as f64);
+            timings.insert("geo_kept".to_string(), report.kept as f64);
+            timings.insert(
+                "geo_inlier_anchors".to_string(),
+                report.inlier_anchors as f64,
+            );
+            timings.insert(
+                "geo_inlier_distortion".to_string(),
+                report.inlier_distortion,
+            );
+            if let (true, Some(anchors), Some(grids)) = (g.rematch, &anchors, &grids) {
+                let t = Instant::now();
+                let views: Vec<RematchView<'_>> = (0..pairs.len())
+                    .map(|k| RematchView {
+                        source_grid: &grids[2 * k],
+                        target_grid: &grids[2 * k + 1],
+                        source_raster: &r.source_rasters[k],
+                        target_raster: &r.target_rasters[k],
+                        source_view: &r.source_images[k],
+                        target_view: &r.target_images[k],
+                    })
+                    .collect();
+                let n = rematch_unmatched(
+                    &views,
+                    &mut flows,
+                    &dropped,
+                    sf,
+                    reg.target_faces(),
+                    anchors,
+                    g,
+                );
+                timings.insert("geo_rematched".to_string(), n as f64);
+                timings.insert("geo_rematch_s".to_string(), t.elapsed().as_secs_f64());
+            }
+            if let (Some(lp), Some(anchors)) = (&cfg.layout_prior, &anchors) {
+                prior = self.layout_prior(reg, anchors, g, lp, timings)?;
+            }
+        }
+        if let Some(truth) = &cfg.match_truth {
+            let (n, wrong, err, coverage) = wrong_matches(truth, reg, &r, &flows);
+            timings.insert("match_coverage".to_string(), coverage);
+            timings.insert("match_votes".to_string(), n as f64);
+            timings.insert("match_wrong".to_string(), wrong as f64);
+            timings.insert("match_error".to_string(), err);
+            if let Some((n0, w0, e0, _)) = before {
+                timings.insert("match_votes_unfiltered".to_string(), n0 as f64);
+                timings.insert("match_wrong_unfiltered".to_string(), w0 as f64);
+                timings.insert("match_error_unfiltered".to_string(), e0);
+            }
+        }
+        let targets: Vec<FlowTarget> = flows
+            .par_iter()
+            .map(|fl| FlowTarget::from_flow(fl, cfg.min_confidence))
+            .collect();
+        let loss = FlowLoss::new(
+            sv,
+            sf,
+            &r.cameras,
+            &r.source_rasters,
+            &targets,
+            cfg.max_pixels_per_view,
+            &self.device,
+        )?;
+        Ok(Guide {
+            loss: Box::new(loss),
+            prior,
+            record: GuideRecord {
+                source_views: r.source_images,
+                target_views: r.target_images,
+                flows,
+                cameras: r.cameras,
+                corr3d_matches: 0,
+            },
+        })
+    }
+
+    /// The layout prior's pull ([`crate::layout_prior`]) from the filter's inlier anchors:
+    /// the anchors checked on both meshes, every source vertex trilaterated, the placements
+    /// as a 3D correspondence term (`None` when nothing could be placed). With
+    /// `match_truth`, the anchors' and placements' errors go into `timings` (`prior_*`).
+    pub(super) fn layout_prior(
+        &self,
+        reg: &Registrar,
+        anchors: &AnchorDistances,
+        filter: &GeodesicFilterConfig,
+        lp: &LayoutPriorConfig,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<Option<Prior>> {
+        let t = Instant::now();
+        let keep = consistent_anchors(anchors, filter, lp.check_near, lp.check_share);
+        let clean = select_anchors(anchors, &keep);
+        let placements = trilaterate(&clean, filter, lp.near, lp.max_candidates);
+        let matches = prior_matches(&placements, lp.max_residual);
+        timings.insert("prior_anchors".to_string(), keep.len() as f64);
+        timings.insert("prior_matches".to_string(), matches.len() as f64);
+        let tv = reg.target_vertices();
+        if let Some(truth) = &self.cfg.match_truth {
+            let truth = truth.truth_of(
+                reg.source_vertices(),
+                &reg.source_frame(),
+                &reg.target_frame(),
+            );
+            let off = |s: u32, t: u32| tv[t as usize].distance(truth[s as usize]);
+            let wrong = |pairs: &[(u32, u32)]| {
+                pairs
+                    .iter()
+                    .filter(|(s, t)| off(*s, *t) > WRONG_MATCH_DISTANCE)
+                    .count() as f64
+            };
+            let d: Vec<f64> = matches.iter().map(|m| off(m.source, m.target)).collect();
+            let n = d.len().max(1) as f64;
+            let far = d.iter().filter(|&&x| x > WRONG_MATCH_DISTANCE).count() as f64;
+            timings.insert("prior_anchors_in".to_string(), anchors.pairs.len() as f64);
+            timings.insert("prior_anchors_in_wrong".to_string(), wrong(&anchors.pairs));
+            timings.insert("prior_anchors_wrong".to_string(), wrong(&clean.pairs));
+            timings.insert("prior_match_error".to_string(), d.iter().sum::<f64>() / n);
+            timings.insert("prior_match_wrong".to_string(), far / n);
+        }
+        let prior = if matches.is_empty() {
+            None
+        } else {
+            let loss = Corr3dLoss::new(&matches, tv, self.cfg.register.chamfer.eps, &self.device)?
+                .named("layout_prior");
+            Some(Prior {
+                loss: Box::new(loss),
+                weight: lp.weight,
+                fade: lp.fade,
+            })
+        };
+        timings.insert("prior_s".to_string(), t.elapsed().as_secs_f64());
+        Ok(prior)
+    }
+}
+
+/// Invalidates the flow pixels that `keep` (per view, per pixel) does not keep.
+pub(crate) fn keep_only(flows: &mut [SemanticFlow], keep: &[Vec<bool>]) {
+    for (fl, k) in flows.iter_mut().zip(keep) {
+        for (valid, &ok) in fl.valid.iter_mut().zip(k) {
+            *valid &= ok;
+        }
+    }
+}
+
+/// A flow match farther than this from the true point (unit frame of the target, area 1) is
+/// counted as wrong by [`PipelineConfig::match_truth`] (about a hand's length).
+pub const WRONG_MATCH_DISTANCE: f64 = 0.15;
+
+/// `(matches, wrong matches, mean distance to the true point, share of the source's vertices
+/// with a match)` of the flows' 3D votes against the ground truth (unit frame of the target).
+pub(crate) fn wrong_matches(
+    truth: &OracleMap,
+    reg: &Registrar,
+    r: &Renders,
+    flows: &[SemanticFlow],
+) -> (usize, usize, f64, f64) {
+    let (sv, sf) = (reg.source_vertices(), reg.source_faces());
+    let votes = flow_votes(
+        &r.source_rasters,
+        sv,
+        sf,
+        &r.target_rasters,
+        reg.target_vertices(),
+        reg.target_faces(),
+        flows,
+    );
+    let true_points = truth.truth_of(sv, &reg.source_frame(), &reg.target_frame());
+    let d: Vec<f64> = votes
+        .iter()
+        .map(|v| v.x.distance(true_points[v.s_vertex as usize]))
+        .collect();
+    let wrong = d.iter().filter(|&&x| x > WRONG_MATCH_DISTANCE).count();
+    let mut seen = vec![false; sv.len()];
+    for v in &votes {
+        seen[v.s_vertex as usize] = true;
+    }
+    let coverage = seen.iter().filter(|s| **s).count() as f64 / sv.len().max(1) as f64;
+    (
+        votes.len(),
+        wrong,
+        d.iter().sum::<f64>() / d.len().max(1) as f64,
+        coverage,
+    )
+}
