@@ -176,7 +176,8 @@ pub fn parse_correspondence(
 
 /// Read a correspondence file (see [`parse_correspondence`]).
 pub fn load_correspondence(path: &Path, n_expected: Option<usize>) -> Result<Correspondence> {
-    let text = std::fs::read_to_string(path).map_err(|e| ApplyError::Io {
+    use stablescore_mesh::io::untrusted::{MAX_MAP_FILE_BYTES, read_text_file};
+    let text = read_text_file(path, MAX_MAP_FILE_BYTES).map_err(|e| ApplyError::Io {
         path: path.to_path_buf(),
         message: format!("cannot read correspondence file: {e}"),
     })?;

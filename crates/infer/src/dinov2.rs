@@ -142,8 +142,9 @@ impl Dinov2Config {
 
     /// Reads `config.json`.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+        use stablescore_mesh::io::untrusted::{MAX_CONFIG_FILE_BYTES, read_text_file};
+        let text = read_text_file(path, MAX_CONFIG_FILE_BYTES)
+            .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
         Self::from_json(&text, &path.display().to_string())
     }
 

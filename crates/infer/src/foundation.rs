@@ -311,7 +311,7 @@ pub fn load_adapter(
     backbone_dir: &Path,
     device: &Device,
 ) -> anyhow::Result<FoundationModel> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = crate::read_weights_file(path)?;
     let what = path.display().to_string();
     let config = adapter_config(&bytes, &what)?;
     let weights = backbone_dir.display().to_string();

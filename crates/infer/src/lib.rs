@@ -37,3 +37,11 @@ pub fn host_f32<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.try_into_vec_as::<f32>()
         .unwrap_or_else(|e| panic!("reading a tensor back from the backend failed: {e}"))
 }
+
+/// The bytes of a weights file (2D model, adapter, safetensors checkpoint): a regular file
+/// of at most [`stablescore_mesh::io::untrusted::MAX_WEIGHTS_FILE_BYTES`]; the error names it.
+pub(crate) fn read_weights_file(path: &std::path::Path) -> anyhow::Result<Vec<u8>> {
+    use stablescore_mesh::io::untrusted::{MAX_WEIGHTS_FILE_BYTES, read_regular_file};
+    read_regular_file(path, MAX_WEIGHTS_FILE_BYTES)
+        .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))
+}

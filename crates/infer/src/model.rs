@@ -318,7 +318,7 @@ pub fn save_model(
 
 /// Loads a model file written by [`save_model`].
 pub fn load_model(path: &Path, device: &Device) -> anyhow::Result<LoadedModel> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = crate::read_weights_file(path)?;
     model_from_bytes(&bytes, &path.display().to_string(), device)
 }
 

@@ -84,8 +84,7 @@ pub struct SafeTensors {
 impl SafeTensors {
     /// Reads and parses `path`.
     pub fn read(path: &Path) -> anyhow::Result<Self> {
-        let bytes =
-            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let bytes = crate::read_weights_file(path)?;
         Self::parse(bytes, &path.display().to_string())
     }
 

@@ -260,8 +260,16 @@ pub fn folder_pairs(source: &Path, dir: &Path, out: &Path) -> anyhow::Result<Vec
 /// `--pairs DIR`: a gen-pairs folder (its `pairs.json`).
 pub fn gen_pairs(dir: &Path, out: &Path) -> anyhow::Result<Vec<Pair>> {
     let index_path = dir.join("pairs.json");
-    let text = std::fs::read_to_string(&index_path)
-        .with_context(|| format!("cannot read {} (run gen-pairs first)", index_path.display()))?;
+    let text = stablescore_mesh::io::untrusted::read_text_file(
+        &index_path,
+        stablescore_mesh::io::untrusted::MAX_CONFIG_FILE_BYTES,
+    )
+    .map_err(|e| {
+        anyhow::anyhow!(
+            "cannot read {} (run gen-pairs first): {e}",
+            index_path.display()
+        )
+    })?;
     let index: PairsIndex = serde_json::from_str(&text)
         .with_context(|| format!("{}: not a gen-pairs index", index_path.display()))?;
     index

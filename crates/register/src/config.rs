@@ -261,10 +261,12 @@ impl RegisterConfig {
 
     /// Loads a TOML file.
     pub fn load(path: &Path) -> Result<Self> {
-        let s = std::fs::read_to_string(path).map_err(|e| RegisterError::Config {
-            path: path.display().to_string(),
-            msg: e.to_string(),
-        })?;
+        use stablescore_mesh::io::untrusted::{MAX_CONFIG_FILE_BYTES, read_text_file};
+        let s =
+            read_text_file(path, MAX_CONFIG_FILE_BYTES).map_err(|msg| RegisterError::Config {
+                path: path.display().to_string(),
+                msg,
+            })?;
         Self::from_toml_str(&s, &path.display().to_string())
     }
 
@@ -385,6 +387,22 @@ impl RegisterConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_config_path_that_is_not_a_regular_file_is_refused() {
+        let dir = std::env::temp_dir();
+        let err = RegisterConfig::load(&dir).unwrap_err().to_string();
+        assert!(err.contains("not a regular file"), "{err}");
+        if cfg!(unix) {
+            let err = RegisterConfig::load(Path::new("/dev/zero"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("not a regular file") && err.contains("/dev/zero"),
+                "{err}"
+            );
+        }
+    }
 
     #[test]
     fn defaults_are_the_papers() {

@@ -52,9 +52,10 @@ pub fn write_correspondence(path: &Path, header: &[String], points: &[SurfacePoi
 }
 
 fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| RegisterError::Io {
+    use stablescore_mesh::io::untrusted::{MAX_MAP_FILE_BYTES, read_text_file};
+    read_text_file(path, MAX_MAP_FILE_BYTES).map_err(|msg| RegisterError::Io {
         path: path.display().to_string(),
-        msg: e.to_string(),
+        msg,
     })
 }
 

@@ -267,8 +267,9 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// Parses and validates a TOML file.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+        use stablescore_mesh::io::untrusted::{MAX_CONFIG_FILE_BYTES, read_text_file};
+        let text = read_text_file(path, MAX_CONFIG_FILE_BYTES)
+            .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
         let cfg: Self = toml::from_str(&text)
             .with_context(|| format!("{}: bad training config", path.display()))?;
         cfg.validate()

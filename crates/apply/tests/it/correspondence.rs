@@ -93,3 +93,21 @@ fn face_out_of_range_is_reported() {
         "{e}"
     );
 }
+
+/// A map file that is not a regular file (a folder; a device on Unix) is an error naming
+/// it, never a read without end.
+#[test]
+fn a_map_path_that_is_not_a_regular_file_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut paths = vec![dir.path().to_path_buf()];
+    if cfg!(unix) {
+        paths.push(Path::new("/dev/zero").to_path_buf());
+    }
+    for p in paths {
+        let err = load_correspondence(&p, None).unwrap_err().to_string();
+        assert!(
+            err.contains("not a regular file") && err.contains(&p.display().to_string()),
+            "{err}"
+        );
+    }
+}

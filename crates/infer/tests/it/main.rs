@@ -5,3 +5,4 @@ mod common;
 mod dinov2_adapter;
 mod dinov2_loader;
 mod dinov2_parity;
+mod untrusted_files;

@@ -34,6 +34,22 @@ pub const MAX_TEXTURE_FILE_BYTES: u64 = 256 << 20;
 /// beyond any real one.
 pub const MAX_MTL_FILE_BYTES: u64 = 16 << 20;
 
+/// Largest correspondence or ground-truth text file (`correspondence.txt`, `gt.txt`): a
+/// line per vertex of ~50 bytes, so 4 GiB is some 80 million vertices.
+pub const MAX_MAP_FILE_BYTES: u64 = 4 << 30;
+/// Largest settings file (TOML or JSON configs, model `config.json`, `pairs.json`): they
+/// are a few kilobytes; 64 MiB also holds a gen-pairs index of a million pairs.
+pub const MAX_CONFIG_FILE_BYTES: u64 = 64 << 20;
+/// Largest weights file (2D models, adapters, safetensors checkpoints): DINOv2-giant is
+/// 4.4 GB in f32; 16 GiB leaves room and still bounds a mistaken device or runaway file.
+pub const MAX_WEIGHTS_FILE_BYTES: u64 = 16 << 30;
+
+/// [`read_regular_file`] of a text file: the error also says when it is not UTF-8.
+pub fn read_text_file(path: &Path, max_bytes: u64) -> Result<String, String> {
+    String::from_utf8(read_regular_file(path, max_bytes)?)
+        .map_err(|_| "the file is not UTF-8 text".to_string())
+}
+
 /// How a loader treats the files a mesh names.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct LoadOptions {
