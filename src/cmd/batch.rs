@@ -23,17 +23,12 @@ use serde::{Deserialize, Serialize};
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::batch_pairs::{Pair, folder_pairs, gen_pairs, read_manifest};
-use stablescore_pipeline::{
-    GeodesicFilterConfig, Guidance, LayoutPriorConfig, OrientationSearch, PatchFitConfig,
-    PipelineConfig, RetryConfig, RotationSearch, SourcePreparation, SpectralConfig,
-    correspondence_maps, run_pipeline, write_outputs,
-};
+use stablescore_pipeline::{PairInput, PairRunner, Plan, RunContext, SourcePreparation};
+use stablescore_register::RunControl;
 use stablescore_register::correspond::read_ground_truth;
-use stablescore_register::eval::{geodesic_errors, summarize};
-use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
-use super::common::InputArgs;
-use super::common::{self, Backend};
+use super::common::{self, InputArgs, ModelArgs};
+use super::plan_args::PlanArgs;
 
 /// The marker written last into a finished pair's folder.
 const DONE: &str = "done.json";
@@ -69,59 +64,10 @@ pub struct Args {
     /// Re-run pairs that are already done.
     #[arg(long)]
     pub force: bool,
-    /// TOML settings (see configs/register.toml); defaults to the paper's values.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Override the number of iterations.
-    #[arg(long)]
-    pub iters: Option<usize>,
-    /// What guides the registration besides geometry.
-    #[arg(long, value_enum, default_value = "flow")]
-    pub guidance: Guidance,
-    /// Deformation model (overrides the config's `deform`).
-    #[arg(long, value_enum)]
-    pub deform: Option<DeformKind>,
-    /// Drop the shear-resistant term (ablation).
-    #[arg(long)]
-    pub no_shear: bool,
-    /// Search the source's initial rotation (as `register --search-rotation`).
-    #[arg(long)]
-    pub search_rotation: bool,
-    /// Orientation handling of each target relative to the source (as `register
-    /// --orientation`): auto (a cheap aligned check, a search about the long axis only when
-    /// it fails; off with `--guidance none` or `--search-rotation`), full or off.
-    #[arg(long, default_value = "auto")]
-    pub orientation: String,
-    /// Spectral refinement of the map (as `register --refine-spectral`).
-    #[arg(long)]
-    pub refine_spectral: bool,
-    /// Keep every flow match (as `register --no-geodesic-filter`).
-    #[arg(long)]
-    pub no_geodesic_filter: bool,
-    /// Never retry the coarse stage (as `register --no-retry`).
-    #[arg(long)]
-    pub no_retry: bool,
-    /// Skip the patch fit (as `register --no-patch-fit`).
-    #[arg(long)]
-    pub no_patch_fit: bool,
-    /// No layout prior (as `register --no-layout-prior`).
-    #[arg(long)]
-    pub no_layout_prior: bool,
-    /// Re-render / re-match stages (as `register --refine`).
-    #[arg(long, default_value_t = 0)]
-    pub refine: usize,
-    /// 2D correspondence model (default: the weights embedded in the binary).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// DINOv2 checkpoint directory of a `--model` adapter (docs/dinov2.md).
-    #[arg(long)]
-    pub backbone_weights: Option<PathBuf>,
-    /// Views of the semantic flow, "azimuth:elevation,..." in degrees, or "default" / "paper".
-    #[arg(long)]
-    pub views: Option<String>,
-    /// Burn backend.
-    #[arg(long, value_enum, default_value = "flex")]
-    pub backend: Backend,
+    #[command(flatten)]
+    pub plan: PlanArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -238,7 +184,7 @@ fn completed(p: &Pair, settings: &serde_json::Value) -> Option<Record> {
 
 /// What every job shares.
 struct Shared<'a> {
-    cfg: PipelineConfig,
+    plan: Plan,
     inputs: InputArgs,
     model: Option<&'a LoadedModel>,
     infer: burn::tensor::Device,
@@ -273,56 +219,39 @@ fn run_pair(p: &Pair, sh: &Shared) -> anyhow::Result<Record> {
         }
         None => None,
     };
-    let cfg = PipelineConfig {
+    let run = RunContext {
+        control: sh.control.clone(),
         prepared: sh.prepared.get(&p.source).cloned(),
-        ..sh.cfg.clone()
+        ..RunContext::default()
     };
-    let out = run_pipeline(
-        source,
-        &target,
-        sh.model,
-        &cfg,
-        sh.infer.clone().autodiff(),
-        &sh.infer,
-        &sh.control,
-    )?;
-    let maps = correspondence_maps(source, &target, &out)?;
-    let mut extra = sh.extra.clone();
-    if let Some(o) = extra.as_object_mut() {
-        o.insert("rotation".into(), serde_json::to_value(&out.rotation)?);
-        o.insert(
-            "orientation".into(),
-            serde_json::to_value(&out.orientation)?,
-        );
-        o.insert("corr3d_matches".into(), out.corr3d_matches.into());
-        o.insert("total_s".into(), t.elapsed().as_secs_f64().into());
-    }
+    let runner = PairRunner {
+        plan: &sh.plan,
+        model: sh.model,
+        device: &sh.infer,
+    };
     let names = (
         p.source.display().to_string(),
         p.target.display().to_string(),
     );
-    write_outputs(
-        &p.dir,
-        (&names.0, &names.1),
-        source,
-        &target,
-        &out,
-        &maps,
-        extra,
+    let done = runner.run(
+        PairInput {
+            source,
+            target: &target,
+            names: (&names.0, &names.1),
+            out: Some(&p.dir),
+            gt: gt.as_deref(),
+            extra: sh.extra.clone(),
+        },
+        &run,
     )?;
-    let errors = match &gt {
-        Some(gt) => {
-            let s = summarize(&geodesic_errors(&target.v, &target.f, &maps.forward, gt)?);
-            Some(Errors {
-                mean: s.mean,
-                median: s.median,
-                max: s.max,
-                pck5: s.pck5,
-                pck10: s.pck10,
-            })
-        }
-        None => None,
-    };
+    let out = &done.out;
+    let errors = done.errors.map(|s| Errors {
+        mean: s.mean,
+        median: s.median,
+        max: s.max,
+        pck5: s.pck5,
+        pck10: s.pck10,
+    });
     let status = if out.result.stopped_early {
         Status::Interrupted
     } else {
@@ -366,8 +295,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.threads_per_job == Some(0) {
         bail!("--threads-per-job must be at least 1");
     }
-    if args.iters == Some(0) {
-        bail!("--iters must be at least 1");
+    let plan = args.plan.plan()?;
+    if args.plan.print_if_asked(&plan)? {
+        return Ok(());
     }
     let out_dir = args.out.clone();
     let all = match (&args.manifest, &args.source, &args.targets, &args.pairs) {
@@ -396,54 +326,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|(_, p)| p.clone())
         .collect();
 
-    let mut register = match &args.config {
-        Some(p) => RegisterConfig::load(p)?,
-        None => RegisterConfig::default(),
-    };
-    if let Some(d) = args.deform {
-        register.deform = d;
-    }
-    if args.no_shear {
-        register.lambda_shear = 0.0;
-    }
-    let mut cfg = PipelineConfig {
-        register,
-        guidance: args.guidance,
-        rotation_search: args.search_rotation.then(RotationSearch::default),
-        refine_rounds: args.refine,
-        spectral: args.refine_spectral.then(SpectralConfig::default),
-        geodesic_filter: (!args.no_geodesic_filter).then(GeodesicFilterConfig::default),
-        retry: (!args.no_retry).then(RetryConfig::default),
-        patch_fit: (!args.no_patch_fit).then(PatchFitConfig::default),
-        layout_prior: (!args.no_layout_prior).then(LayoutPriorConfig::default),
-        orientation: match args.orientation.trim().to_ascii_lowercase().as_str() {
-            "auto" if args.guidance == Guidance::None || args.search_rotation => None,
-            "auto" => Some(OrientationSearch::auto()),
-            "full" => Some(OrientationSearch::default()),
-            "off" | "none" => None,
-            other => anyhow::bail!("unknown --orientation {other:?} (use auto, full or off)"),
-        },
-        ..Default::default()
-    };
-    if let Some(v) = &args.views {
-        cfg.views = stablescore_render::parse_views(v)?;
-    }
-    let guidance = format!("{:?}", args.guidance).to_lowercase();
+    // A re-run with another plan or model redoes the pair.
     let settings = serde_json::json!({
-        "guidance": guidance,
-        "config": cfg.register,
-        "iters": args.iters,
-        "views": cfg.views,
-        "search_rotation": args.search_rotation,
-        "orientation": args.orientation.trim().to_ascii_lowercase(),
-        "refine": args.refine,
-        "refine_spectral": args.refine_spectral,
-        "geodesic_filter": !args.no_geodesic_filter,
-        "retry": !args.no_retry,
-        "patch_fit": !args.no_patch_fit,
-        "layout_prior": !args.no_layout_prior,
-        "model": args.model.as_ref().map(|m| m.display().to_string()),
-        "backbone_weights": args.backbone_weights.as_ref().map(|m| m.display().to_string()),
+        "plan": plan,
+        "model": args.model.describe(),
     });
 
     // Pairs already done are skipped (their records kept); the rest are run.
@@ -473,7 +359,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // ... and their decimations (a source that cannot be prepared fails in its pairs).
     let mut prepared = HashMap::new();
     for (path, m) in &sources {
-        let mr = &cfg.register.multires;
+        let mr = &plan.register.multires;
         if let Ok(m) = m
             && mr.proxy_faces > 0
             && m.f.len() * 2 >= mr.proxy_faces * 3
@@ -482,17 +368,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             prepared.insert(path.clone(), Arc::new(p));
         }
     }
-    let infer = common::device(args.backend)?;
-    let model = if !todo.is_empty()
-        && (args.guidance != Guidance::None || args.search_rotation || cfg.orientation.is_some())
-    {
-        Some(common::model_with_backbone(
-            args.model.as_deref(),
-            args.backbone_weights.as_deref(),
-            &infer,
-        )?)
-    } else {
+    let infer = args.model.device()?;
+    let model = if todo.is_empty() {
         None
+    } else {
+        args.model.load_for(&plan, &infer)?
     };
     let stop = common::stop_flag();
     let cores = std::thread::available_parallelism()
@@ -503,25 +383,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .threads_per_job
         .unwrap_or_else(|| (cores / jobs).max(1));
     let shared = Shared {
-        cfg,
+        plan,
         inputs: args.inputs,
         model: model.as_ref(),
         infer,
         control: RunControl {
             stop: Some(stop.clone()),
             progress: false,
-            iterations: args.iters,
+            iterations: None,
         },
         sources,
         prepared,
         settings: settings.clone(),
-        extra: serde_json::json!({
-            "guidance": guidance,
-            "backend": format!("{:?}", args.backend).to_lowercase(),
-            "config": settings["config"],
-            "views": settings["views"],
-            "batch": true,
-        }),
+        extra: {
+            let mut e = args.model.describe();
+            if let Some(o) = e.as_object_mut() {
+                o.insert("batch".into(), true.into());
+            }
+            e
+        },
     };
 
     let bar = if args.quiet {

@@ -3,20 +3,23 @@
 //! geodesic error x100 (the paper's metric), PCK@5, seconds per pair.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
-use std::time::Instant;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use stablescore_data_gen::pairs::PairsIndex;
+use stablescore_mesh::Mesh;
+use stablescore_mesh::geodesic::SurfacePoint;
+use stablescore_pipeline::plan::{OrientationSearch, Plan, Stage, StageKind};
 use stablescore_pipeline::{
-    GeodesicFilterConfig, Guidance, OracleMap, OrientationSearch, PipelineConfig, RotationSearch,
-    SpectralConfig, correspondence_maps, run_pipeline,
+    Diagnostics, GeodesicFilterConfig, Guidance, OracleMap, PairInput, PairRunner, RunContext,
+    SpectralConfig,
 };
 use stablescore_register::correspond::{project_onto, read_ground_truth};
-use stablescore_register::eval::{geodesic_errors, opposed_face_fraction, summarize};
-use stablescore_register::{DeformKind, RegisterConfig, RunControl};
+use stablescore_register::eval::{EvalSummary, geodesic_errors, opposed_face_fraction, summarize};
+use stablescore_register::{DeformKind, RunControl};
 
-use super::common::{self, Backend};
+use super::common::{self, ModelArgs};
+use super::plan_args::PlanArgs;
 
 /// An ablation variant (paper Tables 2-4).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -31,10 +34,6 @@ pub enum Variant {
     Vertex,
     /// Back-projected embeddings matched in 3D instead of the semantic flow.
     Corr3d,
-    /// Semantic flow after the initial-rotation search.
-    FlowRot,
-    /// Semantic flow with one re-render / re-match refinement stage.
-    FlowRefine,
     /// Semantic flow after the full orientation search (24 axis-aligned + principal axes).
     FlowOrient,
     /// Semantic flow, then the spectral (ZoomOut) refinement of the map.
@@ -63,7 +62,7 @@ pub enum Variant {
     FlowNoPrior,
 }
 
-/// The variant as spelled on the command line (`flow-rot`, `no-shear`, ...).
+/// The variant as spelled on the command line (`flow-orient`, `no-shear`, ...).
 fn variant_name(v: Variant) -> String {
     use clap::ValueEnum;
     v.to_possible_value()
@@ -74,28 +73,253 @@ fn variant_name(v: Variant) -> String {
 #[derive(clap::Args)]
 pub struct Args {
     /// Folder written by `stablescore gen-pairs` (several folders: repeat the flag).
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present_any = ["scape", "print_plan"])]
     pub pairs: Vec<PathBuf>,
-    /// Variants to run, comma separated.
+    /// A real-scan set laid out as ../shared/data/scape: `shapes/*.off`, `corres/*.vts`
+    /// (1-based template vertex -> mesh vertex lines) and `pairs.txt` (`A B` per line);
+    /// scored on the sparse ground truth of the `.vts` pairs.
+    #[arg(long)]
+    pub scape: Option<PathBuf>,
+    /// Variants to run, comma separated; each is an edit of the plan (`flow` runs it as
+    /// it is).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "flow,none")]
     pub variants: Vec<Variant>,
-    /// Override the number of registration iterations.
-    #[arg(long)]
-    pub iters: Option<usize>,
-    /// Registration settings (TOML).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
     /// At most this many pairs per folder.
     #[arg(long)]
     pub max_pairs: Option<usize>,
-    /// 2D model (default: the embedded weights).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    #[arg(long, value_enum, default_value = "flex")]
-    pub backend: Backend,
+    /// Skip this many pairs of each folder first (with --max-pairs: a window).
+    #[arg(long, default_value_t = 0)]
+    pub skip_pairs: usize,
+    #[command(flatten)]
+    pub plan: PlanArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Also write the table and per-pair rows as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+}
+
+/// The plan of a variant: `plan` edited.
+fn variant_plan(plan: &Plan, v: Variant) -> Plan {
+    let mut p = plan.clone();
+    let geometry_only = |p: Plan| Plan {
+        guidance: Guidance::None,
+        ..p.without(StageKind::Orient)
+    };
+    let spectral = |p: Plan| {
+        p.without(StageKind::PatchFit)
+            .with(Stage::Spectral(SpectralConfig::default()))
+    };
+    match v {
+        Variant::Flow | Variant::FlowOracle => p,
+        Variant::None => geometry_only(p),
+        Variant::NoShear => {
+            p.register.lambda_shear = 0.0;
+            p
+        }
+        Variant::Vertex => {
+            p.register.deform = DeformKind::Vertex;
+            p
+        }
+        Variant::Corr3d => Plan {
+            guidance: Guidance::Corr3d,
+            ..p
+        },
+        Variant::FlowOrient => p.with(Stage::Orient(OrientationSearch::default())),
+        Variant::FlowSpectral => spectral(p),
+        Variant::NoneSpectral => spectral(geometry_only(p)),
+        Variant::FlowNogeo => {
+            p.geodesic_filter = None;
+            p
+        }
+        Variant::FlowNear => {
+            p.geodesic_filter = p.geodesic_filter.map(|g| GeodesicFilterConfig {
+                near_anchors: 12,
+                near_agreement: 0.75,
+                ..g
+            });
+            p
+        }
+        Variant::FlowNoRematch => {
+            p.geodesic_filter = p.geodesic_filter.map(|g| GeodesicFilterConfig {
+                rematch: false,
+                ..g
+            });
+            p
+        }
+        Variant::FlowNoRetry => p.without(StageKind::Retry),
+        Variant::FlowNoPatchFit => p.without(StageKind::PatchFit),
+        Variant::FlowNoPrior => {
+            p.layout_prior = None;
+            p
+        }
+    }
+}
+
+/// A pair's ground truth: per source vertex its target vertex (template pairs), or sparse
+/// pairs of vertices (real scans).
+enum Truth {
+    Dense(Vec<u32>),
+    Sparse(Vec<(u32, u32)>),
+}
+
+/// One pair to score.
+struct BenchPair {
+    name: String,
+    tier: String,
+    source: PathBuf,
+    target: PathBuf,
+    /// Where its ground truth comes from (read when the pair runs).
+    truth: TruthFile,
+}
+
+enum TruthFile {
+    /// gen-pairs `gt.txt`.
+    Gt(PathBuf),
+    /// Two `.vts` files (source, target).
+    Vts(PathBuf, PathBuf),
+}
+
+/// The pairs of a gen-pairs folder.
+fn gen_pairs_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
+    let index_path = dir.join("pairs.json");
+    let text = stablescore_mesh::io::untrusted::read_text_file(
+        &index_path,
+        stablescore_mesh::io::untrusted::MAX_CONFIG_FILE_BYTES,
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e} (run gen-pairs first)", index_path.display()))?;
+    let index: PairsIndex = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a gen-pairs index", index_path.display()))?;
+    let mut out = Vec::new();
+    for rec in &index.pairs {
+        let pdir = stablescore_mesh::io::output_path(dir, Path::new(&rec.name))
+            .map_err(|e| anyhow::anyhow!("{}: pair {:?}: {e}", index_path.display(), rec.name))?;
+        out.push(BenchPair {
+            name: rec.name.clone(),
+            tier: format!(
+                "{}{}",
+                serde_json::to_value(rec.tier)?.as_str().unwrap_or("?"),
+                if rec.remeshed { "+remesh" } else { "" }
+            ),
+            source: pdir.join("source.obj"),
+            target: pdir.join("target.obj"),
+            truth: TruthFile::Gt(pdir.join("gt.txt")),
+        });
+    }
+    Ok(out)
+}
+
+/// The pairs of a SCAPE-style real-scan folder (`pairs.txt` of mesh names).
+fn scape_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
+    let list = dir.join("pairs.txt");
+    let text = stablescore_mesh::io::untrusted::read_text_file(
+        &list,
+        stablescore_mesh::io::untrusted::MAX_CONFIG_FILE_BYTES,
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}", list.display()))?;
+    let mut out = Vec::new();
+    for (ln, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let names: Vec<&str> = line.split_whitespace().collect();
+        let [a, b] = names[..] else {
+            anyhow::bail!(
+                "{} line {}: expected `A B`, got {line:?}",
+                list.display(),
+                ln + 1
+            );
+        };
+        let file = |sub: &str, name: &str, ext: &str| {
+            stablescore_mesh::io::output_path(&dir.join(sub), Path::new(&format!("{name}.{ext}")))
+                .map_err(|e| anyhow::anyhow!("{} line {}: {name:?}: {e}", list.display(), ln + 1))
+        };
+        out.push(BenchPair {
+            name: format!("{a}-{b}"),
+            tier: "scape".to_string(),
+            source: file("shapes", a, "off")?,
+            target: file("shapes", b, "off")?,
+            truth: TruthFile::Vts(file("corres", a, "vts")?, file("corres", b, "vts")?),
+        });
+    }
+    Ok(out)
+}
+
+/// A `.vts` file: 1-based mesh vertex per template vertex.
+fn read_vts(path: &Path, n_vertices: usize) -> anyhow::Result<Vec<u32>> {
+    let text = stablescore_mesh::io::untrusted::read_text_file(
+        path,
+        stablescore_mesh::io::untrusted::MAX_MAP_FILE_BYTES,
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let mut out = Vec::new();
+    for (ln, tok) in text.lines().enumerate() {
+        let tok = tok.trim();
+        if tok.is_empty() {
+            continue;
+        }
+        let v: usize = tok.parse().map_err(|_| {
+            anyhow::anyhow!(
+                "{} line {}: {tok:?} is not a vertex number",
+                path.display(),
+                ln + 1
+            )
+        })?;
+        anyhow::ensure!(
+            (1..=n_vertices).contains(&v),
+            "{} line {}: vertex {v} is not in 1..={n_vertices}",
+            path.display(),
+            ln + 1
+        );
+        out.push((v - 1) as u32);
+    }
+    Ok(out)
+}
+
+impl BenchPair {
+    fn load(&self) -> anyhow::Result<(Mesh, Mesh, Truth)> {
+        let source = stablescore_mesh::io::load(&self.source)?;
+        let target = stablescore_mesh::io::load(&self.target)?;
+        let truth = match &self.truth {
+            TruthFile::Gt(p) => {
+                let gt = read_ground_truth(p, target.v.len())?;
+                anyhow::ensure!(
+                    gt.len() == source.v.len(),
+                    "{}: {} lines but the source has {} vertices",
+                    p.display(),
+                    gt.len(),
+                    source.v.len()
+                );
+                Truth::Dense(gt)
+            }
+            TruthFile::Vts(a, b) => {
+                let (va, vb) = (read_vts(a, source.v.len())?, read_vts(b, target.v.len())?);
+                anyhow::ensure!(
+                    va.len() == vb.len(),
+                    "{} and {} have {} and {} lines",
+                    a.display(),
+                    b.display(),
+                    va.len(),
+                    vb.len()
+                );
+                Truth::Sparse(va.into_iter().zip(vb).collect())
+            }
+        };
+        Ok((source, target, truth))
+    }
+}
+
+/// The error of a forward map against the truth.
+fn score(target: &Mesh, forward: &[SurfacePoint], truth: &Truth) -> anyhow::Result<EvalSummary> {
+    Ok(match truth {
+        Truth::Dense(gt) => summarize(&geodesic_errors(&target.v, &target.f, forward, gt)?),
+        Truth::Sparse(pairs) => {
+            let pred: Vec<SurfacePoint> = pairs.iter().map(|(s, _)| forward[*s as usize]).collect();
+            let gt: Vec<u32> = pairs.iter().map(|(_, t)| *t).collect();
+            summarize(&geodesic_errors(&target.v, &target.f, &pred, &gt)?)
+        }
+    })
 }
 
 #[derive(serde::Serialize)]
@@ -114,252 +338,171 @@ struct Row {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let base = match &args.config {
-        Some(p) => RegisterConfig::load(p)?,
-        None => RegisterConfig::default(),
-    };
-    let infer = common::device(args.backend)?;
-    let model = if args.variants.iter().any(|v| *v != Variant::None) {
-        Some(common::model(args.model.as_deref(), &infer)?)
+    let plan = args.plan.plan()?;
+    if args.plan.print_if_asked(&plan)? {
+        return Ok(());
+    }
+    let infer = args.model.device()?;
+    let model = if args
+        .variants
+        .iter()
+        .any(|v| variant_plan(&plan, *v).needs_model())
+    {
+        Some(args.model.load(&infer)?)
     } else {
         None
     };
     let stop = common::stop_flag();
     let mut rows: Vec<Row> = Vec::new();
-    let mut indexes = Vec::new();
-    for dir in &args.pairs {
-        let index_path = dir.join("pairs.json");
-        let text = std::fs::read_to_string(&index_path).with_context(|| {
-            format!("cannot read {} (run gen-pairs first)", index_path.display())
-        })?;
-        let index: PairsIndex = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a gen-pairs index", index_path.display()))?;
-        indexes.push((dir, index));
-    }
+    let mut pairs = Vec::new();
     let limit = args.max_pairs.unwrap_or(usize::MAX);
-    let total: usize = indexes
+    let folders = args
+        .pairs
         .iter()
-        .map(|(_, i)| i.pairs.len().min(limit) * args.variants.len())
-        .sum();
+        .map(|d| gen_pairs_folder(d))
+        .chain(args.scape.iter().map(|d| scape_folder(d)));
+    for folder in folders {
+        pairs.extend(folder?.into_iter().skip(args.skip_pairs).take(limit));
+    }
+    let total = pairs.len() * args.variants.len();
     let bar = indicatif::ProgressBar::new(total as u64).with_style(
         indicatif::ProgressStyle::with_template(
             "{bar:40} {pos}/{len} runs [{elapsed_precise} < {eta}]",
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    'outer: for (dir, index) in &indexes {
-        let n = limit.min(index.pairs.len());
-        for rec in &index.pairs[..n] {
-            let pdir = dir.join(&rec.name);
-            let source = stablescore_mesh::io::load(&pdir.join("source.obj"))?;
-            let target = stablescore_mesh::io::load(&pdir.join("target.obj"))?;
-            let gt = read_ground_truth(&pdir.join("gt.txt"), target.v.len())?;
-            anyhow::ensure!(
-                gt.len() == source.v.len(),
-                "{}: {} lines but the source has {} vertices",
-                pdir.join("gt.txt").display(),
-                gt.len(),
-                source.v.len()
-            );
-            let tier = format!(
-                "{}{}",
-                serde_json::to_value(rec.tier)?.as_str().unwrap_or("?"),
-                if rec.remeshed { "+remesh" } else { "" }
-            );
-            let truth = std::sync::Arc::new(
-                OracleMap::from_vertex_map(&source, &target, &gt)
-                    .with_context(|| format!("{}", pdir.join("gt.txt").display()))?,
-            );
-            for &variant in &args.variants {
-                let mut register = base.clone();
-                let mut rotation_search = None;
-                let mut refine_rounds = 0;
-                let mut spectral = None;
-                let mut orientation = None;
-                let mut oracle = None;
-                let mut geodesic_filter = PipelineConfig::default().geodesic_filter;
-                let mut retry = PipelineConfig::default().retry;
-                let mut patch_fit = PipelineConfig::default().patch_fit;
-                let mut layout_prior = PipelineConfig::default().layout_prior;
-                let guidance = match variant {
-                    Variant::Flow => Guidance::Flow,
-                    Variant::None => Guidance::None,
-                    Variant::NoShear => {
-                        register.lambda_shear = 0.0;
-                        Guidance::Flow
-                    }
-                    Variant::Vertex => {
-                        register.deform = DeformKind::Vertex;
-                        Guidance::Flow
-                    }
-                    Variant::Corr3d => Guidance::Corr3d,
-                    Variant::FlowRot => {
-                        rotation_search = Some(RotationSearch::default());
-                        Guidance::Flow
-                    }
-                    Variant::FlowRefine => {
-                        refine_rounds = 1;
-                        Guidance::Flow
-                    }
-                    Variant::FlowOrient => {
-                        orientation = Some(OrientationSearch::default());
-                        Guidance::Flow
-                    }
-                    Variant::FlowSpectral => {
-                        spectral = Some(SpectralConfig::default());
-                        Guidance::Flow
-                    }
-                    Variant::NoneSpectral => {
-                        spectral = Some(SpectralConfig::default());
-                        Guidance::None
-                    }
-                    Variant::FlowOracle => {
-                        oracle = Some(truth.clone());
-                        Guidance::Flow
-                    }
-                    Variant::FlowNogeo => {
-                        geodesic_filter = None;
-                        Guidance::Flow
-                    }
-                    Variant::FlowNear => {
-                        geodesic_filter = geodesic_filter.map(|g| GeodesicFilterConfig {
-                            near_anchors: 12,
-                            near_agreement: 0.75,
-                            ..g
-                        });
-                        Guidance::Flow
-                    }
-                    Variant::FlowNoRetry => {
-                        retry = None;
-                        Guidance::Flow
-                    }
-                    Variant::FlowNoPatchFit => {
-                        patch_fit = None;
-                        Guidance::Flow
-                    }
-                    Variant::FlowNoPrior => {
-                        layout_prior = None;
-                        Guidance::Flow
-                    }
-                    Variant::FlowNoRematch => {
-                        geodesic_filter = geodesic_filter.map(|g| GeodesicFilterConfig {
-                            rematch: false,
-                            ..g
-                        });
-                        Guidance::Flow
-                    }
-                };
-                let cfg = PipelineConfig {
-                    register,
-                    guidance,
-                    rotation_search,
-                    refine_rounds,
-                    spectral,
-                    orientation,
-                    oracle,
-                    geodesic_filter,
-                    retry,
-                    patch_fit,
-                    layout_prior,
-                    match_truth: Some(truth.clone()),
-                    ..Default::default()
-                };
-                let control = RunControl {
+    'outer: for pair in &pairs {
+        let (source, target, truth) = pair.load()?;
+        let tier = pair.tier.clone();
+        let dense = match &truth {
+            Truth::Dense(gt) => Some(std::sync::Arc::new(
+                OracleMap::from_vertex_map(&source, &target, gt)
+                    .with_context(|| pair.name.clone())?,
+            )),
+            Truth::Sparse(_) => None,
+        };
+        for &variant in &args.variants {
+            let vplan = variant_plan(&plan, variant);
+            let oracle = match variant {
+                Variant::FlowOracle => Some(dense.clone().ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "flow-oracle needs a dense ground truth ({} has a sparse one)",
+                        pair.name
+                    )
+                })?),
+                _ => None,
+            };
+            let run = RunContext {
+                control: RunControl {
                     stop: Some(stop.clone()),
                     progress: false,
-                    iterations: args.iters,
+                    iterations: None,
+                },
+                prepared: None,
+                diagnostics: Diagnostics {
+                    oracle,
+                    match_truth: dense.clone(),
+                },
+            };
+            let runner = PairRunner {
+                plan: &vplan,
+                model: model.as_ref(),
+                device: &infer,
+            };
+            let names = (
+                pair.source.display().to_string(),
+                pair.target.display().to_string(),
+            );
+            let done = runner.run(
+                PairInput {
+                    source: &source,
+                    target: &target,
+                    names: (&names.0, &names.1),
+                    out: None,
+                    gt: None,
+                    extra: serde_json::Value::Null,
+                },
+                &run,
+            )?;
+            let (out, maps, seconds) = (&done.out, &done.maps, done.seconds);
+            let s = score(&target, &maps.forward, &truth)?;
+            let opposed = opposed_face_fraction(
+                &maps.registered.v,
+                &maps.registered.f,
+                &target.v,
+                &target.f,
+            )?;
+            let name = variant_name(variant);
+            let mut matches: BTreeMap<String, f64> = out
+                .timings
+                .iter()
+                .filter(|(k, _)| {
+                    ["match_", "geo_", "check_", "retry_", "patch_fit_", "prior_"]
+                        .iter()
+                        .any(|p| k.contains(p))
+                })
+                .map(|(k, v)| (k.clone(), *v))
+                .collect();
+            // The same registration before the patch fit (one run gives both figures).
+            let before = match &out.before_patch_fit {
+                Some(v) => {
+                    let pred = project_onto(&target.v, &target.f, v, "target")?;
+                    let b = score(&target, &pred, &truth)?;
+                    let o = opposed_face_fraction(v, &source.f, &target.v, &target.f)?;
+                    matches.insert("patch_fit_before_mean".to_string(), b.mean);
+                    matches.insert("patch_fit_before_opposed".to_string(), o);
+                    format!(
+                        " (before the patch fit {:.2}, opposed {:.2}%)",
+                        b.mean,
+                        100.0 * o
+                    )
+                }
+                None => String::new(),
+            };
+            let share = |w: &str, n: &str| {
+                let key = |s: &str| {
+                    matches
+                        .keys()
+                        .rfind(|k| k.ends_with(s) && !k.starts_with("proxy_"))
+                        .cloned()
                 };
-                let t = Instant::now();
-                let out = run_pipeline(
-                    &source,
-                    &target,
-                    model.as_ref(),
-                    &cfg,
-                    infer.clone().autodiff(),
-                    &infer,
-                    &control,
-                )?;
-                let maps = correspondence_maps(&source, &target, &out)?;
-                let seconds = t.elapsed().as_secs_f64();
-                let s = summarize(&geodesic_errors(&target.v, &target.f, &maps.forward, &gt)?);
-                let opposed = opposed_face_fraction(
-                    &maps.registered.v,
-                    &maps.registered.f,
-                    &target.v,
-                    &target.f,
-                )?;
-                let name = variant_name(variant);
-                let mut matches: BTreeMap<String, f64> = out
-                    .timings
-                    .iter()
-                    .filter(|(k, _)| {
-                        ["match_", "geo_", "check_", "retry_", "patch_fit_", "prior_"]
-                            .iter()
-                            .any(|p| k.contains(p))
-                    })
-                    .map(|(k, v)| (k.clone(), *v))
-                    .collect();
-                // The same registration before the patch fit (one run gives both figures).
-                let before = match &out.before_patch_fit {
-                    Some(v) => {
-                        let pred = project_onto(&target.v, &target.f, v, "target")?;
-                        let b = summarize(&geodesic_errors(&target.v, &target.f, &pred, &gt)?);
-                        let o = opposed_face_fraction(v, &source.f, &target.v, &target.f)?;
-                        matches.insert("patch_fit_before_mean".to_string(), b.mean);
-                        matches.insert("patch_fit_before_opposed".to_string(), o);
-                        format!(
-                            " (before the patch fit {:.2}, opposed {:.2}%)",
-                            b.mean,
-                            100.0 * o
-                        )
+                match (key(w), key(n)) {
+                    (Some(w), Some(n)) if matches[&n] > 0.0 => {
+                        format!("{:.1}%", 100.0 * matches[&w] / matches[&n])
                     }
-                    None => String::new(),
-                };
-                let share = |w: &str, n: &str| {
-                    let key = |s: &str| {
-                        matches
-                            .keys()
-                            .rfind(|k| k.ends_with(s) && !k.starts_with("proxy_"))
-                            .cloned()
-                    };
-                    match (key(w), key(n)) {
-                        (Some(w), Some(n)) if matches[&n] > 0.0 => {
-                            format!("{:.1}%", 100.0 * matches[&w] / matches[&n])
-                        }
-                        _ => "-".to_string(),
-                    }
-                };
-                let line = format!(
-                    "{} {name} [{tier}]: mean {:.2}{before}, PCK@5 {:.1}%, opposed faces {:.2}%, {seconds:.1} s, \
+                    _ => "-".to_string(),
+                }
+            };
+            let line = format!(
+                "{} {name} [{tier}]: mean {:.2}{before}, PCK@5 {:.1}%, opposed faces {:.2}%, {seconds:.1} s, \
                      wrong matches {} (unfiltered {})",
-                    rec.name,
-                    s.mean,
-                    100.0 * s.pck5,
-                    100.0 * opposed,
-                    share("match_wrong", "match_votes"),
-                    share("match_wrong_unfiltered", "match_votes_unfiltered"),
-                );
-                // A hidden bar (stderr not a terminal) drops println: log plainly then.
-                if bar.is_hidden() {
-                    eprintln!("{line}");
-                } else {
-                    bar.println(line);
-                }
-                bar.inc(1);
-                rows.push(Row {
-                    variant: name,
-                    tier: tier.clone(),
-                    pair: format!("{}/{}", dir.display(), rec.name),
-                    mean: s.mean,
-                    pck5: s.pck5,
-                    opposed,
-                    seconds,
-                    matches,
-                });
-                if stop.load(std::sync::atomic::Ordering::SeqCst) {
-                    eprintln!("interrupted: reporting the pairs done so far");
-                    break 'outer;
-                }
+                pair.name,
+                s.mean,
+                100.0 * s.pck5,
+                100.0 * opposed,
+                share("match_wrong", "match_votes"),
+                share("match_wrong_unfiltered", "match_votes_unfiltered"),
+            );
+            // A hidden bar (stderr not a terminal) drops println: log plainly then.
+            if bar.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                bar.println(line);
+            }
+            bar.inc(1);
+            rows.push(Row {
+                variant: name,
+                tier: tier.clone(),
+                pair: pair.name.clone(),
+                mean: s.mean,
+                pck5: s.pck5,
+                opposed,
+                seconds,
+                matches,
+            });
+            if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                eprintln!("interrupted: reporting the pairs done so far");
+                break 'outer;
             }
         }
     }

@@ -1,10 +1,10 @@
-//! Pieces shared by `register`, `demo` and `bench-accuracy`.
+//! Pieces shared by the commands: backend, model, stop flag, input rules.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use burn::tensor::Device;
-use stablescore_infer::model::{LoadedModel, load_default_model, load_model};
+use stablescore_infer::model::{LoadedModel, load_default_model};
 
 /// Burn backend of the registration and the 2D model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -32,31 +32,21 @@ pub fn device(b: Backend) -> anyhow::Result<Device> {
     }
 }
 
-/// The 2D model: `path`, or the default weights embedded in the binary.
-pub fn model(path: Option<&std::path::Path>, device: &Device) -> anyhow::Result<LoadedModel> {
-    match path {
-        Some(p) => load_model(p, device),
-        None => load_default_model(device),
-    }
-}
-
 /// The 2D model as `--model PATH [--backbone-weights DIR]` name it: with `backbone` set,
 /// `path` is an adapter trained on the frozen DINOv2 checkpoint in that directory (see
-/// docs/dinov2.md); otherwise as [`model`].
+/// docs/dinov2.md); otherwise the U-Net model at `path`, or the weights embedded in the
+/// binary.
 pub fn model_with_backbone(
     path: Option<&std::path::Path>,
     backbone: Option<&std::path::Path>,
     device: &Device,
 ) -> anyhow::Result<LoadedModel> {
     match (path, backbone) {
-        (Some(p), Some(dir)) => LoadedModel::from_foundation(
-            stablescore_infer::foundation::load_adapter(p, dir, device)?,
-            device,
-        ),
+        (Some(p), b) => stablescore_infer::load_any(p, b, device),
         (None, Some(_)) => anyhow::bail!(
             "--backbone-weights needs --model ADAPTER (an adapter trained on those weights)"
         ),
-        (p, None) => model(p, device),
+        (None, None) => load_default_model(device),
     }
 }
 
@@ -97,5 +87,58 @@ impl InputArgs {
     /// Load a mesh under these rules (warnings printed); errors name the file.
     pub fn load(&self, path: &std::path::Path) -> anyhow::Result<stablescore_mesh::Mesh> {
         Ok(stablescore_mesh::io::load_with(path, &self.options())?)
+    }
+}
+
+/// The 2D model and the backend, as `register`, `batch`, `demo` and `bench-accuracy` take
+/// them.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ModelArgs {
+    /// 2D correspondence model (default: the weights embedded in the binary).
+    #[arg(long)]
+    pub model: Option<std::path::PathBuf>,
+    /// DINOv2 checkpoint directory (config.json + model.safetensors) that the `--model`
+    /// adapter was trained on (docs/dinov2.md).
+    #[arg(long)]
+    pub backbone_weights: Option<std::path::PathBuf>,
+    /// Burn backend.
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: Backend,
+}
+
+impl ModelArgs {
+    /// The plain device of the backend.
+    pub fn device(&self) -> anyhow::Result<Device> {
+        device(self.backend)
+    }
+
+    /// The 2D model when `plan` needs one.
+    pub fn load_for(
+        &self,
+        plan: &stablescore_pipeline::Plan,
+        device: &Device,
+    ) -> anyhow::Result<Option<LoadedModel>> {
+        if !plan.needs_model() {
+            return Ok(None);
+        }
+        self.load(device).map(Some)
+    }
+
+    /// The 2D model.
+    pub fn load(&self, device: &Device) -> anyhow::Result<LoadedModel> {
+        model_with_backbone(
+            self.model.as_deref(),
+            self.backbone_weights.as_deref(),
+            device,
+        )
+    }
+
+    /// The model and backend as `report.json` records them.
+    pub fn describe(&self) -> serde_json::Value {
+        serde_json::json!({
+            "backend": format!("{:?}", self.backend).to_lowercase(),
+            "model": self.model.as_ref().map(|m| m.display().to_string()),
+            "backbone_weights": self.backbone_weights.as_ref().map(|m| m.display().to_string()),
+        })
     }
 }

@@ -11,13 +11,11 @@ use std::time::Instant;
 use anyhow::Context;
 use stablescore_data_gen::pairs::{PairConfig, PairTier, generate_pair, gt_to_string};
 use stablescore_data_gen::{TemplateModel, ensure_assets};
-use stablescore_pipeline::{
-    Guidance, PipelineConfig, correspondence_maps, run_pipeline, write_outputs,
-};
-use stablescore_register::eval::{geodesic_errors, summarize};
-use stablescore_register::{RegisterConfig, RunControl};
+use stablescore_pipeline::{PairInput, PairRunner, RunContext};
+use stablescore_register::RunControl;
 
-use super::common::{self, Backend};
+use super::common::{self, ModelArgs};
+use super::plan_args::PlanArgs;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -30,15 +28,10 @@ pub struct Args {
     /// Re-triangulate the target (different topology from the source).
     #[arg(long)]
     pub remesh: bool,
-    /// Override the number of registration iterations.
-    #[arg(long)]
-    pub iters: Option<usize>,
-    /// Registration settings (TOML, see configs/register.toml).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Burn backend.
-    #[arg(long, value_enum, default_value = "flex")]
-    pub backend: Backend,
+    #[command(flatten)]
+    pub plan: PlanArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -46,10 +39,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let register = match &args.config {
-        Some(p) => RegisterConfig::load(p)?,
-        None => RegisterConfig::default(),
-    };
+    let plan = args.plan.plan()?;
+    if args.plan.print_if_asked(&plan)? {
+        return Ok(());
+    }
     let paths = ensure_assets().context("the demo needs the MakeHuman template assets")?;
     let template = TemplateModel::load_from(&paths).context("cannot load the template")?;
     let pair_cfg = PairConfig {
@@ -78,46 +71,41 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pair.target.f.len()
     );
 
-    let infer = common::device(args.backend)?;
-    let model = common::model(None, &infer)?;
-    let cfg = PipelineConfig {
-        register,
-        guidance: Guidance::Flow,
-        ..Default::default()
-    };
-    let control = RunControl {
+    let infer = args.model.device()?;
+    let model = args.model.load_for(&plan, &infer)?;
+    eprintln!("plan: {}", plan.summary());
+    let run = RunContext::new(RunControl {
         stop: Some(common::stop_flag()),
         progress: !args.quiet,
-        iterations: args.iters,
-    };
-    let out = run_pipeline(
-        &pair.source,
-        &pair.target,
-        Some(&model),
-        &cfg,
-        infer.clone().autodiff(),
-        &infer,
-        &control,
-    )?;
-    let maps = correspondence_maps(&pair.source, &pair.target, &out)?;
-    let errors = geodesic_errors(&pair.target.v, &pair.target.f, &maps.forward, &pair.gt)?;
-    let summary = summarize(&errors);
-    let extra = serde_json::json!({
-        "demo": { "seed": args.seed, "remesh": args.remesh, "pair": pair.record },
-        "guidance": "flow",
-        "backend": format!("{:?}", args.backend).to_lowercase(),
-        "config": cfg.register,
-        "geodesic_error_x100": summary,
+        iterations: None,
     });
-    write_outputs(
-        &args.out,
-        ("source.obj", "target.obj"),
-        &pair.source,
-        &pair.target,
-        &out,
-        &maps,
-        extra,
+    let runner = PairRunner {
+        plan: &plan,
+        model: model.as_ref(),
+        device: &infer,
+    };
+    let mut extra = args.model.describe();
+    if let Some(o) = extra.as_object_mut() {
+        o.insert(
+            "demo".into(),
+            serde_json::json!({ "seed": args.seed, "remesh": args.remesh, "pair": pair.record }),
+        );
+    }
+    let done = runner.run(
+        PairInput {
+            source: &pair.source,
+            target: &pair.target,
+            names: ("source.obj", "target.obj"),
+            out: Some(&args.out),
+            gt: Some(&pair.gt),
+            extra,
+        },
+        &run,
     )?;
+    super::register::print_orientation(&done.out);
+    let summary = done
+        .errors
+        .ok_or_else(|| anyhow::anyhow!("the demo pair has a ground truth"))?;
     println!(
         "mean geodesic error x100: {:.2} (median {:.2}, PCK@5 {:.1}%, PCK@10 {:.1}%)",
         summary.mean,

@@ -188,7 +188,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "views": per_view,
         "seconds": {"load": load_s, "render": render_s, "flow": flow_s, "write": write_s},
     });
-    stablescore_infer::model::write_atomic(
+    stablescore_mesh::io::atomic_write_creating_dir(
         &args.out.join("flow.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;

@@ -130,7 +130,7 @@ fn train_an_adapter_then_flow_and_register_with_it() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(reg_out.join("report.json")).unwrap())
             .unwrap();
-    assert_eq!(report["guidance"], "flow");
+    assert_eq!(report["plan"]["guidance"], "flow");
     assert!(report["final_losses"]["flow"].as_f64().unwrap().is_finite());
 
     // The adapter alone is refused with the way to load it.

@@ -108,7 +108,7 @@ fn flow_guided_registration_runs_with_the_embedded_model() {
     let out = dir.join("out");
     register_with(dir, &out, &["--iters", "50", "--views", "0:0,90:0"]);
     let report = report(&out);
-    assert_eq!(report["guidance"], "flow");
+    assert_eq!(report["plan"]["guidance"], "flow");
     assert!(report["final_losses"]["flow"].as_f64().unwrap().is_finite());
     assert!(out.join("flow/view_00_matches.png").exists());
     assert!(out.join("flow/view_01_flow.png").exists());
@@ -161,7 +161,7 @@ fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
         ],
     );
     let r = report(&vert);
-    assert_eq!(r["config"]["deform"], "vertex");
+    assert_eq!(r["plan"]["register"]["deform"], "vertex");
     assert!(r["final_losses"]["laplacian"].as_f64().unwrap().is_finite());
     assert!(r["final_losses"].get("shear").is_none());
     let after = eval_mean(dir, &vert);
@@ -183,22 +183,72 @@ fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
         ],
     );
     let r = report(&c3);
-    assert_eq!(r["guidance"], "corr3d");
-    assert_eq!(r["config"]["lambda_shear"], 0.0);
+    assert_eq!(r["plan"]["guidance"], "corr3d");
+    assert_eq!(r["plan"]["register"]["lambda_shear"], 0.0);
     assert!(r["corr3d_matches"].as_u64().unwrap() > 0);
     assert!(r["final_losses"]["corr3d"].as_f64().unwrap().is_finite());
+}
 
-    // One refinement stage: the iterations are split over two flow stages.
-    let rf = dir.join("refine");
-    register_with(
-        dir,
-        &rf,
-        &["--refine", "1", "--iters", "31", "--views", "0:0,90:0"],
-    );
-    let r = report(&rf);
-    assert_eq!(r["iterations_run"], 31);
-    assert_eq!(r["timings"]["pipeline_s"]["refine_stages"], 2.0);
-    assert!(r["final_losses"]["flow"].as_f64().unwrap().is_finite());
+#[test]
+fn a_printed_plan_runs_as_printed_and_bad_plans_are_refused_naming_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    // The same flags print the same plan in every command.
+    let flags = [
+        "--print-plan",
+        "--guidance",
+        "none",
+        "--iters",
+        "40",
+        "--no-retry",
+        "--no-patch-fit",
+    ];
+    let printed = ok(&run(&[&["register"][..], &flags].concat()));
+    for cmd in [
+        vec!["batch", "--out", "unused"],
+        vec!["demo", "--out", "unused"],
+        vec!["bench-accuracy"],
+    ] {
+        let other = ok(&run(&[&cmd[..], &flags].concat()));
+        assert_eq!(other, printed, "{cmd:?}");
+    }
+    let plan = dir.join("plan.toml");
+    std::fs::write(&plan, &printed).unwrap();
+    let out = dir.join("out");
+    register_with(dir, &out, &["--plan", plan.to_str().unwrap()]);
+    let r = report(&out);
+    let names: Vec<&str> = r["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
+    // `--orientation off` (register_with) dropped the orientation stage; the rest as printed.
+    assert_eq!(names, ["frame", "register_proxy", "register_fine"]);
+    assert_eq!(r["plan"]["register"]["iterations"], 40);
+    assert_eq!(r["iterations_run"], 40);
+
+    for (text, expect) in [
+        ("guidance = \"flow\"\nbogus = 1\n", "unknown field `bogus`"),
+        (
+            "[[stages]]\nstage = \"patch_fit\"\n[[stages]]\nstage = \"register\"\nresolution = \"full\"\n",
+            "cannot come after",
+        ),
+        (
+            "[[stages]]\nstage = \"frame\"\nup = \"sideways\"\n",
+            "unknown up axis",
+        ),
+    ] {
+        std::fs::write(&plan, text).unwrap();
+        let o = run(&["register", "--print-plan", "--plan", plan.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{text}");
+        assert!(
+            err.contains("plan.toml") && err.contains(expect),
+            "{text}: {err}"
+        );
+    }
 }
 
 #[test]

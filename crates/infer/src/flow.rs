@@ -19,7 +19,8 @@ use crate::model::{CorrespondenceModel, EmbeddingMap, LoadedModel};
 use burn::module::Module;
 
 /// Semantic flow settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct FlowConfig {
     /// Side of the matching grid (embeddings are upsampled to it). `0` = the model's
     /// embedding resolution.

@@ -21,7 +21,7 @@ use crate::adapter::AdapterConfig;
 use crate::backbone::Backbone;
 use crate::dinov2::{Dinov2Backbone, LoadedDinov2, load_dinov2};
 use crate::input::ImageKind;
-use crate::model::{CastParams, CorrespondenceModel, write_atomic};
+use crate::net::{CastParams, CorrespondenceModel};
 
 /// Magic of an adapter file.
 pub const ADAPTER_MAGIC: &[u8; 8] = b"SSC2DA01";
@@ -300,7 +300,10 @@ pub fn adapter_from_bytes(
 
 /// Writes an adapter file atomically.
 pub fn save_adapter(path: &Path, model: &FoundationModel, half: bool) -> anyhow::Result<()> {
-    write_atomic(path, &adapter_to_bytes(&model.net, &model.config, half)?)
+    let bytes = adapter_to_bytes(&model.net, &model.config, half)?;
+    Ok(stablescore_mesh::io::atomic_write_creating_dir(
+        path, &bytes,
+    )?)
 }
 
 /// Loads the adapter file `path` with the DINOv2 checkpoint in `backbone_dir` (the layers

@@ -12,6 +12,7 @@ pub mod input;
 pub mod loss;
 pub mod matcher;
 pub mod model;
+pub mod net;
 pub mod safetensors;
 pub mod viz;
 
@@ -20,7 +21,8 @@ pub use backbone::{Backbone, UNetBackbone, UNetConfig};
 pub use flow::{FlowConfig, SemanticFlow, semantic_flow, semantic_flows};
 pub use input::{ImageKind, ViewImage};
 pub use matcher::{GridMatches, MatchFilter, match_grids, match_grids_on, nearest_neighbours};
-pub use model::{Corr2d, CorrespondenceModel, EmbeddingMap, LoadedModel, ModelConfig};
+pub use model::{LoadedModel, load_any};
+pub use net::{Corr2d, CorrespondenceModel, EmbeddingMap, ModelConfig};
 
 use burn::prelude::*;
 

@@ -134,7 +134,8 @@ pub fn nearest_neighbours_on(
 }
 
 /// Filtering of nearest-neighbour matches.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MatchFilter {
     /// Cycle consistency: a match `i -> j` is kept when `NN_back(j)` lies within this many
     /// grid cells of `i` (0 = strict mutual nearest neighbours).

@@ -8,7 +8,6 @@ use anyhow::{Context, bail};
 use image::{Rgb, RgbImage};
 
 use crate::flow::SemanticFlow;
-use crate::model::write_atomic;
 
 /// HSV (`h` in turns, `s`, `v` in `[0, 1]`) to RGB bytes.
 pub fn hsv_to_rgb(h: f32, s: f32, v: f32) -> [u8; 3] {
@@ -139,7 +138,10 @@ pub fn flow_to_npy(f: &SemanticFlow) -> Vec<u8> {
 
 /// Writes [`flow_to_npy`] atomically.
 pub fn write_flow_npy(path: &Path, f: &SemanticFlow) -> anyhow::Result<()> {
-    write_atomic(path, &flow_to_npy(f))
+    Ok(stablescore_mesh::io::atomic_write_creating_dir(
+        path,
+        &flow_to_npy(f),
+    )?)
 }
 
 /// Reads a flow written by [`write_flow_npy`].

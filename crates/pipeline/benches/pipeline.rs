@@ -5,8 +5,8 @@
 //!
 //! `cargo bench -p stablescore-pipeline --bench pipeline`
 //! (`PIPELINE_BENCH_ITERS=N` overrides the iteration count, `PIPELINE_BENCH_COLLAPSE=f` the
-//! fraction of template vertices collapsed away, `PIPELINE_BENCH_CONFIG=FILE` the registration
-//! settings (TOML), `PIPELINE_BENCH_MAX_PIXELS=N` the flow pixels per view.)
+//! fraction of template vertices collapsed away, `PIPELINE_BENCH_PLAN=FILE` the plan,
+//! `PIPELINE_BENCH_CONFIG=FILE` the registration settings (TOML), `PIPELINE_BENCH_MAX_PIXELS=N` the flow pixels per view.)
 
 use std::time::Instant;
 
@@ -17,7 +17,7 @@ use stablescore_data_gen::TemplateModel;
 use stablescore_data_gen::pairs::{PairConfig, PairTier, generate_pair};
 use stablescore_data_gen::remesh::{RemeshConfig, remesh};
 use stablescore_mesh::Mesh;
-use stablescore_pipeline::{PipelineConfig, correspondence_maps, run_pipeline, write_outputs};
+use stablescore_pipeline::{Plan, RunContext, correspondence_maps, run_pipeline, write_outputs};
 use stablescore_register::RunControl;
 
 fn main() -> anyhow::Result<()> {
@@ -57,8 +57,12 @@ fn main() -> anyhow::Result<()> {
     let t = Instant::now();
     let net = stablescore_infer::model::load_default_model(&infer)?;
     let load_s = t.elapsed().as_secs_f64();
-    // Optional overrides to compare settings: a register TOML and the flow pixel budget.
-    let mut pcfg = PipelineConfig::default();
+    // The shipped plan (`PIPELINE_BENCH_PLAN=FILE`: another one), with optional overrides to
+    // compare settings: a register TOML and the flow pixel budget.
+    let mut pcfg = match std::env::var("PIPELINE_BENCH_PLAN") {
+        Ok(p) => Plan::load(std::path::Path::new(&p))?,
+        Err(_) => Plan::shipped(),
+    };
     if let Ok(path) = std::env::var("PIPELINE_BENCH_CONFIG") {
         pcfg.register = stablescore_register::RegisterConfig::load(std::path::Path::new(&path))?;
     }
@@ -76,9 +80,9 @@ fn main() -> anyhow::Result<()> {
         &target,
         Some(&net),
         &pcfg,
+        &RunContext::new(control),
         infer.clone().autodiff(),
         &infer,
-        &control,
     )?;
     let t = Instant::now();
     let maps = correspondence_maps(&source, &target, &out)?;

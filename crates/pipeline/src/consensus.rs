@@ -16,7 +16,8 @@ use stablescore_infer::flow::SemanticFlow;
 use stablescore_render::Raster;
 
 /// Settings of [`multiview_consensus`].
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ConsensusConfig {
     /// Grid cell of the source grouping (unit frame: the mesh has area 1).
     pub cell: f64,

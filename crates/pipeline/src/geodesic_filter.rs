@@ -35,7 +35,8 @@ use stablescore_render::Raster;
 use crate::consensus::{FlowVote, flow_votes};
 
 /// Settings of [`geodesic_consistency`].
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct GeodesicFilterConfig {
     /// Number of anchor votes (farthest-point sampled over the source).
     pub anchors: usize,
@@ -95,7 +96,7 @@ pub struct GeodesicFilterReport {
     pub kept: usize,
     /// Mean `|d_S - d_T|` over the pairs of inlier anchors (unit frames): how far from
     /// isometric the consistent matches are, the reference a registered map's distortion is
-    /// judged against ([`crate::config::RetryConfig`]); 0 with fewer than two inliers.
+    /// judged against ([`crate::plan::RetryConfig`]); 0 with fewer than two inliers.
     pub inlier_distortion: f64,
 }
 

@@ -30,7 +30,8 @@ use crate::corr3d::VertexMatch;
 use crate::geodesic_filter::{AnchorDistances, GeodesicFilterConfig};
 
 /// Settings of the layout prior ([`trilaterate`] and its loss).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct LayoutPriorConfig {
     /// Weight of the 3D pull at the start of the run (the flow term's is `lambda_flow`).
     pub weight: f64,

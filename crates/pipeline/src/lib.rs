@@ -2,7 +2,8 @@
 //! fixed camera rig, compute the semantic flow of every view pair with the 2D model, and
 //! register the source onto the target with the flow loss added to the geometric terms.
 //!
-//! - [`consensus`]: multi-view consistency filter of the flows;
+//! - [`plan`]: the job as data ([`Plan`], its [`Stage`]s; [`Plan::shipped`] the default);
+//! - [`consensus`]: multi-view consistency score of the flows (the orientation search);
 //! - [`geodesic_filter`]: geodesic consistency filter of the flows (limbs matched to the
 //!   wrong limb);
 //! - [`layout_prior`]: geodesic trilateration of the source from the filter's anchors, a
@@ -10,14 +11,13 @@
 //! - [`rematch`]: geodesically guided re-matching of the cells left without a match;
 //! - [`flow_loss`]: the rendered-flow loss `L_flow = sum_i ||S~^i - S^i||_1` as a fixed
 //!   sparse linear map of the projected deformed vertices;
-//! - [`pipeline`]: the whole job ([`run_pipeline`]) and its configuration;
+//! - [`pipeline`]: the executor of a plan ([`run_pipeline`]);
 //! - [`patch_fit`]: local rigid refinement of the registered mesh (hands turned about
 //!   the forearm, parts slid along the target);
 //! - [`oracle`]: flows from a ground-truth map (the benchmarks' oracle diagnostic);
 //! - [`outputs`]: the files a registration writes.
 
 pub mod batch_pairs;
-pub mod config;
 pub mod consensus;
 pub mod corr3d;
 pub mod flow_loss;
@@ -28,8 +28,10 @@ pub mod orientation;
 pub mod outputs;
 pub mod patch_fit;
 pub mod pipeline;
+pub mod plan;
 pub mod prepare;
 pub mod rematch;
+pub mod runner;
 pub mod spectral;
 pub mod views;
 
@@ -42,8 +44,12 @@ pub use orientation::{OrientationChoice, OrientationSearch, search_orientation};
 pub use outputs::{Maps, correspondence_maps, write_outputs};
 pub use patch_fit::{PatchFit, PatchFitConfig, PatchFitReport, fit_patches};
 pub use pipeline::{
-    Guidance, PipelineConfig, PipelineOutput, RetryConfig, RotationChoice, RotationSearch,
-    SourcePreparation, UpAxis, candidate_rotation, has_appearance, registration_distortion,
-    render_rgb_views, render_views, run_pipeline, search_rotation,
+    Diagnostics, FrameReport, PipelineOutput, RunContext, SourcePreparation, StageReport,
+    has_appearance, registration_distortion, render_rgb_views, render_views, run_pipeline,
 };
+pub use plan::{
+    FrameConfig, Guidance, Plan, RegisterStage, Resolution, RetryConfig, Stage, StageKind, UpAxis,
+    UpChoice,
+};
+pub use runner::{PairInput, PairResult, PairRunner};
 pub use spectral::{SourceBasis, SpectralConfig, SpectralRefinement, refine_spectral};

@@ -25,7 +25,6 @@
 use burn::prelude::Device;
 use glam::{DMat3, DVec3};
 use stablescore_infer::ViewImage;
-use stablescore_infer::flow::semantic_flows;
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::linalg::sym_eigen3;
@@ -34,10 +33,10 @@ use stablescore_render::{BACKGROUND, Raster};
 use stablescore_infer::flow::{embedding_grids, flow_from_matches};
 use stablescore_infer::match_grids_on;
 
-pub use crate::config::OrientationSearch;
-use crate::config::{PipelineConfig, UpAxis};
 use crate::consensus::{ConsensusConfig, multiview_consensus};
-use crate::views::{Input, render_pair, render_rgb_views, render_views};
+pub use crate::plan::OrientationSearch;
+use crate::plan::{Plan, UpAxis};
+use crate::views::{render_rgb_views, render_views};
 
 /// One scored candidate.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -72,7 +71,7 @@ pub struct OrientationChoice {
     pub elongation: [f64; 2],
     pub long_axis_tilt_deg: [f64; 2],
     /// The up axis both meshes were turned from before the search ("+y": none; "+z" or
-    /// "+x" when the source's long axis lies along that axis, see [`source_up_axis`]).
+    /// "+x" when the source's long axis lies along that axis, see [`long_axis_up`]).
     pub source_up: String,
     pub candidates: Vec<OrientationCandidate>,
 }
@@ -157,45 +156,6 @@ pub fn principal_rotations(src: &Mesh, tgt: &Mesh) -> Vec<DMat3> {
     out
 }
 
-/// Consistency score of the source turned by `r` against the target (both unit frames): the
-/// share of source foreground pixels whose flow passes the multi-view consensus.
-#[allow(clippy::too_many_arguments)]
-pub fn consistency_score(
-    src: &Mesh,
-    tgt: &Mesh,
-    r: DMat3,
-    model: &LoadedModel,
-    cfg: &PipelineConfig,
-    views: &[(f64, f64)],
-    size: u32,
-    consensus: &ConsensusConfig,
-    device: &Device,
-) -> anyhow::Result<f64> {
-    let rotated = Mesh {
-        v: src.v.iter().map(|p| r * *p).collect(),
-        ..src.clone()
-    };
-    let input = match model.config.image_kind {
-        stablescore_infer::ImageKind::Rgb => Input::Rgb(&rotated, tgt),
-        stablescore_infer::ImageKind::Normal => Input::Normal,
-    };
-    let (_, s, t) = render_pair(&rotated, tgt, views, size, input)?;
-    let pairs: Vec<(&ViewImage, &ViewImage)> =
-        s.iter().zip(&t).map(|(a, b)| (&a.1, &b.1)).collect();
-    let flows = semantic_flows(model, &pairs, &cfg.flow, device)?;
-    let src_r: Vec<Raster> = s.into_iter().map(|x| x.0).collect();
-    let tgt_r: Vec<Raster> = t.into_iter().map(|x| x.0).collect();
-    let keep = multiview_consensus(
-        &src_r, &rotated.v, &rotated.f, &tgt_r, &tgt.v, &tgt.f, &flows, consensus,
-    );
-    let kept: usize = keep.iter().flatten().filter(|k| **k).count();
-    let fg: usize = src_r
-        .iter()
-        .map(|r| r.face.iter().filter(|&&x| x != BACKGROUND).count())
-        .sum();
-    Ok(kept as f64 / fg.max(1) as f64)
-}
-
 /// Scores candidate rotations on one camera rig. The source stays as it is (the
 /// reference, upright); the *target* is turned by `R^T` about its centre, so a right
 /// rotation shows the model two upright meshes. The rig frames a ball holding the target
@@ -229,7 +189,7 @@ impl<'a> Scorer<'a> {
         src: &'a Mesh,
         tgt: &'a Mesh,
         model: &'a LoadedModel,
-        cfg: &PipelineConfig,
+        cfg: &Plan,
         views: &[(f64, f64)],
         size: u32,
         match_size: usize,
@@ -349,24 +309,24 @@ fn principal(m: &Mesh) -> ([f64; 3], DMat3) {
     sym_eigen3(cov)
 }
 
-/// The up axis of a source lying along X or Z (a Z-up tool's file): its longest principal
-/// axis, when clear (`min_elongation`) and within `up_tolerance_deg` of X or Z, taken with
-/// the tools' sign convention (+Z, +X up). `None`: the source stands along Y (or has no
-/// clear long axis), as the renders assume.
-pub fn source_up_axis(src: &Mesh, search: &OrientationSearch) -> Option<UpAxis> {
-    let f = stablescore_register::frame::Similarity::unit_frame(&src.v, &src.f);
-    let (l, e) = principal(&f.map_mesh(src));
-    if l[0] < search.min_elongation * l[1].max(1e-300) {
+/// The coordinate axis a mesh's body lies along: its longest principal axis, when clear
+/// (variance at least `min_elongation` times the second's) and within `up_tolerance_deg` of
+/// X, Y or Z, taken with the tools' sign convention (+X, +Y, +Z up). `None`: no clear long
+/// axis (a crouch, a sitting pose, a T-pose seen from above).
+pub fn long_axis_up(mesh: &Mesh, min_elongation: f64, up_tolerance_deg: f64) -> Option<UpAxis> {
+    let f = stablescore_register::frame::Similarity::unit_frame(&mesh.v, &mesh.f);
+    let (l, e) = principal(&f.map_mesh(mesh));
+    if l[0] < min_elongation * l[1].max(1e-300) {
         return None;
     }
-    let a = snap(e.col(0), search.up_tolerance_deg)?;
-    if a.x.abs() > 0.5 {
-        Some(UpAxis::PosX)
+    let a = snap(e.col(0), up_tolerance_deg)?;
+    Some(if a.x.abs() > 0.5 {
+        UpAxis::PosX
     } else if a.z.abs() > 0.5 {
-        Some(UpAxis::PosZ)
+        UpAxis::PosZ
     } else {
-        None
-    }
+        UpAxis::PosY
+    })
 }
 
 /// The signed coordinate axis within `tol_deg` of unit `u`, if any.
@@ -399,7 +359,7 @@ pub fn search_orientation(
     src: &Mesh,
     tgt: &Mesh,
     model: &LoadedModel,
-    cfg: &PipelineConfig,
+    cfg: &Plan,
     search: &OrientationSearch,
     device: &Device,
 ) -> anyhow::Result<OrientationChoice> {

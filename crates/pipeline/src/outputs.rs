@@ -152,6 +152,11 @@ pub fn write_outputs(
         "source_frame": out.result.source_frame,
         "target_frame": out.result.target_frame,
         "flow_valid_pixels": out.flows.iter().map(|f| f.n_valid()).collect::<Vec<_>>(),
+        "plan": out.plan,
+        "frame": out.frame,
+        "orientation": out.orientation,
+        "corr3d_matches": out.corr3d_matches,
+        "stages": out.stages,
         "timings": {
             "pipeline_s": out.timings,
             "registration": out.result.timings,

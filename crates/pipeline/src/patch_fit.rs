@@ -32,7 +32,8 @@ use stablescore_mesh::ops::{face_areas, vertex_normals};
 
 /// Settings of the patch fit. Lengths are fractions of `sqrt(area)` of the source, the
 /// ICP's score of the target's.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PatchFitConfig {
     /// Extremity patches (geodesic farthest points from the vertex nearest the centroid).
     pub extremities: usize,

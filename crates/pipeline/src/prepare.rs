@@ -8,7 +8,7 @@ use std::time::Instant;
 
 /// What the coarse-to-fine schedule derives from the source alone (cleaning and the
 /// decimations; QEM on a 428k-face source takes ~2.4 s), made once and shared by every
-/// registration of that source ([`PipelineConfig::prepared`]).
+/// registration of that source ([`crate::RunContext::prepared`]).
 #[derive(Debug)]
 pub struct SourcePreparation {
     /// The fine stage's mesh when the source is above `fine_max_faces` (else the source).

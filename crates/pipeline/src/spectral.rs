@@ -26,7 +26,8 @@ use stablescore_register::{RegisterConfig, Registrar, RegistrationResult, RunCon
 use crate::corr3d::{Corr3dLoss, VertexMatch};
 
 /// Which embedding of the source's connectivity its eigenbasis is computed on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum SourceBasis {
     /// The source as given.
     Source,
@@ -36,7 +37,8 @@ pub enum SourceBasis {
 }
 
 /// Settings of the spectral refinement.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SpectralConfig {
     pub basis: SourceBasis,
     /// ZoomOut schedule `k = k0, k0 + step, ..., k_max`.

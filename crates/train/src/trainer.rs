@@ -27,7 +27,15 @@ use stablescore_infer::foundation::{
     load_frozen_dinov2,
 };
 use stablescore_infer::loss::{gather_points, total_loss};
-use stablescore_infer::model::{Corr2d, CorrespondenceModel, load_model, save_model, write_atomic};
+use stablescore_infer::model::{Corr2d, CorrespondenceModel, load_model, save_model};
+
+/// Checkpoints, plots and configs go into a fresh folder: the mesh crate's atomic write,
+/// creating it.
+fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    Ok(stablescore_mesh::io::atomic_write_creating_dir(
+        path, bytes,
+    )?)
+}
 use stablescore_infer::{Backbone, ImageKind, ModelConfig, ViewImage};
 
 use crate::batch::{point_batch, step_tensors};

@@ -50,3 +50,16 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
     }
     Ok(())
 }
+/// [`atomic_write`], creating the parent directory first when it is missing (model files,
+/// checkpoints and plots written into a fresh output folder).
+pub fn atomic_write_creating_dir(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| {
+            MeshError::at(
+                dir,
+                MeshErrorKind::Io(format!("cannot create the folder: {e}")),
+            )
+        })?;
+    }
+    atomic_write(path, bytes)
+}

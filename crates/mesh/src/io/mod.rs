@@ -27,7 +27,7 @@ use glam::DVec3;
 use crate::error::{MeshError, MeshErrorKind, Result};
 use crate::mesh::Mesh;
 
-pub use atomic::atomic_write;
+pub use atomic::{atomic_write, atomic_write_creating_dir};
 pub use gltf::{
     glb_to_bytes, parse_gltf, parse_gltf_with_options, parse_gltf_with_warnings, write_glb,
 };

@@ -2,8 +2,7 @@
 //! correspondences, and the layout prior.
 
 use super::job::*;
-use crate::config::*;
-use crate::consensus::{flow_votes, multiview_consensus};
+use crate::consensus::flow_votes;
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
 use crate::geodesic_filter::{AnchorDistances, GeodesicFilterConfig, geodesic_consistency};
@@ -11,8 +10,10 @@ use crate::layout_prior::{
     LayoutPriorConfig, consistent_anchors, prior_matches, select_anchors, trilaterate,
 };
 use crate::oracle::OracleMap;
+use crate::plan::*;
 use crate::rematch::{RematchView, rematch_unmatched};
 use rayon::prelude::*;
+use stablescore_infer::EmbeddingMap;
 use stablescore_infer::ViewImage;
 use stablescore_infer::flow::{SemanticFlow, embedding_grids, flows_from_grids, pair_grids};
 use stablescore_infer::model::LoadedModel;
@@ -21,23 +22,79 @@ use stablescore_register::Registrar;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+/// A stage's renders and the flows of the 2D model (or the oracle) on them, before any
+/// filter: the same for a stage run again on the same meshes (the retry).
+pub(super) struct RawFlows {
+    renders: Renders,
+    flows: Vec<SemanticFlow>,
+    /// The embedding grids (two per view), for the re-matching; none for the oracle.
+    grids: Option<Vec<EmbeddingMap>>,
+}
+
 impl Job<'_> {
-    /// The guidance term of the configured kind (semantic flow, or 3D matches).
+    /// The guidance term of the configured kind (semantic flow, or 3D matches). With
+    /// `cache`, the flow guidance's raw flows are taken from it when filled, and left in it.
     pub(super) fn guidance(
         &self,
         reg: &Registrar,
         source: &Mesh,
         target: &Mesh,
         timings: &mut BTreeMap<String, f64>,
+        cache: Option<&mut Option<RawFlows>>,
     ) -> anyhow::Result<Guide> {
         let model = self.model("semantic guidance")?;
-        let t = Instant::now();
-        let renders = self.render(model, reg, source, target)?;
-        timings.insert("render_s".to_string(), t.elapsed().as_secs_f64());
-        match self.cfg.guidance {
-            Guidance::Corr3d => self.corr3d_guidance(model, reg, renders, timings),
-            _ => self.flow_guidance(model, reg, renders, timings),
+        if self.cfg.guidance == Guidance::Corr3d {
+            let t = Instant::now();
+            let renders = self.render(model, reg, source, target)?;
+            timings.insert("render_s".to_string(), t.elapsed().as_secs_f64());
+            return self.corr3d_guidance(model, reg, renders, timings);
         }
+        let mut own = None;
+        let slot = cache.unwrap_or(&mut own);
+        match slot {
+            Some(_) => {
+                timings.insert("flow_cached".to_string(), 1.0);
+            }
+            None => *slot = Some(self.raw_flows(model, reg, source, target, timings)?),
+        }
+        let raw = slot.as_ref().ok_or_else(|| anyhow::anyhow!("no flows"))?;
+        self.flow_guidance(reg, raw, timings)
+    }
+
+    /// Renders both meshes and computes the flow of every view pair.
+    fn raw_flows(
+        &self,
+        model: &LoadedModel,
+        reg: &Registrar,
+        source: &Mesh,
+        target: &Mesh,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<RawFlows> {
+        let t = Instant::now();
+        let r = self.render(model, reg, source, target)?;
+        timings.insert("render_s".to_string(), t.elapsed().as_secs_f64());
+        let t = Instant::now();
+        let pairs: Vec<(&ViewImage, &ViewImage)> =
+            r.source_images.iter().zip(&r.target_images).collect();
+        let (sv, sf) = (reg.source_vertices(), reg.source_faces());
+        let (flows, grids) = match &self.run.diagnostics.oracle {
+            Some(o) => {
+                let truth = o.truth_of(sv, &reg.source_frame(), &reg.target_frame());
+                let f = o.flows(sf, &truth, &r.cameras, &r.source_rasters, &r.target_rasters);
+                (f, None)
+            }
+            None => {
+                let g = pair_grids(model, &pairs, &self.cfg.flow, self.infer_device)?;
+                let f = flows_from_grids(&g, &pairs, &self.cfg.flow, self.infer_device);
+                (f, Some(g))
+            }
+        };
+        timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
+        Ok(RawFlows {
+            renders: r,
+            flows,
+            grids,
+        })
     }
 
     /// The paper's Diff3F-style baseline: embeddings back-projected to the vertices and
@@ -88,54 +145,25 @@ impl Job<'_> {
         })
     }
 
-    /// The paper's method: multi-view semantic flow (optionally filtered by the multi-view
-    /// consensus) as a 2D flow loss.
+    /// The paper's method: multi-view semantic flow, filtered by the geodesic consistency
+    /// (with re-matching and the layout prior), as a 2D flow loss.
     pub(super) fn flow_guidance(
         &self,
-        model: &LoadedModel,
         reg: &Registrar,
-        r: Renders,
+        raw: &RawFlows,
         timings: &mut BTreeMap<String, f64>,
     ) -> anyhow::Result<Guide> {
         let cfg = self.cfg;
-        let t = Instant::now();
-        let pairs: Vec<(&ViewImage, &ViewImage)> =
-            r.source_images.iter().zip(&r.target_images).collect();
+        let r = &raw.renders;
+        let mut flows = raw.flows.clone();
+        let grids = &raw.grids;
         let (sv, sf) = (reg.source_vertices(), reg.source_faces());
-        let mut grids = None;
-        let mut flows = match &cfg.oracle {
-            Some(o) => {
-                let truth = o.truth_of(sv, &reg.source_frame(), &reg.target_frame());
-                o.flows(sf, &truth, &r.cameras, &r.source_rasters, &r.target_rasters)
-            }
-            None => {
-                let g = pair_grids(model, &pairs, &cfg.flow, self.infer_device)?;
-                let f = flows_from_grids(&g, &pairs, &cfg.flow, self.infer_device);
-                grids = Some(g);
-                f
-            }
-        };
-        timings.insert("flow_s".to_string(), t.elapsed().as_secs_f64());
-        let filtered = cfg.consensus.is_some() || cfg.geodesic_filter.is_some();
-        let before = match &cfg.match_truth {
-            Some(truth) if filtered => Some(wrong_matches(truth, reg, &r, &flows)),
+        let match_truth = &self.run.diagnostics.match_truth;
+        let filtered = cfg.geodesic_filter.is_some();
+        let before = match match_truth {
+            Some(truth) if filtered => Some(wrong_matches(truth, reg, r, &flows)),
             _ => None,
         };
-        if let Some(c) = &cfg.consensus {
-            let t = Instant::now();
-            let keep = multiview_consensus(
-                &r.source_rasters,
-                sv,
-                sf,
-                &r.target_rasters,
-                reg.target_vertices(),
-                reg.target_faces(),
-                &flows,
-                c,
-            );
-            keep_only(&mut flows, &keep);
-            timings.insert("consensus_s".to_string(), t.elapsed().as_secs_f64());
-        }
         let mut prior = None;
         if let Some(g) = &cfg.geodesic_filter {
             let t = Instant::now();
@@ -169,7 +197,7 @@ impl Job<'_> {
             );
             if let (true, Some(anchors), Some(grids)) = (g.rematch, &anchors, &grids) {
                 let t = Instant::now();
-                let views: Vec<RematchView<'_>> = (0..pairs.len())
+                let views: Vec<RematchView<'_>> = (0..r.source_images.len())
                     .map(|k| RematchView {
                         source_grid: &grids[2 * k],
                         target_grid: &grids[2 * k + 1],
@@ -195,8 +223,8 @@ impl Job<'_> {
                 prior = self.layout_prior(reg, anchors, g, lp, timings)?;
             }
         }
-        if let Some(truth) = &cfg.match_truth {
-            let (n, wrong, err, coverage) = wrong_matches(truth, reg, &r, &flows);
+        if let Some(truth) = match_truth {
+            let (n, wrong, err, coverage) = wrong_matches(truth, reg, r, &flows);
             timings.insert("match_coverage".to_string(), coverage);
             timings.insert("match_votes".to_string(), n as f64);
             timings.insert("match_wrong".to_string(), wrong as f64);
@@ -224,10 +252,10 @@ impl Job<'_> {
             loss: Box::new(loss),
             prior,
             record: GuideRecord {
-                source_views: r.source_images,
-                target_views: r.target_images,
+                source_views: r.source_images.clone(),
+                target_views: r.target_images.clone(),
                 flows,
-                cameras: r.cameras,
+                cameras: r.cameras.clone(),
                 corr3d_matches: 0,
             },
         })
@@ -253,7 +281,7 @@ impl Job<'_> {
         timings.insert("prior_anchors".to_string(), keep.len() as f64);
         timings.insert("prior_matches".to_string(), matches.len() as f64);
         let tv = reg.target_vertices();
-        if let Some(truth) = &self.cfg.match_truth {
+        if let Some(truth) = &self.run.diagnostics.match_truth {
             let truth = truth.truth_of(
                 reg.source_vertices(),
                 &reg.source_frame(),
@@ -301,7 +329,7 @@ pub(crate) fn keep_only(flows: &mut [SemanticFlow], keep: &[Vec<bool>]) {
 }
 
 /// A flow match farther than this from the true point (unit frame of the target, area 1) is
-/// counted as wrong by [`PipelineConfig::match_truth`] (about a hand's length).
+/// counted as wrong by [`super::Diagnostics::match_truth`] (about a hand's length).
 pub const WRONG_MATCH_DISTANCE: f64 = 0.15;
 
 /// `(matches, wrong matches, mean distance to the true point, share of the source's vertices

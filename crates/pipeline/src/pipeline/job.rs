@@ -1,13 +1,15 @@
-//! One `run_pipeline` call's shared state and its stages: orientation, the stages of one
-//! resolution, one registration and the renders it is guided by.
+//! What every stage shares, the stage dispatch, one guided registration and the renders
+//! it is guided by.
 
-use super::rotation::*;
+use super::guidance::RawFlows;
+use super::state::State;
 use super::*;
-use crate::config::*;
-use crate::orientation::{OrientationSearch, search_orientation};
+use crate::orientation::{long_axis_up, search_orientation};
+use crate::patch_fit::fit_patches;
+use crate::plan::*;
+use crate::spectral::refine_spectral;
 use crate::views::*;
 use burn::prelude::Device;
-use glam::DMat3;
 use stablescore_infer::flow::SemanticFlow;
 use stablescore_infer::model::LoadedModel;
 use stablescore_infer::{ImageKind, ViewImage};
@@ -22,10 +24,11 @@ use std::time::Instant;
 /// What every stage of one [`run_pipeline`] call shares.
 pub(super) struct Job<'a> {
     pub(super) model: Option<&'a LoadedModel>,
-    pub(super) cfg: &'a PipelineConfig,
+    pub(super) cfg: &'a Plan,
     pub(super) device: Device,
     pub(super) infer_device: &'a Device,
     pub(super) control: &'a RunControl,
+    pub(super) run: &'a RunContext,
 }
 
 /// The semantic guidance of one stage: the loss term and what it was made from.
@@ -63,161 +66,168 @@ pub(super) struct Renders {
 }
 
 impl Job<'_> {
-    /// The 2D model, required for semantic guidance and the rotation search.
+    /// The 2D model, required for semantic guidance and the orientation search.
     pub(super) fn model(&self, what: &str) -> anyhow::Result<&LoadedModel> {
         self.model
             .ok_or_else(|| anyhow::anyhow!("{what} needs a 2D model"))
     }
 
-    /// The candidate rotation R turns the source to face like the target. The *target* is
-    /// turned by R^T instead (about its centre), so the camera rig keeps seeing the source
-    /// (the mesh the user supplies as the reference, usually facing the front view) as it
-    /// is; the registered vertices are turned back by R at the end. Correspondences are
-    /// barycentric on the target's faces, which the rotation does not change.
-    pub(super) fn with_rotation_search(
-        &self,
-        source: &Mesh,
-        target: &Mesh,
-        search: &RotationSearch,
-    ) -> anyhow::Result<PipelineOutput> {
-        let model = self.model("the rotation search")?;
-        let t = Instant::now();
-        let sf = Similarity::unit_frame(&source.v, &source.f);
-        let tf = Similarity::unit_frame(&target.v, &target.f);
-        let choice = search_rotation(
-            &sf.map_mesh(source),
-            &tf.map_mesh(target),
-            model,
-            self.cfg,
-            search,
-            self.infer_device,
-        )?;
-        let search_s = t.elapsed().as_secs_f64();
-        let mut out = self.turned(source, target, choice.matrix())?;
-        out.timings
-            .insert("rotation_search_s".to_string(), search_s);
-        out.rotation = Some(choice);
-        Ok(out)
-    }
-
-    /// [`with_rotation_search`](Self::with_rotation_search) with the full
-    /// [`OrientationSearch`].
-    pub(super) fn with_orientation_search(
-        &self,
-        source: &Mesh,
-        target: &Mesh,
-        search: &OrientationSearch,
-    ) -> anyhow::Result<PipelineOutput> {
-        let model = self.model("the orientation search")?;
-        let t = Instant::now();
-        let sf = Similarity::unit_frame(&source.v, &source.f);
-        let tf = Similarity::unit_frame(&target.v, &target.f);
-        let choice = search_orientation(
-            &sf.map_mesh(source),
-            &tf.map_mesh(target),
-            model,
-            self.cfg,
-            search,
-            self.infer_device,
-        )?;
-        let search_s = t.elapsed().as_secs_f64();
-        let mut out = if choice.angle_deg == 0.0 {
-            self.resolutions(source, target)?
-        } else {
-            self.turned(source, target, choice.matrix())?
-        };
-        out.timings
-            .insert("orientation_search_s".to_string(), search_s);
-        out.orientation = Some(choice);
-        Ok(out)
-    }
-
-    /// Registers `source` onto `target` turned by `r^T` about its centre (`r` turns the
-    /// source to face like the target), and turns the registered vertices back by `r`.
-    pub(super) fn turned(
-        &self,
-        source: &Mesh,
-        target: &Mesh,
-        r: DMat3,
-    ) -> anyhow::Result<PipelineOutput> {
-        let tf = Similarity::unit_frame(&target.v, &target.f);
-        let turned = Mesh {
-            v: target
-                .v
-                .iter()
-                .map(|p| tf.from_unit(r.transpose() * tf.to_unit(*p)))
-                .collect(),
-            ..target.clone()
-        };
-        let mut out = self.resolutions(source, &turned)?;
-        let tf_turned = Similarity::unit_frame(&turned.v, &turned.f);
-        for p in &mut out.result.vertices {
-            *p = tf.from_unit(r * tf_turned.to_unit(*p));
-        }
-        out.result.target_frame = tf;
-        Ok(out)
-    }
-
-    /// The refinement stages (one without `refine_rounds`).
-    pub(super) fn stages(&self, source: &Mesh, target: &Mesh) -> anyhow::Result<PipelineOutput> {
-        let cfg = self.cfg;
-        let stages = cfg.refine_rounds + 1;
-        if stages == 1 || cfg.guidance == Guidance::None {
-            return self.stage(source, target, self.control, None);
-        }
-        let total = self.control.iterations.unwrap_or(cfg.register.iterations);
-        anyhow::ensure!(
-            total >= stages,
-            "{total} iterations cannot be split into {stages} refinement stages"
-        );
-        let mut current = source.clone();
-        let mut timings = BTreeMap::new();
-        let mut iterations_run = 0;
-        for stage in 0..stages {
-            let iters = total / stages + usize::from(stage < total % stages);
-            let ctl = RunControl {
-                iterations: Some(iters),
-                ..self.control.clone()
-            };
-            let mut out = self.stage(&current, target, &ctl, None)?;
-            for (k, v) in &out.timings {
-                *timings.entry(k.clone()).or_insert(0.0) += v;
-            }
-            iterations_run += out.result.iterations_run;
-            if stage + 1 == stages || out.result.stopped_early {
-                out.result.iterations_run = iterations_run;
-                out.timings = timings;
-                out.timings
-                    .insert("refine_stages".to_string(), (stage + 1) as f64);
-                return Ok(out);
-            }
-            current = Mesh {
-                v: out.result.vertices.clone(),
-                ..source.clone()
-            };
-        }
-        unreachable!("the last stage returns")
-    }
-
-    /// A copy of the shared references (for a job with other settings).
-    pub(super) fn clone_ref(&self) -> Job<'_> {
+    /// A copy of the shared references with other settings and control.
+    pub(super) fn with<'b>(&'b self, cfg: &'b Plan, control: &'b RunControl) -> Job<'b> {
         Job {
             model: self.model,
-            cfg: self.cfg,
+            cfg,
             device: self.device.clone(),
             infer_device: self.infer_device,
-            control: self.control,
+            control,
+            run: self.run,
         }
     }
 
-    /// One registration: set-up (started from `carry` when given), the guidance term, the
-    /// run.
+    /// Runs one stage of the plan on `state`.
+    pub(super) fn run_stage(
+        &self,
+        stage: &Stage,
+        state: &mut State,
+        report: &mut StageReport,
+    ) -> anyhow::Result<()> {
+        match stage {
+            Stage::Frame(f) => self.frame(f, state, report),
+            Stage::Orient(o) => self.orient(o, state, report),
+            Stage::Register(r) => match r.resolution {
+                Resolution::Proxy => self.proxy(state, report),
+                Resolution::Fine => self.fine(state, report),
+                Resolution::Full => self.full(state, report),
+            },
+            Stage::Retry(rc) => self.retry(rc, state, report),
+            Stage::PatchFit(pc) => {
+                let out = state.out.as_mut().ok_or_else(no_registration)?;
+                if out.result.stopped_early {
+                    report.note = Some("skipped: the registration was stopped".to_string());
+                    return Ok(());
+                }
+                let fit = fit_patches(&state.source, &state.target, &out.result.vertices, pc)?;
+                out.before_patch_fit =
+                    Some(std::mem::replace(&mut out.result.vertices, fit.vertices));
+                // The registration's Jacobian field no longer describes the vertices.
+                out.result.field = None;
+                let r = &fit.report;
+                for (k, v) in [
+                    ("patch_fit_s", r.seconds),
+                    ("patch_fit_patches", r.patches as f64),
+                    ("patch_fit_turned", r.turned as f64),
+                    ("patch_fit_score", r.mean_score),
+                    ("patch_fit_shift", r.mean_shift),
+                ] {
+                    report.metrics.insert(k.to_string(), v);
+                }
+                Ok(())
+            }
+            Stage::Spectral(sc) => {
+                let t = Instant::now();
+                let out = state.out.as_mut().ok_or_else(no_registration)?;
+                // The final NJF stage continues the registration's own Jacobians (when no
+                // patch fit replaced the vertices); otherwise only the maps are refined.
+                let r = refine_spectral(
+                    &state.source,
+                    &state.target,
+                    &out.result,
+                    &self.cfg.register,
+                    sc,
+                    self.device.clone(),
+                    self.control,
+                )?;
+                for (k, v) in r.timings {
+                    report.metrics.insert(format!("spectral_{k}"), v);
+                }
+                report
+                    .metrics
+                    .insert("spectral_s".to_string(), t.elapsed().as_secs_f64());
+                out.result.vertices = r.vertices;
+                out.refined_maps = Some((r.forward, r.backward));
+                Ok(())
+            }
+        }
+    }
+
+    /// The frame stage: the up axis given, or detected (not with the oracle flows, which
+    /// need the meshes as given): the source's long axis; when the source has none (a
+    /// crouch), the target's, since the two files of a pair usually come from one tool.
+    /// A source standing along Y keeps +Y whatever the target does (the orientation
+    /// stage turns a lying target).
+    fn frame(
+        &self,
+        f: &FrameConfig,
+        state: &mut State,
+        report: &mut StageReport,
+    ) -> anyhow::Result<()> {
+        let along = |m: &Mesh| long_axis_up(m, f.min_elongation, f.up_tolerance_deg);
+        let (up, from) = match f.up {
+            UpChoice::Axis(a) => (a, None),
+            UpChoice::Auto if self.run.diagnostics.oracle.is_some() => (UpAxis::PosY, None),
+            UpChoice::Auto => match along(&state.source) {
+                Some(a) => (a, Some("the source's long axis")),
+                None => match along(&state.target) {
+                    Some(a) => (a, Some("the target's long axis (the source has none)")),
+                    None => (UpAxis::PosY, None),
+                },
+            },
+        };
+        let detected = from.is_some() && up != UpAxis::PosY;
+        if up != UpAxis::PosY {
+            state.set_up(up, detected);
+        }
+        report.note = Some(match from {
+            Some(w) => format!("up {} (from {w})", up.name()),
+            None => format!("up {}", up.name()),
+        });
+        Ok(())
+    }
+
+    /// The orientation stage: the target turned to face like the source. The quick check
+    /// steps aside where it cannot run: without a 2D model, and for the oracle flows.
+    fn orient(
+        &self,
+        o: &OrientationSearch,
+        state: &mut State,
+        report: &mut StageReport,
+    ) -> anyhow::Result<()> {
+        if o.quick && (self.model.is_none() || self.run.diagnostics.oracle.is_some()) {
+            report.note = Some("skipped: no 2D model, or the oracle flows".to_string());
+            return Ok(());
+        }
+        let model = self.model("the orientation search")?;
+        let t = Instant::now();
+        let sf = Similarity::unit_frame(&state.source.v, &state.source.f);
+        let tf = Similarity::unit_frame(&state.target.v, &state.target.f);
+        let choice = search_orientation(
+            &sf.map_mesh(&state.source),
+            &tf.map_mesh(&state.target),
+            model,
+            self.cfg,
+            o,
+            self.infer_device,
+        )?;
+        report.metrics.insert(
+            "orientation_search_s".to_string(),
+            t.elapsed().as_secs_f64(),
+        );
+        if choice.angle_deg != 0.0 {
+            state.turn_target(choice.matrix());
+        }
+        state.orientation = Some(choice);
+        Ok(())
+    }
+
+    /// One registration: set-up (started from `carry` when given), the guidance term (its
+    /// raw flows taken from `cache` when filled, and left there), the run.
     pub(super) fn stage(
         &self,
         source: &Mesh,
         target: &Mesh,
         control: &RunControl,
         carry: Option<&ProxyDeformation>,
+        cache: Option<&mut Option<RawFlows>>,
     ) -> anyhow::Result<PipelineOutput> {
         let mut timings = BTreeMap::new();
         let t = Instant::now();
@@ -238,7 +248,7 @@ impl Job<'_> {
             _ if control.iterations == Some(0) && carry.is_some() => None,
             Guidance::None => None,
             Guidance::Flow | Guidance::Corr3d => {
-                Some(self.guidance(&reg, source, target, &mut timings)?)
+                Some(self.guidance(&reg, source, target, &mut timings, cache)?)
             }
         };
         let record = match guide {
@@ -255,13 +265,18 @@ impl Job<'_> {
         let result = reg.run(control)?;
         timings.insert("register_s".to_string(), t.elapsed().as_secs_f64());
         Ok(PipelineOutput {
+            plan: self.cfg.clone(),
             result,
             source_views: record.source_views,
             target_views: record.target_views,
             flows: record.flows,
             cameras: record.cameras,
             timings,
-            rotation: None,
+            stages: Vec::new(),
+            frame: FrameReport {
+                up: "+y".to_string(),
+                detected: false,
+            },
             orientation: None,
             corr3d_matches: record.corr3d_matches,
             refined_maps: None,
@@ -304,4 +319,8 @@ impl Job<'_> {
             target_images,
         })
     }
+}
+
+fn no_registration() -> anyhow::Error {
+    anyhow::anyhow!("the plan ran no registration at full resolution before this stage")
 }

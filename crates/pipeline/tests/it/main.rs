@@ -2,9 +2,11 @@
 //! (one link of Burn instead of one per file).
 
 mod flow_loss;
+mod frame_and_orientation;
 #[path = "../../../mesh/tests/fuzz_common/mod.rs"]
 mod fuzz_common;
 mod fuzz_manifest;
+mod fuzz_plan;
 mod geodesic_filter;
 mod layout_prior;
 mod multires_large;
@@ -12,5 +14,4 @@ mod orientation_auto;
 mod patch_fit;
 mod retry;
 mod rgb_input;
-mod rotation_search;
 mod spectral_refine;

@@ -5,7 +5,7 @@
 use burn::prelude::Device;
 use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
 use stablescore_mesh::Mesh;
-use stablescore_pipeline::{Guidance, PipelineConfig, run_pipeline};
+use stablescore_pipeline::{Guidance, Plan, RunContext, run_pipeline};
 use stablescore_register::config::MultiresConfig;
 use stablescore_register::{RegisterConfig, RunControl};
 
@@ -30,15 +30,14 @@ fn register(
     iterations: usize,
     prepared: Option<std::sync::Arc<stablescore_pipeline::SourcePreparation>>,
 ) -> stablescore_pipeline::PipelineOutput {
-    let cfg = PipelineConfig {
+    let cfg = Plan {
         guidance: Guidance::None,
         register: RegisterConfig {
             iterations,
             multires,
             ..RegisterConfig::default()
         },
-        prepared,
-        ..PipelineConfig::default()
+        ..Plan::shipped()
     };
     let control = RunControl {
         stop: None,
@@ -51,9 +50,13 @@ fn register(
         target,
         None,
         &cfg,
+        &RunContext {
+            control,
+            prepared,
+            ..RunContext::default()
+        },
         device.clone().autodiff(),
         &device,
-        &control,
     )
     .expect("registration")
 }

@@ -8,7 +8,7 @@ use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
 use stablescore_infer::model::load_default_model;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::orientation::angle_deg;
-use stablescore_pipeline::{OrientationSearch, PipelineConfig, search_orientation};
+use stablescore_pipeline::{OrientationSearch, Plan, search_orientation};
 use stablescore_register::frame::Similarity;
 
 fn unit(m: &Mesh) -> Mesh {
@@ -29,7 +29,7 @@ fn auto_orientation_keeps_an_aligned_pair_and_finds_a_z_up_turn() {
     let target = unit(&model.mesh(&heavy, &Pose::rest()));
     let device = Device::flex();
     let net = load_default_model(&device).unwrap();
-    let cfg = PipelineConfig::default();
+    let cfg = Plan::shipped();
     let auto = OrientationSearch::auto();
 
     let aligned = search_orientation(&source, &target, &net, &cfg, &auto, &device).unwrap();

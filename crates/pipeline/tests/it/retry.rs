@@ -5,7 +5,9 @@
 use burn::prelude::Device;
 use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
 use stablescore_infer::model::load_default_model;
-use stablescore_pipeline::{PipelineConfig, RetryConfig, registration_distortion, run_pipeline};
+use stablescore_pipeline::{
+    Plan, RetryConfig, RunContext, Stage, StageKind, registration_distortion, run_pipeline,
+};
 use stablescore_register::RunControl;
 
 #[test]
@@ -24,13 +26,13 @@ fn the_retry_runs_above_its_ratio_and_keeps_the_less_distorted_attempt() {
     let device = Device::flex();
     let net = load_default_model(&device).unwrap();
     let run = |ratio: f64| {
-        let mut cfg = PipelineConfig {
-            retry: Some(RetryConfig {
+        // Orientation is not what is tested here.
+        let mut cfg = Plan::shipped()
+            .without(StageKind::Orient)
+            .with(Stage::Retry(RetryConfig {
                 ratio,
                 ..RetryConfig::default()
-            }),
-            ..PipelineConfig::default()
-        };
+            }));
         cfg.register.multires.fine_iterations = 10;
         let control = RunControl {
             iterations: Some(60),
@@ -41,9 +43,9 @@ fn the_retry_runs_above_its_ratio_and_keeps_the_less_distorted_attempt() {
             &target,
             Some(&net),
             &cfg,
+            &RunContext::new(control),
             device.clone().autodiff(),
             &device,
-            &control,
         )
         .unwrap();
         out.timings
@@ -55,6 +57,8 @@ fn the_retry_runs_above_its_ratio_and_keeps_the_less_distorted_attempt() {
     assert!(reference > 0.0 && reference.is_finite(), "{reference}");
     let d2 = t["proxy_retry_distortion"];
     assert_eq!(t["proxy_retry_kept"], if d2 < d1 { 1.0 } else { 0.0 });
+    // The retry filters the proxy stage's flows again instead of running the 2D model.
+    assert_eq!(t["proxy_retry_flows_reused"], 1.0);
     // An infinite ratio: checked, never retried.
     let t = run(f64::INFINITY);
     assert!(t.contains_key("proxy_check_distortion"));

@@ -7,8 +7,8 @@ use stablescore_infer::ImageKind;
 use stablescore_infer::model::{LoadedModel, ModelConfig};
 use stablescore_mesh::Mesh;
 use stablescore_mesh::ops::primitives::icosphere;
-use stablescore_pipeline::{Guidance, PipelineConfig, run_pipeline};
-use stablescore_register::{RegisterConfig, RunControl};
+use stablescore_pipeline::{Guidance, Plan, RunContext, StageKind, run_pipeline};
+use stablescore_register::RegisterConfig;
 
 fn rgb_model(device: &Device) -> LoadedModel {
     let config = ModelConfig::new().with_image_kind(ImageKind::Rgb);
@@ -23,8 +23,8 @@ fn red_sphere(scale: DVec3) -> Mesh {
     m
 }
 
-fn cfg() -> PipelineConfig {
-    PipelineConfig {
+fn cfg() -> Plan {
+    Plan {
         register: RegisterConfig {
             iterations: 3,
             lambda_normal: 0.0,
@@ -33,7 +33,7 @@ fn cfg() -> PipelineConfig {
         guidance: Guidance::Flow,
         views: vec![(0.0, 0.0), (90.0, 0.0)],
         render_size: 64,
-        ..PipelineConfig::default()
+        ..Plan::shipped().without(StageKind::Orient)
     }
 }
 
@@ -48,9 +48,9 @@ fn rgb_model_sees_shaded_colours_not_normals() {
         &tgt,
         Some(&model),
         &cfg(),
+        &RunContext::default(),
         device.clone().autodiff(),
         &device,
-        &RunControl::default(),
     )
     .unwrap();
     assert_eq!(out.flows.len(), 2);
@@ -83,9 +83,9 @@ fn rgb_model_refuses_a_mesh_without_appearance() {
         &tgt,
         Some(&model),
         &cfg(),
+        &RunContext::default(),
         device.clone().autodiff(),
         &device,
-        &RunControl::default(),
     )
     .err()
     .expect("target without colours must be refused");

@@ -6,7 +6,7 @@ use glam::DVec3;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::ops::primitives::icosphere;
 use stablescore_pipeline::{
-    Guidance, PipelineConfig, SpectralConfig, correspondence_maps, run_pipeline,
+    Guidance, Plan, RunContext, SpectralConfig, Stage, StageKind, correspondence_maps, run_pipeline,
 };
 use stablescore_register::RunControl;
 use stablescore_register::correspond::eval_point;
@@ -18,14 +18,15 @@ fn refined_maps_cover_both_meshes_and_stay_accurate() {
     // Same connectivity, smoothly stretched: vertex i corresponds to vertex i.
     let tv: Vec<DVec3> = v.iter().map(|p| *p * DVec3::new(1.2, 0.9, 1.0)).collect();
     let target = Mesh::new(tv.clone(), f.clone());
-    let mut cfg = PipelineConfig {
+    let mut cfg = Plan {
         guidance: Guidance::None,
-        spectral: Some(SpectralConfig {
-            k_max: 40,
-            final_iterations: 20,
-            ..Default::default()
-        }),
-        ..Default::default()
+        ..Plan::shipped()
+            .without(StageKind::PatchFit)
+            .with(Stage::Spectral(SpectralConfig {
+                k_max: 40,
+                final_iterations: 20,
+                ..Default::default()
+            }))
     };
     cfg.register.lambda_normal = 0.0;
     let ctl = RunControl {
@@ -37,9 +38,9 @@ fn refined_maps_cover_both_meshes_and_stay_accurate() {
         &target,
         None,
         &cfg,
+        &RunContext::new(ctl),
         Device::flex().autodiff(),
         &Device::flex(),
-        &ctl,
     )
     .unwrap();
     assert!(out.timings.contains_key("spectral_zoomout_s"));

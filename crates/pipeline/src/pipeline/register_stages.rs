@@ -1,0 +1,268 @@
+//! The registration stages of the coarse-to-fine schedule: the proxy stage, its retry, the
+//! carry-over and the fine stage; and the one full-resolution stage.
+
+use super::guidance::RawFlows;
+use super::job::*;
+use super::state::State;
+use super::*;
+use crate::geodesic_filter::GeodesicFilterConfig;
+use crate::plan::*;
+use stablescore_register::multires::ProxyDeformation;
+use stablescore_register::{RegisterConfig, RunControl};
+use std::time::Instant;
+
+/// The proxy stage's result, kept for the retry and the fine stage.
+pub(super) struct ProxyRun {
+    prep: Arc<SourcePreparation>,
+    /// The plan with the loss samplings scaled to the proxy, and its control.
+    cfg: Plan,
+    control: RunControl,
+    out: PipelineOutput,
+    /// The inlier distortion of the filter's consistent matches (how non-isometric the two
+    /// bodies are), the retry's reference.
+    inlier_distortion: Option<f64>,
+    /// The raw flows of the proxy's renders (the retry filters them again).
+    flows: Option<RawFlows>,
+    /// The geodesic filter the fine stage uses (the retry's, when it was kept).
+    fine_filter: Option<GeodesicFilterConfig>,
+}
+
+/// Iterations of the whole registration (the `--iters` override, or the plan's).
+fn total_iterations(job: &Job<'_>) -> usize {
+    job.control
+        .iterations
+        .unwrap_or(job.cfg.register.iterations)
+}
+
+/// Whether the coarse-to-fine schedule applies to this source ([`MultiresConfig`]): it
+/// is on, the source is large enough for a proxy, the deformation is NJF, and there are
+/// iterations for both stages.
+fn proxy_applies(job: &Job<'_>, source: &Mesh) -> bool {
+    let mr = &job.cfg.register.multires;
+    mr.proxy_faces > 0
+        && source.f.len() * 2 >= mr.proxy_faces * 3
+        && job.cfg.register.deform == stablescore_register::DeformKind::Jacobian
+        && total_iterations(job) >= 2 * mr.fine_iterations.max(1)
+}
+
+impl Job<'_> {
+    /// Every iteration on the source itself (no proxy).
+    pub(super) fn full(&self, state: &mut State, report: &mut StageReport) -> anyhow::Result<()> {
+        let out = self.stage(&state.source, &state.target, self.control, None, None)?;
+        report.metrics.extend(out.timings.clone());
+        state.out = Some(out);
+        Ok(())
+    }
+
+    /// The proxy stage: all but the fine stage's iterations on a decimated proxy of the
+    /// source, with the sampling densities of the losses scaled to its size. A source too
+    /// small for a proxy is registered at full resolution instead.
+    pub(super) fn proxy(&self, state: &mut State, report: &mut StageReport) -> anyhow::Result<()> {
+        if !proxy_applies(self, &state.source) {
+            report.note = Some("the source is registered at full resolution (too small for a proxy, or the schedule is off)".to_string());
+            return self.full(state, report);
+        }
+        let mr = &self.cfg.register.multires;
+        // Reused when made beforehand for this source (decimate_s is then 0).
+        let (prep, decimate_s) = match &self.run.prepared {
+            Some(p) if p.fits(&state.source, mr) => (p.clone(), 0.0),
+            _ => {
+                let p = SourcePreparation::new(&state.source, mr)?;
+                let s = p.decimate_s;
+                (Arc::new(p), s)
+            }
+        };
+        let control = RunControl {
+            iterations: Some(total_iterations(self) - mr.fine_iterations),
+            ..self.control.clone()
+        };
+        let mut cfg = self.cfg.clone();
+        if mr.proxy_target_samples > 0 {
+            cfg.register.chamfer.target_samples = mr.proxy_target_samples;
+        }
+        if mr.proxy_flow_pixels > 0 {
+            cfg.max_pixels_per_view = mr.proxy_flow_pixels;
+        }
+        let mut flows = None;
+        let out = self.with(&cfg, &control).stage(
+            &prep.proxy,
+            &state.target,
+            &control,
+            None,
+            Some(&mut flows),
+        )?;
+        report.metrics.insert("decimate_s".to_string(), decimate_s);
+        report
+            .metrics
+            .insert("proxy_faces".to_string(), prep.proxy.f.len() as f64);
+        proxy_metrics(&out, report);
+        state.proxy = Some(ProxyRun {
+            inlier_distortion: out.timings.get("geo_inlier_distortion").copied(),
+            fine_filter: self.cfg.geodesic_filter,
+            prep,
+            cfg,
+            control,
+            out,
+            flows,
+        });
+        Ok(())
+    }
+
+    /// The retry ([`RetryConfig`]): when the proxy's map distorts the geodesic distances
+    /// well beyond the consistent matches, the proxy stage runs again from the same flows
+    /// with the stricter filter, and the less distorted result is kept.
+    pub(super) fn retry(
+        &self,
+        rc: &RetryConfig,
+        state: &mut State,
+        report: &mut StageReport,
+    ) -> anyhow::Result<()> {
+        let Some(p) = state.proxy.as_mut() else {
+            report.note = Some("nothing to retry (no proxy stage ran)".to_string());
+            return Ok(());
+        };
+        let (Some(g), Some(reference)) = (&self.cfg.geodesic_filter, p.inlier_distortion) else {
+            report.note = Some("no check without the geodesic filter".to_string());
+            return Ok(());
+        };
+        if reference <= 0.0 || p.out.result.stopped_early {
+            report.note = Some("no check (no reference distortion, or stopped)".to_string());
+            return Ok(());
+        }
+        let proxy = &p.prep.proxy;
+        let t = Instant::now();
+        let d1 = registration_distortion(proxy, &p.out.result.vertices, &state.target, rc.samples)?;
+        let m = &mut report.metrics;
+        m.insert("proxy_check_distortion".to_string(), d1);
+        m.insert("proxy_check_reference".to_string(), reference);
+        m.insert("proxy_check_s".to_string(), t.elapsed().as_secs_f64());
+        if d1 <= rc.ratio * reference {
+            return Ok(());
+        }
+        let t = Instant::now();
+        let strict = GeodesicFilterConfig {
+            near_anchors: rc.near_anchors,
+            near_agreement: rc.near_agreement,
+            ..*g
+        };
+        let cfg = Plan {
+            geodesic_filter: Some(strict),
+            ..p.cfg.clone()
+        };
+        let second = self.with(&cfg, &p.control).stage(
+            proxy,
+            &state.target,
+            &p.control,
+            None,
+            Some(&mut p.flows),
+        )?;
+        let d2 =
+            registration_distortion(proxy, &second.result.vertices, &state.target, rc.samples)?;
+        let kept = d2 < d1 && !second.result.stopped_early;
+        let m = &mut report.metrics;
+        m.insert("proxy_retry_distortion".to_string(), d2);
+        m.insert("proxy_retry_kept".to_string(), if kept { 1.0 } else { 0.0 });
+        m.insert("proxy_retry_s".to_string(), t.elapsed().as_secs_f64());
+        // 1: the retry filtered the proxy stage's flows again (no 2D model run).
+        let reused = second.timings.get("flow_cached").copied().unwrap_or(0.0);
+        m.insert("proxy_retry_flows_reused".to_string(), reused);
+        if kept {
+            proxy_metrics(&second, report);
+            p.out = second;
+            p.fine_filter = Some(strict);
+        }
+        Ok(())
+    }
+
+    /// The fine stage: the proxy's deformation carried to the source (through a
+    /// mid-resolution mesh for a large source) and a short guided run, without the layout
+    /// prior, at a lower learning rate.
+    pub(super) fn fine(&self, state: &mut State, report: &mut StageReport) -> anyhow::Result<()> {
+        let Some(p) = state.proxy.take() else {
+            report.note =
+                Some("nothing to do (the source was registered at full resolution)".to_string());
+            return Ok(());
+        };
+        let mr = &self.cfg.register.multires;
+        let source = &state.source;
+        let target = &state.target;
+        let carry = ProxyDeformation::of(&p.prep.proxy, &p.out.result)?;
+        // Stopped during the proxy stage: the fine stage sees the stop at once and returns
+        // the carried deformation.
+        let cfg = Plan {
+            register: RegisterConfig {
+                learning_rate: self.cfg.register.learning_rate * mr.fine_lr_scale,
+                lambda_identity_start: self.cfg.register.lambda_identity_end,
+                ..self.cfg.register.clone()
+            },
+            geodesic_filter: p.fine_filter,
+            layout_prior: None,
+            ..self.cfg.clone()
+        };
+        let control = RunControl {
+            iterations: Some(mr.fine_iterations),
+            ..self.control.clone()
+        };
+        let job = self.with(&cfg, &control);
+        let fine_source = p.prep.fine.as_ref().unwrap_or(source);
+        let mut out = job.stage(fine_source, target, &control, Some(&carry), None)?;
+        let m = &mut report.metrics;
+        if let Some(mid) = &p.prep.fine {
+            // The full source follows the fine stage's deformation through its own Poisson
+            // system: one solve, no optimisation (and no guidance) at full resolution.
+            let t = Instant::now();
+            let carry = ProxyDeformation::of(mid, &out.result)?;
+            let full_ctl = RunControl {
+                iterations: Some(0),
+                ..self.control.clone()
+            };
+            let mut full = job.stage(source, target, &full_ctl, Some(&carry), None)?;
+            full.result.iterations_run = out.result.iterations_run;
+            full.result.stopped_early = out.result.stopped_early;
+            full.result.converged_at = out.result.converged_at;
+            full.result.final_losses = std::mem::take(&mut out.result.final_losses);
+            full.result.history = std::mem::take(&mut out.result.history);
+            full.result.timings = out.result.timings.clone();
+            for (k, v) in &full.timings {
+                m.insert(format!("full_{k}"), *v);
+            }
+            m.insert("full_s".to_string(), t.elapsed().as_secs_f64());
+            m.insert("fine_faces".to_string(), mid.f.len() as f64);
+            // The fine stage's views, flows and timings describe the guided run.
+            full.source_views = std::mem::take(&mut out.source_views);
+            full.target_views = std::mem::take(&mut out.target_views);
+            full.flows = std::mem::take(&mut out.flows);
+            full.cameras = std::mem::take(&mut out.cameras);
+            full.timings = std::mem::take(&mut out.timings);
+            out = full;
+        }
+        for (k, v) in &out.timings {
+            m.insert(format!("fine_{k}"), *v);
+        }
+        out.result.iterations_run += p.out.result.iterations_run;
+        state.out = Some(out);
+        Ok(())
+    }
+}
+
+/// The proxy run's figures, `proxy_` before their names: its stage's, and the
+/// registration's time per iteration and per part.
+fn proxy_metrics(out: &PipelineOutput, report: &mut StageReport) {
+    let m = &mut report.metrics;
+    for (k, v) in &out.timings {
+        m.insert(format!("proxy_{k}"), *v);
+    }
+    let rt = &out.result.timings;
+    m.insert("proxy_iteration_ms".to_string(), rt.iteration_ms);
+    for (k, v) in [
+        ("solve", rt.solve_ms),
+        ("regularizers", rt.regularizers_ms),
+        ("backward", rt.backward_ms),
+        ("optimizer", rt.optimizer_ms),
+    ]
+    .into_iter()
+    .chain(rt.losses_ms.iter().map(|(k, v)| (k.as_str(), *v)))
+    {
+        m.insert(format!("proxy_{k}_ms"), v);
+    }
+}

@@ -1,0 +1,214 @@
+//! The frame and orientation stages: the up axis and the orientation search's turn are
+//! applied once to the inputs, and the results come back in the input target's frame.
+
+use burn::prelude::Device;
+use glam::{DMat3, DVec3};
+use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
+use stablescore_infer::model::load_default_model;
+use stablescore_mesh::Mesh;
+use stablescore_pipeline::orientation::angle_deg;
+use stablescore_pipeline::{
+    FrameConfig, Guidance, OrientationSearch, Plan, RunContext, Stage, StageKind, UpAxis, UpChoice,
+    run_pipeline,
+};
+use stablescore_register::RegisterConfig;
+use stablescore_register::frame::Similarity;
+
+fn unit(m: &Mesh) -> Mesh {
+    let s = Similarity::unit_frame(&m.v, &m.f);
+    Mesh::new(m.v.iter().map(|p| s.to_unit(*p)).collect(), m.f.clone())
+}
+
+/// A geometry-only plan that barely moves the source (one tiny step), with these stages.
+fn still(stages: Vec<Stage>) -> Plan {
+    let base = Plan::shipped();
+    Plan {
+        guidance: Guidance::None,
+        register: RegisterConfig {
+            iterations: 1,
+            learning_rate: 1e-9,
+            lambda_normal: 0.0,
+            ..RegisterConfig::default()
+        },
+        stages: stages
+            .into_iter()
+            .chain(base.stages.into_iter().filter(|s| {
+                !matches!(
+                    s.kind(),
+                    StageKind::Frame | StageKind::Orient | StageKind::PatchFit
+                )
+            }))
+            .collect(),
+        ..base
+    }
+}
+
+fn worst_offset(a: &[DVec3], b: &[DVec3]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(a, b)| (*a - *b).length())
+        .fold(0.0f64, f64::max)
+}
+
+#[test]
+fn the_target_is_turned_once_and_the_vertices_come_back_in_its_frame() {
+    // Target = the source itself turned by 270 degrees about +Y and moved: after the full
+    // search and one (geometry-only) iteration, every source vertex sits on its own turned
+    // copy.
+    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let source = model.mesh(&ShapeParams::default(), &Pose::rest());
+    let r = DMat3::from_rotation_y(270f64.to_radians());
+    let shift = DVec3::new(3.0, -1.0, 0.5);
+    let target = Mesh::new(
+        source.v.iter().map(|p| r * *p + shift).collect(),
+        source.f.clone(),
+    );
+    let device = Device::flex();
+    let net = load_default_model(&device).unwrap();
+    let plan = still(vec![Stage::Orient(OrientationSearch::default())]);
+    let out = run_pipeline(
+        &source,
+        &target,
+        Some(&net),
+        &plan,
+        &RunContext::default(),
+        device.clone().autodiff(),
+        &device,
+    )
+    .unwrap();
+    let choice = out.orientation.as_ref().expect("searched");
+    let err = angle_deg(choice.matrix().transpose() * r);
+    assert!(err < 1.0, "kept a turn {err:.1} deg from the truth");
+    let worst = worst_offset(&out.result.vertices, &target.v);
+    assert!(worst < 1e-3, "largest vertex offset {worst}");
+    let names: Vec<&str> = out.stages.iter().map(|s| s.stage.as_str()).collect();
+    assert_eq!(
+        names,
+        ["orient", "register_proxy", "retry", "register_fine"]
+    );
+}
+
+#[test]
+fn a_source_lying_along_z_is_stood_up_once_and_its_results_turned_back() {
+    // The template body laid along +Z (a Z-up tool's file), registered onto a moved copy of
+    // itself: `auto` detects +Z, and the vertices come back in the Z-up frame.
+    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let upright = model.mesh(&ShapeParams::default(), &Pose::rest());
+    let lay = UpAxis::PosZ.to_y_up().transpose();
+    let source = Mesh::new(
+        upright.v.iter().map(|p| lay * *p).collect(),
+        upright.f.clone(),
+    );
+    let target = Mesh::new(
+        source
+            .v
+            .iter()
+            .map(|p| *p + DVec3::new(0.2, 0.0, 1.0))
+            .collect(),
+        source.f.clone(),
+    );
+    let plan = still(vec![Stage::Frame(FrameConfig::default())]);
+    let device = Device::flex();
+    let out = run_pipeline(
+        &source,
+        &target,
+        None,
+        &plan,
+        &RunContext::default(),
+        device.clone().autodiff(),
+        &device,
+    )
+    .unwrap();
+    assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+z", true));
+    let worst = worst_offset(&out.result.vertices, &target.v);
+    assert!(worst < 1e-3, "largest vertex offset {worst}");
+}
+
+#[test]
+fn orientation_search_finds_an_arbitrary_turn_with_a_margin() {
+    use stablescore_pipeline::search_orientation;
+    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let source = unit(&model.mesh(&ShapeParams::default(), &Pose::rest()));
+    let heavy = ShapeParams {
+        weight: 0.9,
+        muscle: 0.8,
+        height: 0.3,
+        ..ShapeParams::default()
+    };
+    let target = unit(&model.mesh(&heavy, &Pose::rest()));
+    // Not a multiple of 90 degrees, and not about the vertical axis.
+    let turn = DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 0.5).normalize(), 2.0);
+    let turned = Mesh::new(
+        target.v.iter().map(|p| turn * *p).collect(),
+        target.f.clone(),
+    );
+    let device = Device::flex();
+    let net = load_default_model(&device).unwrap();
+    let cfg = Plan::shipped();
+    let choice = search_orientation(
+        &source,
+        &turned,
+        &net,
+        &cfg,
+        &OrientationSearch::default(),
+        &device,
+    )
+    .unwrap();
+    let err = angle_deg(choice.matrix().transpose() * turn);
+    assert!(
+        err < 25.0,
+        "kept a turn {err:.1} deg from the truth: {:?}",
+        choice.kind
+    );
+    assert!(
+        choice.margin > 0.0 && !choice.thin,
+        "margin {}",
+        choice.margin
+    );
+    assert!(choice.candidates.len() >= 24);
+}
+
+#[test]
+fn up_axis_turns_inputs_to_y_up_and_results_back() {
+    for (s, axis) in [
+        ("+x", DVec3::X),
+        ("-x", DVec3::NEG_X),
+        ("+y", DVec3::Y),
+        ("-y", DVec3::NEG_Y),
+        ("+z", DVec3::Z),
+        ("-z", DVec3::NEG_Z),
+    ] {
+        let u = UpAxis::parse(s).unwrap();
+        assert!((u.to_y_up() * axis - DVec3::Y).length() < 1e-12, "{s}");
+        assert!((u.to_y_up().determinant() - 1.0).abs() < 1e-12);
+    }
+    assert!(UpAxis::parse("up").is_err());
+    // A Z-up copy of a mesh registered onto itself (geometry only, one tiny step): the result
+    // is in the input (Z-up) frame.
+    let (v, f) = stablescore_mesh::ops::primitives::icosphere(2);
+    let zup: Vec<DVec3> = v.iter().map(|p| *p * DVec3::new(1.0, 0.5, 2.0)).collect();
+    let mesh = Mesh::new(zup.clone(), f);
+    let cfg = still(vec![Stage::Frame(FrameConfig {
+        up: UpChoice::Axis(UpAxis::PosZ),
+        ..FrameConfig::default()
+    })]);
+    let device = Device::flex();
+    let out = run_pipeline(
+        &mesh,
+        &mesh,
+        None,
+        &cfg,
+        &RunContext::default(),
+        device.clone().autodiff(),
+        &device,
+    )
+    .unwrap();
+    let worst = out
+        .result
+        .vertices
+        .iter()
+        .zip(&zup)
+        .map(|(a, b)| (*a - *b).length())
+        .fold(0.0f64, f64::max);
+    assert!(worst < 1e-4, "{worst}");
+}

@@ -1,0 +1,182 @@
+//! The plan flags that `register`, `batch`, `demo` and `bench-accuracy` share: they start
+//! from the shipped plan (or `--plan FILE`) and edit it, so that the same flags give the
+//! same plan in every command (`--print-plan` shows it).
+
+use std::path::PathBuf;
+
+use anyhow::bail;
+use stablescore_pipeline::plan::{
+    FrameConfig, Guidance, OrientationSearch, Plan, Stage, StageKind, UpChoice,
+};
+use stablescore_pipeline::spectral::SpectralConfig;
+use stablescore_register::{DeformKind, RegisterConfig};
+
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct PlanArgs {
+    /// A whole plan (TOML, or JSON by its ending; configs/plan.toml is the shipped one).
+    /// The flags below edit it.
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// Print the plan this command line runs (TOML, readable by --plan) and exit.
+    #[arg(long)]
+    pub print_plan: bool,
+    /// The registration's settings (TOML, see configs/register.toml), in place of the
+    /// plan's `[register]` table.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override the number of iterations.
+    #[arg(long)]
+    pub iters: Option<usize>,
+    /// What guides the registration besides geometry (default: flow). `none` also drops
+    /// the orientation stage unless --orientation asks for it.
+    #[arg(long, value_enum)]
+    pub guidance: Option<Guidance>,
+    /// Deformation model (overrides the config's `deform`).
+    #[arg(long, value_enum)]
+    pub deform: Option<DeformKind>,
+    /// Drop the shear-resistant term (ablation).
+    #[arg(long)]
+    pub no_shear: bool,
+    /// The up axis of both meshes: `auto` (default) takes the source's long axis when it is
+    /// clearly along X or Z (a Z-up tool's file), otherwise +Y; +x, -x, +y, -y, +z, -z force
+    /// an axis. Both meshes are turned so that it is +Y (the renders assume it) and the
+    /// results turned back. A forced axis also takes the meshes as facing the same way (no
+    /// orientation stage unless --orientation asks for one).
+    #[arg(long)]
+    pub up: Option<String>,
+    /// Orientation of the target relative to the source: `auto` (default): a cheap check
+    /// that the meshes are aligned (about 1-2 s), and only when it fails a search about
+    /// the long axis, scored by multi-view flow consistency; `full`: 24 axis-aligned turns
+    /// and the principal-axis alignments, coarse to fine, with a finer yaw; `off`: take
+    /// the meshes as aligned.
+    #[arg(long)]
+    pub orientation: Option<String>,
+    /// Same as `--orientation full`.
+    #[arg(long, visible_alias = "search-rotation")]
+    pub search_orientation: bool,
+    /// Same as `--orientation off`.
+    #[arg(long, conflicts_with_all = ["search_orientation", "orientation"])]
+    pub no_orientation_search: bool,
+    /// Refine the map spectrally (ZoomOut from the registration's map, both directions),
+    /// then pull the registered mesh onto the refined map with a short NJF stage; replaces
+    /// the patch fit.
+    #[arg(long)]
+    pub refine_spectral: bool,
+    /// Keep every flow match (the geodesic consistency filter, on by default, drops the
+    /// matches that break the geodesic distances to the consistent majority: a limb
+    /// matched to the wrong limb).
+    #[arg(long)]
+    pub no_geodesic_filter: bool,
+    /// Never retry the proxy stage (by default, when its map distorts the body's geodesic
+    /// distances well beyond what the consistent matches show, i.e. a limb in the wrong
+    /// place, it runs again from the same flows with a stricter match filter and the less
+    /// distorted result is kept).
+    #[arg(long)]
+    pub no_retry: bool,
+    /// Keep the registered mesh as the registration leaves it (by default each part of the
+    /// source, hands turned about the forearm included, is fitted rigidly to the part of
+    /// the target it was registered onto: the patch fit).
+    #[arg(long)]
+    pub no_patch_fit: bool,
+    /// No layout prior (by default the proxy stage is pulled, early on and fading,
+    /// towards a placement of every source vertex made from the geodesic distances to the
+    /// matches that agree, so that a limb the 2D model sees poorly goes to the right limb).
+    #[arg(long)]
+    pub no_layout_prior: bool,
+    /// Views of the semantic flow, "azimuth:elevation,..." in degrees, or "default" / "paper".
+    #[arg(long)]
+    pub views: Option<String>,
+}
+
+impl PlanArgs {
+    /// The plan these flags ask for (checked).
+    pub fn plan(&self) -> anyhow::Result<Plan> {
+        let mut plan = match &self.plan {
+            Some(p) => Plan::load(p)?,
+            None => Plan::shipped(),
+        };
+        if let Some(p) = &self.config {
+            plan.register = RegisterConfig::load(p)?;
+        }
+        if let Some(d) = self.deform {
+            plan.register.deform = d;
+        }
+        if self.no_shear {
+            plan.register.lambda_shear = 0.0;
+        }
+        if let Some(n) = self.iters {
+            if n == 0 {
+                bail!("--iters must be at least 1");
+            }
+            plan.register.iterations = n;
+        }
+        if let Some(g) = self.guidance {
+            plan.guidance = g;
+        }
+        let up = self.up.as_deref().map(UpChoice::parse).transpose()?;
+        if let Some(up) = up {
+            let frame = plan.frame().copied().unwrap_or_default();
+            plan = plan.with(Stage::Frame(FrameConfig { up, ..frame }));
+        }
+        match self.orientation_mode()? {
+            Some(Some(o)) => plan = plan.with(Stage::Orient(o)),
+            Some(None) => plan = plan.without(StageKind::Orient),
+            // Unasked: a forced up axis takes the meshes as aligned, and the geometry-only
+            // baseline takes them as given.
+            None => {
+                if matches!(up, Some(UpChoice::Axis(_))) || self.guidance == Some(Guidance::None) {
+                    plan = plan.without(StageKind::Orient);
+                }
+            }
+        }
+        if self.refine_spectral {
+            plan = plan
+                .without(StageKind::PatchFit)
+                .with(Stage::Spectral(SpectralConfig::default()));
+        }
+        if self.no_geodesic_filter {
+            plan.geodesic_filter = None;
+        }
+        if self.no_retry {
+            plan = plan.without(StageKind::Retry);
+        }
+        if self.no_patch_fit {
+            plan = plan.without(StageKind::PatchFit);
+        }
+        if self.no_layout_prior {
+            plan.layout_prior = None;
+        }
+        if let Some(v) = &self.views {
+            plan.views = stablescore_render::parse_views(v)?;
+        }
+        plan.check("the command line's plan")?;
+        Ok(plan)
+    }
+
+    /// `Some(Some(search))` / `Some(None)` (off) when a flag asks; `None` when none does.
+    fn orientation_mode(&self) -> anyhow::Result<Option<Option<OrientationSearch>>> {
+        if self.no_orientation_search {
+            return Ok(Some(None));
+        }
+        if self.search_orientation {
+            return Ok(Some(Some(OrientationSearch::default())));
+        }
+        let Some(s) = &self.orientation else {
+            return Ok(None);
+        };
+        Ok(Some(match s.trim().to_ascii_lowercase().as_str() {
+            "auto" => Some(OrientationSearch::auto()),
+            "full" => Some(OrientationSearch::default()),
+            "off" | "none" => None,
+            other => bail!("unknown --orientation {other:?} (use auto, full or off)"),
+        }))
+    }
+
+    /// With `--print-plan`: writes the plan to stdout and says so (the command then exits).
+    pub fn print_if_asked(&self, plan: &Plan) -> anyhow::Result<bool> {
+        if self.print_plan {
+            print!("{}", plan.to_toml()?);
+        }
+        Ok(self.print_plan)
+    }
+}
