@@ -38,8 +38,8 @@ pub struct PlanArgs {
     #[arg(long)]
     pub no_shear: bool,
     /// The up axis of both meshes: `auto` (default) takes the source's long axis when it is
-    /// clearly along X or Z (a Z-up tool's file), otherwise +Y; +x, -x, +y, -y, +z, -z force
-    /// an axis. Both meshes are turned so that it is +Y (the renders assume it) and the
+    /// clearly along X or Z (a Z-up tool's file), the target's when the source has no clear
+    /// long axis (a crouch), otherwise +Y; +x, -x, +y, -y, +z, -z force an axis. Both meshes are turned so that it is +Y (the renders assume it) and the
     /// results turned back. A forced axis also takes the meshes as facing the same way (no
     /// orientation stage unless --orientation asks for one).
     #[arg(long)]
