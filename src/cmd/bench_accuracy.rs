@@ -14,7 +14,7 @@ use stablescore_pipeline::{
     Diagnostics, GeodesicFilterConfig, Guidance, OracleMap, PairInput, PairRunner, RunContext,
     SpectralConfig,
 };
-use stablescore_register::correspond::{project_onto, read_ground_truth};
+use stablescore_register::correspond::{project_onto, read_ground_truth, read_vts};
 use stablescore_register::eval::{EvalSummary, geodesic_errors, opposed_face_fraction, summarize};
 use stablescore_register::{DeformKind, RunControl};
 
@@ -97,6 +97,10 @@ pub struct Args {
     /// Also write the table and per-pair rows as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Also write each run's `register` outputs to OUT/<variant>/<pair>/ (for diagnostics
+    /// on the same registrations, e.g. `examples/spectral_refine`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// The plan of a variant: `plan` edited.
@@ -246,37 +250,6 @@ fn scape_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
     Ok(out)
 }
 
-/// A `.vts` file: 1-based mesh vertex per template vertex.
-fn read_vts(path: &Path, n_vertices: usize) -> anyhow::Result<Vec<u32>> {
-    let text = stablescore_mesh::io::untrusted::read_text_file(
-        path,
-        stablescore_mesh::io::untrusted::MAX_MAP_FILE_BYTES,
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let mut out = Vec::new();
-    for (ln, tok) in text.lines().enumerate() {
-        let tok = tok.trim();
-        if tok.is_empty() {
-            continue;
-        }
-        let v: usize = tok.parse().map_err(|_| {
-            anyhow::anyhow!(
-                "{} line {}: {tok:?} is not a vertex number",
-                path.display(),
-                ln + 1
-            )
-        })?;
-        anyhow::ensure!(
-            (1..=n_vertices).contains(&v),
-            "{} line {}: vertex {v} is not in 1..={n_vertices}",
-            path.display(),
-            ln + 1
-        );
-        out.push((v - 1) as u32);
-    }
-    Ok(out)
-}
-
 impl BenchPair {
     fn load(&self) -> anyhow::Result<(Mesh, Mesh, Truth)> {
         let source = stablescore_mesh::io::load(&self.source)?;
@@ -413,12 +386,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 pair.source.display().to_string(),
                 pair.target.display().to_string(),
             );
+            let out_dir = match &args.out {
+                Some(o) => Some(
+                    stablescore_mesh::io::output_path(
+                        o,
+                        &Path::new(&variant_name(variant)).join(&pair.name),
+                    )
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", pair.name))?,
+                ),
+                None => None,
+            };
             let done = runner.run(
                 PairInput {
                     source: &source,
                     target: &target,
                     names: (&names.0, &names.1),
-                    out: None,
+                    out: out_dir.as_deref(),
                     gt: None,
                     extra: serde_json::Value::Null,
                 },

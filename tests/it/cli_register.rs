@@ -342,3 +342,68 @@ fn bench_accuracy_prints_a_table_and_writes_json() {
     }
     assert_eq!(rows[1]["variant"], "vertex");
 }
+
+#[test]
+fn bench_accuracy_scores_a_scan_set_on_its_sparse_vts_truth() {
+    // A scan-set layout (shapes/*.off, corres/*.vts, pairs.txt) made of the cylinder pair:
+    // same vertex order, so every third vertex's .vts line is its own 1-based index.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write_pair(dir);
+    let set = dir.join("scans");
+    std::fs::create_dir_all(set.join("shapes")).unwrap();
+    std::fs::create_dir_all(set.join("corres")).unwrap();
+    for name in ["source", "target"] {
+        let m = stablescore_mesh::io::load(&dir.join(format!("{name}.obj"))).unwrap();
+        let mut off = format!("OFF\n{} {} 0\n", m.v.len(), m.f.len());
+        for p in &m.v {
+            off += &format!("{} {} {}\n", p.x, p.y, p.z);
+        }
+        for t in &m.f {
+            off += &format!("3 {} {} {}\n", t[0], t[1], t[2]);
+        }
+        std::fs::write(set.join(format!("shapes/{name}.off")), off).unwrap();
+        let vts: String = (0..m.v.len())
+            .step_by(3)
+            .map(|i| format!("{}\n", i + 1))
+            .collect();
+        std::fs::write(set.join(format!("corres/{name}.vts")), vts).unwrap();
+    }
+    std::fs::write(set.join("pairs.txt"), "source target\n").unwrap();
+    let json = dir.join("bench.json");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    ok(&run(&[
+        "bench-accuracy",
+        "--scape",
+        &s(&set),
+        "--variants",
+        "none",
+        "--iters",
+        "200",
+        "--json",
+        &s(&json),
+    ]));
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let row = &j["rows"][0];
+    assert_eq!(row["tier"], "scape");
+    assert_eq!(row["pair"], "source-target");
+    let mean = row["mean"].as_f64().unwrap();
+    // Geometry only on this pair: well below the unregistered start (about 4, see
+    // `geometry_only_registration_writes_outputs_and_reduces_the_error`).
+    assert!(mean.is_finite() && mean < 3.0, "{mean}");
+    // A pair line naming a mesh that is not there is an error naming the list and line.
+    std::fs::write(set.join("pairs.txt"), "source target\nsource ghost\n").unwrap();
+    let o = run(&[
+        "bench-accuracy",
+        "--scape",
+        &s(&set),
+        "--variants",
+        "none",
+        "--iters",
+        "5",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("ghost"), "{err}");
+}

@@ -1,23 +1,42 @@
 //! Spectral refinement of an existing registration, scored against the ground truth, for
 //! comparing refinement settings without registering again:
-//! `cargo run --release -p stablescore-pipeline --example spectral_refine -- PAIR_DIR REG_DIR`
-//! (PAIR_DIR from `gen-pairs`, REG_DIR a `register` output of that pair).
+//! `cargo run --release -p stablescore-pipeline --example spectral_refine -- SOURCE TARGET REG_DIR TRUTH`
+//! (REG_DIR a `register` output of that pair, e.g. from `bench-accuracy --out`; TRUTH a
+//! gen-pairs `gt.txt`, or `A.vts,B.vts` for the scan sets' sparse ground truth).
 
 use std::path::PathBuf;
 
 use burn::prelude::Device;
 use stablescore_pipeline::{SourceBasis, SpectralConfig, refine_spectral};
-use stablescore_register::correspond::{project_onto, read_ground_truth};
+use stablescore_register::correspond::{project_onto, read_ground_truth, read_vts};
 use stablescore_register::eval::{geodesic_errors, summarize};
 use stablescore_register::{RegisterConfig, RegistrationResult, RunControl};
 
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();
-    anyhow::ensure!(a.len() >= 3, "usage: spectral_refine PAIR_DIR REG_DIR");
-    let (pair, reg) = (PathBuf::from(&a[1]), PathBuf::from(&a[2]));
-    let src = stablescore_mesh::io::load(&pair.join("source.obj"))?;
-    let tgt = stablescore_mesh::io::load(&pair.join("target.obj"))?;
-    let gt = read_ground_truth(&pair.join("gt.txt"), tgt.v.len())?;
+    anyhow::ensure!(
+        a.len() >= 5,
+        "usage: spectral_refine SOURCE TARGET REG_DIR gt.txt|A.vts,B.vts"
+    );
+    let src = stablescore_mesh::io::load(&PathBuf::from(&a[1]))?;
+    let tgt = stablescore_mesh::io::load(&PathBuf::from(&a[2]))?;
+    let reg = PathBuf::from(&a[3]);
+    // Pairs (source vertex, target vertex) of the ground truth.
+    let truth: Vec<(u32, u32)> = match a[4].split_once(',') {
+        Some((va, vb)) => read_vts(&PathBuf::from(va), src.v.len())?
+            .into_iter()
+            .zip(read_vts(&PathBuf::from(vb), tgt.v.len())?)
+            .collect(),
+        None => read_ground_truth(&PathBuf::from(&a[4]), tgt.v.len())?
+            .into_iter()
+            .enumerate()
+            .map(|(i, t)| (i as u32, t))
+            .collect(),
+    };
+    let gt: Vec<u32> = truth.iter().map(|p| p.1).collect();
+    let on_truth = |m: &[stablescore_mesh::geodesic::SurfacePoint]| -> Vec<_> {
+        truth.iter().map(|p| m[p.0 as usize]).collect()
+    };
     let registered = stablescore_mesh::io::load(&reg.join("registered.obj"))?;
     let frame = stablescore_register::frame::Similarity::unit_frame(&tgt.v, &tgt.f);
     let result = RegistrationResult {
@@ -34,7 +53,7 @@ fn main() -> anyhow::Result<()> {
         kept_faces: (0..registered.f.len() as u32).collect(),
     };
     let base = project_onto(&tgt.v, &tgt.f, &registered.v, "target")?;
-    let e = summarize(&geodesic_errors(&tgt.v, &tgt.f, &base, &gt)?);
+    let e = summarize(&geodesic_errors(&tgt.v, &tgt.f, &on_truth(&base), &gt)?);
     // Metric distortion of a map (surface points -> their heaviest corner), unit frames.
     use stablescore_mesh::geodesic::{EdgeGraph, map_distortion};
     let gs = EdgeGraph::new(&src.v, &src.f)?;
@@ -58,11 +77,6 @@ fn main() -> anyhow::Result<()> {
             .collect();
         map_distortion(&gs, &gtg, &map, &samples, sa, ta)
     };
-    let gt_map: Vec<u32> = gt.clone();
-    println!(
-        "ground truth: distortion {:.4}",
-        map_distortion(&gs, &gtg, &gt_map, &samples, sa, ta)
-    );
     println!(
         "registration: mean {:.3} median {:.3} distortion {:.4}",
         e.mean,
@@ -73,7 +87,7 @@ fn main() -> anyhow::Result<()> {
         return Ok(());
     }
     for basis in [SourceBasis::Source, SourceBasis::Registered] {
-        for k_max in [50, 100] {
+        for k_max in [50, 100, 150] {
             let cfg = SpectralConfig {
                 basis,
                 k_max,
@@ -90,7 +104,12 @@ fn main() -> anyhow::Result<()> {
                 Device::flex().autodiff(),
                 &RunControl::default(),
             )?;
-            let e = summarize(&geodesic_errors(&tgt.v, &tgt.f, &r.forward, &gt)?);
+            let e = summarize(&geodesic_errors(
+                &tgt.v,
+                &tgt.f,
+                &on_truth(&r.forward),
+                &gt,
+            )?);
             println!(
                 "{basis:?} k_max {k_max}: mean {:.3} median {:.3} distortion {:.4} ({:.1} s)",
                 e.mean,

@@ -138,9 +138,54 @@ pub fn read_ground_truth(path: &Path, n_vertices: usize) -> Result<Vec<u32>> {
     Ok(out)
 }
 
+/// Reads a `.vts` file (the public scan sets' convention): one 1-based mesh vertex per
+/// template vertex, checked against `n_vertices`; returned 0-based. Two meshes' files give
+/// the sparse ground truth `(a[k], b[k])`.
+pub fn read_vts(path: &Path, n_vertices: usize) -> Result<Vec<u32>> {
+    let text = read_text(path)?;
+    let mut out = Vec::new();
+    for (ln, l) in data_lines(&text) {
+        let first = l.split_whitespace().next().unwrap_or("");
+        let bad = |msg: String| RegisterError::BadFile {
+            path: path.display().to_string(),
+            msg: format!("line {ln}: {msg}"),
+        };
+        let i: usize = first
+            .parse()
+            .map_err(|_| bad(format!("'{first}' is not a 1-based vertex number")))?;
+        if i == 0 || i > n_vertices {
+            return Err(bad(format!(
+                "vertex {i} is not in 1..={n_vertices} (the mesh's vertices, 1-based)"
+            )));
+        }
+        out.push((i - 1) as u32);
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vts_files_are_one_based_and_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.vts");
+        std::fs::write(&p, "3\n1\n\n2\n").unwrap();
+        assert_eq!(read_vts(&p, 3).unwrap(), vec![2, 0, 1]);
+        for (text, expect) in [
+            ("0\n", "not in 1..=3"),
+            ("4\n", "not in 1..=3"),
+            ("x\n", "not a 1-based"),
+        ] {
+            std::fs::write(&p, text).unwrap();
+            let e = read_vts(&p, 3).unwrap_err().to_string();
+            assert!(
+                e.contains("m.vts") && e.contains("line 1") && e.contains(expect),
+                "{e}"
+            );
+        }
+    }
 
     #[test]
     fn projection_recovers_points_on_the_surface() {

@@ -212,3 +212,49 @@ fn up_axis_turns_inputs_to_y_up_and_results_back() {
         .fold(0.0f64, f64::max);
     assert!(worst < 1e-4, "{worst}");
 }
+
+#[test]
+fn a_source_without_a_long_axis_takes_the_target_s() {
+    // A ball (no clear long axis) onto a body-like ellipsoid lying along X: `auto` takes +X
+    // from the target, and the results still come back in the target's frame.
+    let (v, f) = stablescore_mesh::ops::primitives::icosphere(2);
+    let ball = Mesh::new(v.clone(), f.clone());
+    let lying = Mesh::new(
+        v.iter()
+            .map(|p| *p * DVec3::new(2.5, 0.8, 0.6) + DVec3::new(4.0, 1.0, 0.0))
+            .collect(),
+        f,
+    );
+    let plan = still(vec![Stage::Frame(FrameConfig::default())]);
+    let device = Device::flex();
+    let out = run_pipeline(
+        &ball,
+        &lying,
+        None,
+        &plan,
+        &RunContext::default(),
+        device.clone().autodiff(),
+        &device,
+    )
+    .unwrap();
+    assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+x", true));
+    let centre = |p: &[DVec3]| p.iter().copied().sum::<DVec3>() / p.len() as f64;
+    let off = (centre(&out.result.vertices) - centre(&lying.v)).length();
+    assert!(off < 0.05, "registered centre {off} from the target's");
+    // A source standing along Y keeps +Y whatever the target does.
+    let tall = Mesh::new(
+        v.iter().map(|p| *p * DVec3::new(0.6, 2.5, 0.8)).collect(),
+        lying.f.clone(),
+    );
+    let out = run_pipeline(
+        &tall,
+        &lying,
+        None,
+        &plan,
+        &RunContext::default(),
+        device.clone().autodiff(),
+        &device,
+    )
+    .unwrap();
+    assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+y", false));
+}
