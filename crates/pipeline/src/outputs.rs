@@ -5,8 +5,10 @@
 //! - `correspondence.txt`: per source vertex, the nearest target face and barycentrics;
 //! - `target_to_source.txt`: per target vertex, the nearest face of the registered mesh
 //!   (a source face) and barycentrics;
-//! - `report.json`: settings, per-stage timings, final and sampled losses;
-//! - `preview.png`: source coloured by position (top) and target coloured through the map;
+//! - `report.json`: the plan that ran, one report per stage (seconds, figures), the frame and
+//!   orientation chosen, final and sampled losses;
+//! - `preview.png`: source coloured by position (top) and target coloured through the map
+//!   (bottom), both drawn upright (turned by the frame stage's up axis);
 //! - with flow guidance, `flow/view_NN_matches.png` (source and target renders side by side
 //!   with a few hundred semantic matches drawn as lines) and `flow/view_NN_flow.png`.
 
@@ -120,7 +122,20 @@ pub fn write_outputs(
         &maps.backward,
     )?;
     let views = [(0.0, 10.0), (90.0, 10.0), (180.0, 10.0), (270.0, 10.0)];
-    let img = preview(source, target, &maps.backward, &views, 256)?;
+    // Drawn upright: both meshes turned by the frame stage's up axis (a Z-up or X-up file
+    // would otherwise be seen lying).
+    let up = crate::plan::UpAxis::parse(&out.frame.up)?.to_y_up();
+    let upright = |m: &Mesh| Mesh {
+        v: m.v.iter().map(|p| up * *p).collect(),
+        ..m.clone()
+    };
+    let img = preview(
+        &upright(source),
+        &upright(target),
+        &maps.backward,
+        &views,
+        256,
+    )?;
     save_png(&file("preview.png")?, &img)?;
     if !out.flows.is_empty() {
         let fdir = file("flow")?;
