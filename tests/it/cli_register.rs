@@ -278,8 +278,10 @@ fn demo_makes_scores_and_writes_a_template_pair() {
         "demo",
         "--out",
         out.to_str().unwrap(),
+        // Enough for the shipped coarse-to-fine schedule (proxy, then 300 fine iterations)
+        // on this real-size pair (26.7k faces).
         "--iters",
-        "150",
+        "620",
         "--quiet",
     ]));
     assert!(s.contains("mean geodesic error x100"), "{s}");
@@ -293,10 +295,53 @@ fn demo_makes_scores_and_writes_a_template_pair() {
     ] {
         assert!(out.join(f).exists(), "{f} missing");
     }
+    let mean_of = |dir: &Path| {
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
+                .unwrap();
+        report["geodesic_error_x100"]["mean"].as_f64().unwrap()
+    };
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    let mean = report["geodesic_error_x100"]["mean"].as_f64().unwrap();
-    assert!(mean.is_finite() && mean > 0.0 && mean < 50.0, "{mean}");
+    let ran: Vec<&str> = report["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s.get("note").is_none() || s["stage"] == "frame")
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        ran,
+        [
+            "frame",
+            "orient",
+            "register_proxy",
+            "retry",
+            "register_fine",
+            "patch_fit"
+        ],
+        "{}",
+        report["stages"]
+    );
+    // Against the no-op baseline: one iteration without the patch fit is the rough
+    // alignment alone (12.5 on this pair; 150 iterations at full resolution give 1.75).
+    let start = tmp.path().join("start");
+    ok(&run(&[
+        "demo",
+        "--out",
+        start.to_str().unwrap(),
+        "--iters",
+        "1",
+        "--no-patch-fit",
+        "--orientation",
+        "off",
+        "--quiet",
+    ]));
+    let (before, after) = (mean_of(&start), mean_of(&out));
+    assert!(
+        after.is_finite() && after > 0.0 && after < 0.25 * before,
+        "error x100 from the rough alignment {before} to {after}"
+    );
 }
 
 #[test]
