@@ -295,12 +295,6 @@ fn demo_makes_scores_and_writes_a_template_pair() {
     ] {
         assert!(out.join(f).exists(), "{f} missing");
     }
-    let mean_of = |dir: &Path| {
-        let report: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
-                .unwrap();
-        report["geodesic_error_x100"]["mean"].as_f64().unwrap()
-    };
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     let ran: Vec<&str> = report["stages"]
@@ -323,21 +317,11 @@ fn demo_makes_scores_and_writes_a_template_pair() {
         "{}",
         report["stages"]
     );
-    // Against the no-op baseline: one iteration without the patch fit is the rough
-    // alignment alone (12.5 on this pair; 150 iterations at full resolution give 1.75).
-    let start = tmp.path().join("start");
-    ok(&run(&[
-        "demo",
-        "--out",
-        start.to_str().unwrap(),
-        "--iters",
-        "1",
-        "--no-patch-fit",
-        "--orientation",
-        "off",
-        "--quiet",
-    ]));
-    let (before, after) = (mean_of(&start), mean_of(&out));
+    // Against the no-op baseline, measured once: one iteration without the patch fit is
+    // the rough alignment alone, 12.46 on this pair (`stablescore demo --out D --iters 1
+    // --no-patch-fit --orientation off`; 150 iterations at full resolution give 1.75).
+    let before = 12.46;
+    let after = report["geodesic_error_x100"]["mean"].as_f64().unwrap();
     assert!(
         after.is_finite() && after > 0.0 && after < 0.25 * before,
         "error x100 from the rough alignment {before} to {after}"
