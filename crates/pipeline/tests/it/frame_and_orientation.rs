@@ -43,6 +43,26 @@ fn still(stages: Vec<Stage>) -> Plan {
     }
 }
 
+/// The plan run on the pair with the plain flex device (and its autodiff).
+fn run(
+    source: &Mesh,
+    target: &Mesh,
+    model: Option<&stablescore_infer::model::LoadedModel>,
+    plan: &Plan,
+) -> stablescore_pipeline::PipelineOutput {
+    let device = Device::flex();
+    run_pipeline(
+        source,
+        target,
+        model,
+        plan,
+        &RunContext::default(),
+        device.clone().autodiff(),
+        &device,
+    )
+    .unwrap()
+}
+
 fn worst_offset(a: &[DVec3], b: &[DVec3]) -> f64 {
     a.iter()
         .zip(b)
@@ -66,16 +86,7 @@ fn the_target_is_turned_once_and_the_vertices_come_back_in_its_frame() {
     let device = Device::flex();
     let net = load_default_model(&device).unwrap();
     let plan = still(vec![Stage::Orient(OrientationSearch::default())]);
-    let out = run_pipeline(
-        &source,
-        &target,
-        Some(&net),
-        &plan,
-        &RunContext::default(),
-        device.clone().autodiff(),
-        &device,
-    )
-    .unwrap();
+    let out = run(&source, &target, Some(&net), &plan);
     let choice = out.orientation.as_ref().expect("searched");
     let err = angle_deg(choice.matrix().transpose() * r);
     assert!(err < 1.0, "kept a turn {err:.1} deg from the truth");
@@ -108,17 +119,7 @@ fn a_source_lying_along_z_is_stood_up_once_and_its_results_turned_back() {
         source.f.clone(),
     );
     let plan = still(vec![Stage::Frame(FrameConfig::default())]);
-    let device = Device::flex();
-    let out = run_pipeline(
-        &source,
-        &target,
-        None,
-        &plan,
-        &RunContext::default(),
-        device.clone().autodiff(),
-        &device,
-    )
-    .unwrap();
+    let out = run(&source, &target, None, &plan);
     assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+z", true));
     let worst = worst_offset(&out.result.vertices, &target.v);
     assert!(worst < 1e-3, "largest vertex offset {worst}");
@@ -192,17 +193,7 @@ fn up_axis_turns_inputs_to_y_up_and_results_back() {
         up: UpChoice::Axis(UpAxis::PosZ),
         ..FrameConfig::default()
     })]);
-    let device = Device::flex();
-    let out = run_pipeline(
-        &mesh,
-        &mesh,
-        None,
-        &cfg,
-        &RunContext::default(),
-        device.clone().autodiff(),
-        &device,
-    )
-    .unwrap();
+    let out = run(&mesh, &mesh, None, &cfg);
     let worst = out
         .result
         .vertices
@@ -226,17 +217,7 @@ fn a_source_without_a_long_axis_takes_the_target_s() {
         f,
     );
     let plan = still(vec![Stage::Frame(FrameConfig::default())]);
-    let device = Device::flex();
-    let out = run_pipeline(
-        &ball,
-        &lying,
-        None,
-        &plan,
-        &RunContext::default(),
-        device.clone().autodiff(),
-        &device,
-    )
-    .unwrap();
+    let out = run(&ball, &lying, None, &plan);
     assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+x", true));
     let centre = |p: &[DVec3]| p.iter().copied().sum::<DVec3>() / p.len() as f64;
     let off = (centre(&out.result.vertices) - centre(&lying.v)).length();
@@ -246,15 +227,6 @@ fn a_source_without_a_long_axis_takes_the_target_s() {
         v.iter().map(|p| *p * DVec3::new(0.6, 2.5, 0.8)).collect(),
         lying.f.clone(),
     );
-    let out = run_pipeline(
-        &tall,
-        &lying,
-        None,
-        &plan,
-        &RunContext::default(),
-        device.clone().autodiff(),
-        &device,
-    )
-    .unwrap();
+    let out = run(&tall, &lying, None, &plan);
     assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+y", false));
 }
