@@ -1,6 +1,6 @@
 //! Render a gallery of template instances (front and side normal renders) to a PNG.
 //! Usage: cargo run --release -p stablescore-data-gen --example gallery -- OUT.png [seed] [mode]
-//! mode: shapes | poses | presets
+//! mode: shapes | poses | hard | presets
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use stablescore_data_gen::preview::{framing_camera, hstack, normal_render, vstack};
@@ -34,6 +34,50 @@ fn main() -> anyhow::Result<()> {
                     ShapeParams::sample(&mut rng, ShapeTier::Varied),
                     Pose::sample(&mut rng, &PoseLimits::default()),
                 ));
+            }
+        }
+        "hard" => {
+            for _ in 0..12 {
+                items.push((
+                    ShapeParams::sample(&mut rng, ShapeTier::Varied),
+                    Pose::sample(&mut rng, &PoseLimits::hard()),
+                ));
+            }
+        }
+        "archetypes" => {
+            use stablescore_data_gen::pose::{ARMS, ArmArchetype, LEGS, LegArchetype, SPINES};
+            let stand = |rng: &mut StdRng| LegArchetype::Stand.draw(rng);
+            for a in ARMS {
+                let (l, r) = stand(&mut rng);
+                let p = Pose {
+                    arm_l: a.draw(&mut rng),
+                    arm_r: a.draw(&mut rng),
+                    leg_l: l,
+                    leg_r: r,
+                    ..Pose::default()
+                };
+                items.push((ShapeParams::default(), p));
+            }
+            for g in LEGS {
+                let (l, r) = g.draw(&mut rng);
+                let p = Pose {
+                    arm_l: ArmArchetype::Down.draw(&mut rng),
+                    arm_r: ArmArchetype::Down.draw(&mut rng),
+                    leg_l: l,
+                    leg_r: r,
+                    ..Pose::default()
+                };
+                items.push((ShapeParams::default(), p));
+            }
+            for sp in SPINES {
+                let [f, s, t] = sp.ranges();
+                let p = Pose {
+                    spine_flex: f.1,
+                    spine_side: s.1,
+                    spine_twist: t.1,
+                    ..Pose::a_pose()
+                };
+                items.push((ShapeParams::default(), p));
             }
         }
         "closeup" => {

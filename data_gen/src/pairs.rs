@@ -8,6 +8,16 @@
 //! - `subdivide` / `faces`: after posing, both meshes are refined by midpoint subdivision and/or
 //!   decimated, with the ground truth carried along ([`crate::resolution`]).
 //!
+//! - `--poses hard` ([`PairConfig::hard_poses`]): every pose is a hard one
+//!   ([`Pose::sample_hard`]), and each target pose is the farthest from the source pose of
+//!   [`HARD_TARGET_CANDIDATES`] draws ([`Pose::distance`]), so pairs lie far apart (arms down
+//!   against arms up, standing against sitting).
+//!
+//! Every drawn pose is redrawn (up to 20 times, then the best is kept) while its skinning folds
+//! more than `max_flipped_fraction` of the faces or makes more than `max_crossing_fraction` of
+//! them cross another face ([`crate::quality::self_intersecting_faces`]); both counts go to
+//! `pairs.json`.
+//!
 //! `gt.txt` has one line per source vertex: the 0-based index of the corresponding target
 //! vertex. Every pair is seeded from `(seed, index)` alone, so output does not depend on the
 //! thread count and pair `i` is the same whatever `n` is.
@@ -60,6 +70,12 @@ pub struct PairConfig {
     pub p_extreme: f64,
     /// Poses folding more than this fraction of faces are redrawn (up to 20 times).
     pub max_flipped_fraction: f32,
+    /// Poses making more than this fraction of faces cross another face are redrawn too (the
+    /// rest pose has 0.2%, standard poses 0.4% on average and 1.5% at most).
+    pub max_crossing_fraction: f32,
+    /// Target poses drawn per pair; the one farthest from the source pose is kept (1: the
+    /// first).
+    pub target_pose_candidates: usize,
     /// Rounds of midpoint (1-to-4) subdivision of both posed meshes (0: none).
     pub subdivide: u32,
     /// Decimate both meshes (after any subdivision) to at most this many faces each.
@@ -76,8 +92,25 @@ impl Default for PairConfig {
             pose_limits: PoseLimits::default(),
             p_extreme: 0.5,
             max_flipped_fraction: 0.003,
+            max_crossing_fraction: 0.015,
             subdivide: 0,
             faces: None,
+            target_pose_candidates: 1,
+        }
+    }
+}
+
+/// Target poses drawn per hard pair (the farthest from the source pose is kept).
+pub const HARD_TARGET_CANDIDATES: usize = 4;
+
+impl PairConfig {
+    /// The hard pose set: hard poses only ([`PoseLimits::hard`]), targets drawn far from the
+    /// sources.
+    pub fn hard_poses(self) -> Self {
+        Self {
+            pose_limits: PoseLimits::hard(),
+            target_pose_candidates: HARD_TARGET_CANDIDATES,
+            ..self
         }
     }
 }
@@ -101,6 +134,9 @@ pub struct PairRecord {
     pub n_target_faces: usize,
     pub source_quality: QualityReport,
     pub target_quality: QualityReport,
+    /// [`Pose::distance`] between the source and target poses, radians.
+    #[serde(default)]
+    pub pose_distance: f32,
     /// Mean distance between a source vertex's true target point and its `gt` vertex (0 without
     /// remeshing or decimation), metres.
     pub gt_mean_offset: f32,
@@ -130,23 +166,28 @@ pub fn pair_seed(seed: u64, index: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Sample a pose whose skinning folds at most `max_flipped` faces (best of 20 otherwise).
+/// Sample a pose whose skinning folds at most `max_flipped_fraction` of the faces and makes at
+/// most `max_crossing_fraction` cross another (best of 20 otherwise, by folds plus crossings).
 fn clean_instance<R: Rng + ?Sized>(
     model: &TemplateModel,
     shape: &ShapeParams,
     rng: &mut R,
     cfg: &PairConfig,
 ) -> (Pose, Instance, QualityReport) {
-    let limit = (cfg.max_flipped_fraction * model.faces.len() as f32) as usize;
+    let n = model.faces.len() as f32;
+    let limit = (cfg.max_flipped_fraction * n) as usize;
+    let crossing_limit = (cfg.max_crossing_fraction * n) as usize;
+    let badness = |q: &QualityReport| q.flipped_faces + q.self_intersecting_faces;
     let mut best: Option<(Pose, Instance, QualityReport)> = None;
     for _ in 0..20 {
         let pose = Pose::sample(rng, &cfg.pose_limits);
         let inst = model.instance(shape, &pose);
         let q = model.quality(&inst);
-        let ok = q.non_finite_vertices == 0 && q.degenerate_faces == 0 && q.flipped_faces <= limit;
-        let better = best
-            .as_ref()
-            .is_none_or(|b| q.flipped_faces < b.2.flipped_faces);
+        let ok = q.non_finite_vertices == 0
+            && q.degenerate_faces == 0
+            && q.flipped_faces <= limit
+            && q.self_intersecting_faces <= crossing_limit;
+        let better = best.as_ref().is_none_or(|b| badness(&q) < badness(&b.2));
         if ok {
             return (pose, inst, q);
         }
@@ -198,8 +239,17 @@ pub fn try_generate_pair(
     };
     let (source_pose, source_instance, mut source_quality) =
         clean_instance(model, &source_shape, &mut rng, cfg);
-    let (target_pose, target_instance, mut target_quality) =
-        clean_instance(model, &target_shape, &mut rng, cfg);
+    let (target_pose, target_instance, mut target_quality) = (0..cfg.target_pose_candidates.max(1))
+        .map(|_| clean_instance(model, &target_shape, &mut rng, cfg))
+        .reduce(|a, b| {
+            if b.0.distance(&source_pose) > a.0.distance(&source_pose) {
+                b
+            } else {
+                a
+            }
+        })
+        .expect("at least one target pose is drawn");
+    let pose_distance = source_pose.distance(&target_pose);
     let mut source = model.to_mesh(&source_instance.posed);
     let (mut target, mut gt, mut gt_mean_offset) = if cfg.remesh {
         let rest = model.body_of(&model.base_rest);
@@ -255,6 +305,7 @@ pub fn try_generate_pair(
         n_target_faces: target.f.len(),
         source_quality,
         target_quality,
+        pose_distance,
         gt_mean_offset,
     };
     Ok(Pair {

@@ -114,6 +114,10 @@ pub struct PoseLimits {
     /// Probability that a joint group stays near neutral (small noise) instead of using its
     /// full range; keeps a share of calm poses.
     pub p_calm: f64,
+    /// Probability of a hard pose ([`Pose::sample_hard`]: arms overhead or behind the back,
+    /// hands on the body, crossed arms, deep bends, sitting, kneeling, lunges). 0 draws no extra
+    /// random number, so standard poses of a seed stay as they were.
+    pub p_hard: f64,
 }
 
 impl Default for PoseLimits {
@@ -140,6 +144,229 @@ impl Default for PoseLimits {
             p_a_pose: 0.05,
             p_t_pose: 0.05,
             p_calm: 0.3,
+            p_hard: 0.0,
+        }
+    }
+}
+
+impl PoseLimits {
+    /// The hard pose set: every draw is a hard pose ([`Pose::sample_hard`]).
+    pub fn hard() -> Self {
+        Self {
+            p_hard: 1.0,
+            ..Self::default()
+        }
+    }
+
+    /// Wide ranges for the hard set's free limbs: arms up to about 170 degrees from hanging
+    /// (1.45 rad above horizontal) and behind the body, thighs above level, deep bends.
+    pub fn wide() -> Self {
+        Self {
+            spine_flex: (-0.6, 1.3),
+            spine_side: (-0.7, 0.7),
+            spine_twist: (-0.8, 0.8),
+            arm_elevation: (-1.35, 1.45),
+            arm_flexion: (-0.8, 1.6),
+            arm_twist: (-0.7, 0.7),
+            elbow: (0.0, 2.3),
+            leg_flexion: (-0.5, 2.0),
+            leg_abduction: (-0.25, 0.8),
+            knee: (0.0, 2.3),
+            p_a_pose: 0.0,
+            p_t_pose: 0.0,
+            p_calm: 0.1,
+            ..Self::default()
+        }
+    }
+}
+
+/// Arm archetypes of the hard set (each drawn with jitter inside its ranges).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ArmArchetype {
+    Down,
+    Overhead,
+    Forward,
+    Behind,
+    HandOnHead,
+    HandOnHip,
+    HandOnChest,
+    /// Both forearms folded across the chest (always both arms).
+    Crossed,
+    /// Uniform within [`PoseLimits::wide`].
+    Free,
+}
+
+/// Leg archetypes of the hard set; each gives both legs (which side leads is random).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LegArchetype {
+    Stand,
+    /// Hips and knees about 90 degrees.
+    Sit,
+    /// Thighs down, shins folded back.
+    Kneel,
+    Lunge,
+    /// One thigh across the other.
+    Crossed,
+    RaisedKnee,
+    Wide,
+    Free,
+}
+
+/// Spine archetypes of the hard set.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SpineArchetype {
+    Upright,
+    ForwardBend,
+    BackBend,
+    SideBend,
+    Twist,
+    Free,
+}
+
+pub const ARMS: [ArmArchetype; 9] = [
+    ArmArchetype::Down,
+    ArmArchetype::Overhead,
+    ArmArchetype::Forward,
+    ArmArchetype::Behind,
+    ArmArchetype::HandOnHead,
+    ArmArchetype::HandOnHip,
+    ArmArchetype::HandOnChest,
+    ArmArchetype::Crossed,
+    ArmArchetype::Free,
+];
+/// The archetypes one arm can take alone (crossed arms take both).
+const ONE_ARM: [ArmArchetype; 8] = [
+    ArmArchetype::Down,
+    ArmArchetype::Overhead,
+    ArmArchetype::Forward,
+    ArmArchetype::Behind,
+    ArmArchetype::HandOnHead,
+    ArmArchetype::HandOnHip,
+    ArmArchetype::HandOnChest,
+    ArmArchetype::Free,
+];
+pub const LEGS: [LegArchetype; 8] = [
+    LegArchetype::Stand,
+    LegArchetype::Sit,
+    LegArchetype::Kneel,
+    LegArchetype::Lunge,
+    LegArchetype::Crossed,
+    LegArchetype::RaisedKnee,
+    LegArchetype::Wide,
+    LegArchetype::Free,
+];
+pub const SPINES: [SpineArchetype; 6] = [
+    SpineArchetype::Upright,
+    SpineArchetype::ForwardBend,
+    SpineArchetype::BackBend,
+    SpineArchetype::SideBend,
+    SpineArchetype::Twist,
+    SpineArchetype::Free,
+];
+
+fn uniform<R: Rng + ?Sized>(rng: &mut R, (lo, hi): (f32, f32)) -> f32 {
+    lo + (hi - lo) * rng.random::<f32>()
+}
+
+fn pick<R: Rng + ?Sized, T: Copy>(rng: &mut R, items: &[T]) -> T {
+    items[rng.random_range(0..items.len())]
+}
+
+impl ArmArchetype {
+    /// One arm of this archetype: (elevation, flexion, twist, elbow) ranges, radians.
+    fn ranges(self) -> [(f32, f32); 4] {
+        match self {
+            Self::Down => [(-1.35, -1.0), (-0.2, 0.3), (-0.3, 0.3), (0.0, 0.5)],
+            Self::Overhead => [(1.15, 1.45), (-0.2, 0.4), (-0.3, 0.3), (0.0, 0.6)],
+            Self::Forward => [(-0.3, 0.3), (1.0, 1.5), (-0.3, 0.3), (0.0, 0.8)],
+            Self::Behind => [(-1.2, -0.8), (-0.8, -0.5), (-0.3, 0.3), (0.4, 1.4)],
+            Self::HandOnHead => [(0.45, 0.8), (0.3, 0.6), (-0.2, 0.2), (2.1, 2.4)],
+            Self::HandOnHip => [(-0.8, -0.55), (-0.35, -0.1), (1.0, 1.3), (1.4, 1.8)],
+            Self::HandOnChest => [(-1.2, -0.95), (0.5, 0.8), (0.6, 0.9), (2.1, 2.4)],
+            Self::Crossed => [(-1.1, -0.85), (1.0, 1.25), (1.0, 1.3), (1.9, 2.2)],
+            Self::Free => {
+                let w = PoseLimits::wide();
+                [w.arm_elevation, w.arm_flexion, w.arm_twist, w.elbow]
+            }
+        }
+    }
+
+    /// One arm of this archetype.
+    pub fn draw<R: Rng + ?Sized>(self, rng: &mut R) -> ArmAngles {
+        let [e, f, t, b] = self.ranges();
+        ArmAngles {
+            elevation: Some(uniform(rng, e)),
+            flexion: uniform(rng, f),
+            twist: uniform(rng, t),
+            elbow: Some(uniform(rng, b)),
+            wrist: uniform(rng, (-0.4, 0.4)),
+        }
+    }
+}
+
+impl LegArchetype {
+    /// (leading leg, other leg).
+    pub fn draw<R: Rng + ?Sized>(self, rng: &mut R) -> (LegAngles, LegAngles) {
+        let mut leg = |flexion: (f32, f32), abduction: (f32, f32), knee: (f32, f32)| LegAngles {
+            flexion: uniform(rng, flexion),
+            abduction: uniform(rng, abduction),
+            twist: uniform(rng, (-0.2, 0.2)),
+            knee: Some(uniform(rng, knee)),
+            ankle: uniform(rng, (-0.3, 0.3)),
+        };
+        match self {
+            Self::Stand => (
+                leg((-0.1, 0.15), (0.0, 0.15), (0.0, 0.2)),
+                leg((-0.1, 0.15), (0.0, 0.15), (0.0, 0.2)),
+            ),
+            Self::Sit => (
+                leg((1.4, 1.7), (0.05, 0.3), (1.4, 1.75)),
+                leg((1.4, 1.7), (0.05, 0.3), (1.4, 1.75)),
+            ),
+            Self::Kneel => (
+                leg((-0.1, 0.2), (0.05, 0.2), (2.0, 2.3)),
+                leg((-0.1, 0.2), (0.05, 0.2), (2.0, 2.3)),
+            ),
+            Self::Lunge => (
+                leg((0.9, 1.3), (0.05, 0.2), (1.2, 1.6)),
+                leg((-0.55, -0.3), (0.0, 0.15), (0.1, 0.5)),
+            ),
+            Self::Crossed => (
+                leg((0.3, 0.5), (-0.4, -0.3), (0.1, 0.4)),
+                leg((-0.1, 0.1), (0.0, 0.1), (0.0, 0.2)),
+            ),
+            Self::RaisedKnee => (
+                leg((1.7, 2.0), (0.0, 0.3), (1.6, 2.1)),
+                leg((-0.1, 0.1), (0.0, 0.15), (0.0, 0.2)),
+            ),
+            Self::Wide => (
+                leg((-0.1, 0.2), (0.5, 0.8), (0.0, 0.5)),
+                leg((-0.1, 0.2), (0.5, 0.8), (0.0, 0.5)),
+            ),
+            Self::Free => {
+                let w = PoseLimits::wide();
+                (
+                    leg(w.leg_flexion, w.leg_abduction, w.knee),
+                    leg(w.leg_flexion, w.leg_abduction, w.knee),
+                )
+            }
+        }
+    }
+}
+
+impl SpineArchetype {
+    /// (flex, side, twist) ranges; side and twist get a random sign.
+    pub fn ranges(self) -> [(f32, f32); 3] {
+        match self {
+            Self::Upright => [(-0.1, 0.15), (0.0, 0.1), (0.0, 0.15)],
+            Self::ForwardBend => [(0.9, 1.3), (0.0, 0.15), (0.0, 0.2)],
+            Self::BackBend => [(-0.7, -0.45), (0.0, 0.1), (0.0, 0.15)],
+            Self::SideBend => [(-0.1, 0.2), (0.5, 0.7), (0.0, 0.2)],
+            Self::Twist => [(-0.1, 0.3), (0.0, 0.15), (0.55, 0.8)],
+            Self::Free => {
+                let w = PoseLimits::wide();
+                [w.spine_flex, (0.0, w.spine_side.1), (0.0, w.spine_twist.1)]
+            }
         }
     }
 }
@@ -347,8 +574,12 @@ impl Pose {
         q
     }
 
-    /// Draw a pose within `limits` (deterministic for a seeded `rng`).
+    /// Draw a pose within `limits` (deterministic for a seeded `rng`); with probability
+    /// `limits.p_hard` a hard pose ([`Pose::sample_hard`]).
     pub fn sample<R: Rng + ?Sized>(rng: &mut R, limits: &PoseLimits) -> Self {
+        if limits.p_hard > 0.0 && rng.random_bool(limits.p_hard.clamp(0.0, 1.0)) {
+            return Self::sample_hard(rng);
+        }
         let u = rng.random::<f64>();
         if u < limits.p_a_pose {
             return Self::a_pose();
@@ -408,6 +639,61 @@ impl Pose {
         let c = rng.random_bool(calm);
         p.finger_curl = draw(rng, limits.finger_curl, 0.1, c);
         p
+    }
+
+    /// A hard pose: an arm archetype per arm (the same one on both sides half of the time,
+    /// always for crossed arms), a leg archetype and a spine archetype, each jittered inside
+    /// its ranges ([`ArmArchetype`], [`LegArchetype`], [`SpineArchetype`]).
+    pub fn sample_hard<R: Rng + ?Sized>(rng: &mut R) -> Self {
+        let left = pick(rng, &ARMS);
+        let right = if left == ArmArchetype::Crossed || rng.random_bool(0.5) {
+            left
+        } else {
+            pick(rng, &ONE_ARM)
+        };
+        let (lead, other) = pick(rng, &LEGS).draw(rng);
+        let [flex, side, twist] = pick(rng, &SPINES).ranges();
+        let sign = |rng: &mut R| if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        let mut p = Pose {
+            arm_l: left.draw(rng),
+            arm_r: right.draw(rng),
+            spine_flex: uniform(rng, flex),
+            spine_side: sign(rng) * uniform(rng, side),
+            spine_twist: sign(rng) * uniform(rng, twist),
+            neck_flex: uniform(rng, (-0.4, 0.5)),
+            neck_side: uniform(rng, (-0.3, 0.3)),
+            neck_twist: uniform(rng, (-0.7, 0.7)),
+            finger_curl: uniform(rng, (0.0, 0.8)),
+            ..Pose::default()
+        };
+        (p.leg_l, p.leg_r) = if rng.random_bool(0.5) {
+            (lead, other)
+        } else {
+            (other, lead)
+        };
+        p
+    }
+
+    /// How far apart two poses are: the summed absolute differences of the limb and spine
+    /// angles (elevation and bends of `None` taken as the rest values), radians.
+    pub fn distance(&self, other: &Pose) -> f32 {
+        let arm = |a: &ArmAngles, b: &ArmAngles| {
+            (a.elevation.unwrap_or(-0.8) - b.elevation.unwrap_or(-0.8)).abs()
+                + (a.flexion - b.flexion).abs()
+                + (a.elbow.unwrap_or(0.3) - b.elbow.unwrap_or(0.3)).abs()
+        };
+        let leg = |a: &LegAngles, b: &LegAngles| {
+            (a.flexion - b.flexion).abs()
+                + (a.abduction - b.abduction).abs()
+                + (a.knee.unwrap_or(0.1) - b.knee.unwrap_or(0.1)).abs()
+        };
+        arm(&self.arm_l, &other.arm_l)
+            + arm(&self.arm_r, &other.arm_r)
+            + leg(&self.leg_l, &other.leg_l)
+            + leg(&self.leg_r, &other.leg_r)
+            + (self.spine_flex - other.spine_flex).abs()
+            + (self.spine_side - other.spine_side).abs()
+            + (self.spine_twist - other.spine_twist).abs()
     }
 
     /// Every `.json` pose shipped under `poses/` that parses.
@@ -507,6 +793,66 @@ mod tests {
                 assert!(inr(leg.knee.unwrap(), lim.knee));
             }
         }
+    }
+
+    #[test]
+    fn hard_poses_reach_the_hard_ranges() {
+        let mut rng = StdRng::seed_from_u64(11);
+        let hard: Vec<Pose> = (0..400)
+            .map(|_| Pose::sample(&mut rng, &PoseLimits::hard()))
+            .collect();
+        let share = |f: &dyn Fn(&Pose) -> bool| {
+            hard.iter().filter(|p| f(p)).count() as f64 / hard.len() as f64
+        };
+        let arms = |p: &Pose| [p.arm_l.clone(), p.arm_r.clone()];
+        let legs = |p: &Pose| [p.leg_l.clone(), p.leg_r.clone()];
+        // Overhead (beyond the standard sampler's 1.2 rad), behind the back, folded elbows.
+        let overhead = share(&|p| arms(p).iter().any(|a| a.elevation.unwrap() > 1.2));
+        let behind = share(&|p| arms(p).iter().any(|a| a.flexion < -0.5));
+        let sitting = share(&|p| {
+            legs(p)
+                .iter()
+                .all(|l| l.flexion > 1.35 && l.knee.unwrap() > 1.35)
+        });
+        let kneeling = share(&|p| legs(p).iter().all(|l| l.knee.unwrap() > 1.95));
+        let bend = share(&|p| p.spine_flex > 0.9);
+        for (name, x) in [
+            ("overhead", overhead),
+            ("behind", behind),
+            ("sitting", sitting),
+            ("kneeling", kneeling),
+            ("forward bend", bend),
+        ] {
+            assert!(x > 0.05, "{name}: {x}");
+        }
+        // The standard sampler never goes there.
+        let mut rng = StdRng::seed_from_u64(11);
+        let lim = PoseLimits::default();
+        for _ in 0..400 {
+            let p = Pose::sample(&mut rng, &lim);
+            assert!(arms(&p).iter().all(|a| a.elevation.unwrap() <= 1.2 + 1e-6));
+            assert!(p.spine_flex <= 0.6 + 1e-6);
+        }
+    }
+
+    #[test]
+    fn pose_distance_is_a_distance() {
+        let mut rng = StdRng::seed_from_u64(5);
+        let a = Pose::sample_hard(&mut rng);
+        let b = Pose::sample_hard(&mut rng);
+        let c = Pose::sample_hard(&mut rng);
+        assert_eq!(a.distance(&a), 0.0);
+        assert!(a.distance(&b) > 0.0);
+        assert!((a.distance(&b) - b.distance(&a)).abs() < 1e-6);
+        assert!(a.distance(&c) <= a.distance(&b) + b.distance(&c) + 1e-5);
+        // Arms down against arms overhead: both elevations differ by about 2.5 rad.
+        let mut down = Pose::a_pose();
+        down.arm_l.elevation = Some(-1.2);
+        down.arm_r.elevation = Some(-1.2);
+        let mut up = down.clone();
+        up.arm_l.elevation = Some(1.3);
+        up.arm_r.elevation = Some(1.3);
+        assert!((down.distance(&up) - 5.0).abs() < 1e-5);
     }
 
     #[test]

@@ -8,6 +8,10 @@
 //! deforms without folding has normal `n ~ cof(M) n_rest = det(M) M^{-T} n_rest`; the face is
 //! flipped when `n . cof(M) n_rest <= 0`. For linear blend skinning `M` is the mean of the
 //! blended matrices `sum_b w_vb R_b` of the face's corners.
+//!
+//! Self-intersecting faces: faces that cross a face they share no vertex with (one of the six
+//! edges of the two triangles passes through the other triangle's interior), found through a
+//! uniform grid of cell size twice the mean edge length.
 
 use glam::{Mat3, Vec3};
 use serde::{Deserialize, Serialize};
@@ -25,6 +29,9 @@ pub struct QualityReport {
     pub sliver_faces: usize,
     /// Faces whose orientation was reversed by the deformation (0 when no reference given).
     pub flipped_faces: usize,
+    /// Faces crossing another face they share no vertex with ([`self_intersecting_faces`]).
+    #[serde(default)]
+    pub self_intersecting_faces: usize,
     pub min_quality: f32,
     pub mean_quality: f32,
     /// Smallest angle over all faces, degrees.
@@ -54,6 +61,99 @@ pub fn min_angle(a: Vec3, b: Vec3, c: Vec3) -> f32 {
     let ang = |p: Vec3, q: Vec3, r: Vec3| (q - p).angle_between(r - p);
     let x = ang(a, b, c).min(ang(b, c, a)).min(ang(c, a, b));
     if x.is_finite() { x } else { 0.0 }
+}
+
+/// Whether segment `p q` passes through the interior of triangle `a b c` (Moller-Trumbore,
+/// both ends strictly outside the plane's touching tolerance).
+fn segment_crosses_triangle(p: Vec3, q: Vec3, [a, b, c]: [Vec3; 3]) -> bool {
+    let d = q - p;
+    let (e1, e2) = (b - a, c - a);
+    let h = d.cross(e2);
+    let det = e1.dot(h);
+    let scale = e1.length() * e2.length() * d.length();
+    if det.abs() <= 1e-7 * scale {
+        return false;
+    }
+    let inv = 1.0 / det;
+    let s = p - a;
+    let u = inv * s.dot(h);
+    let qv = s.cross(e1);
+    let w = inv * d.dot(qv);
+    let t = inv * e2.dot(qv);
+    const EPS: f32 = 1e-5;
+    u > EPS && w > EPS && u + w < 1.0 - EPS && t > EPS && t < 1.0 - EPS
+}
+
+/// Whether two triangles with no shared vertex cross: an edge of one passes through the other.
+pub fn triangles_cross(x: [Vec3; 3], y: [Vec3; 3]) -> bool {
+    (0..3).any(|i| {
+        segment_crosses_triangle(x[i], x[(i + 1) % 3], y)
+            || segment_crosses_triangle(y[i], y[(i + 1) % 3], x)
+    })
+}
+
+/// Number of faces of `(v, f)` that cross a face they share no vertex with. Pairs are found
+/// through a uniform grid (cell = twice the mean edge length); each pair is tested once, in the
+/// cell holding the low corner of the overlap of their bounding boxes.
+pub fn self_intersecting_faces(v: &[Vec3], f: &[[u32; 3]]) -> usize {
+    use std::collections::HashMap;
+    if f.is_empty() || v.iter().any(|p| !p.is_finite()) {
+        return 0;
+    }
+    let tri = |k: usize| f[k].map(|i| v[i as usize]);
+    let boxes: Vec<(Vec3, Vec3)> = (0..f.len())
+        .map(|k| {
+            let [a, b, c] = tri(k);
+            (a.min(b).min(c), a.max(b).max(c))
+        })
+        .collect();
+    let mean_edge = f
+        .iter()
+        .map(|t| (v[t[0] as usize] - v[t[1] as usize]).length() as f64)
+        .sum::<f64>()
+        / f.len() as f64;
+    let h = (2.0 * mean_edge).max(1e-9) as f32;
+    let cell = |p: Vec3| (p / h).floor().as_ivec3();
+    let mut grid: HashMap<glam::IVec3, Vec<u32>> = HashMap::new();
+    for (k, (lo, hi)) in boxes.iter().enumerate() {
+        let (l, u) = (cell(*lo), cell(*hi));
+        // A face spanning a huge box (a sliver across the body) is listed in every cell it
+        // covers; cap the span so one bad face cannot blow up the grid.
+        if (u - l).max_element() > 64 {
+            continue;
+        }
+        for x in l.x..=u.x {
+            for y in l.y..=u.y {
+                for z in l.z..=u.z {
+                    grid.entry(glam::IVec3::new(x, y, z))
+                        .or_default()
+                        .push(k as u32);
+                }
+            }
+        }
+    }
+    let mut hit = vec![false; f.len()];
+    for (key, faces) in &grid {
+        for (i, &a) in faces.iter().enumerate() {
+            for &b in &faces[i + 1..] {
+                let (a, b) = (a as usize, b as usize);
+                let (la, ua) = boxes[a];
+                let (lb, ub) = boxes[b];
+                let (lo, hi) = (la.max(lb), ua.min(ub));
+                if lo.cmpgt(hi).any() || cell(lo) != *key {
+                    continue;
+                }
+                if f[a].iter().any(|i| f[b].contains(i)) {
+                    continue;
+                }
+                if triangles_cross(tri(a), tri(b)) {
+                    hit[a] = true;
+                    hit[b] = true;
+                }
+            }
+        }
+    }
+    hit.iter().filter(|&&x| x).count()
 }
 
 /// Per-face expected normals `cof(M_f) n_rest_f` for per-vertex linear parts `m`.
@@ -124,6 +224,7 @@ pub fn quality_report(v: &[Vec3], f: &[[u32; 3]], expected: Option<&[Vec3]>) -> 
     } else {
         (sum_q / f.len() as f64) as f32
     };
+    r.self_intersecting_faces = self_intersecting_faces(v, f);
     r
 }
 
@@ -168,6 +269,65 @@ mod tests {
         let w: Vec<Vec3> = v.iter().map(|p| mirror * *p).collect();
         let e = expected_normals(&v, &f, &[mirror; 4]);
         assert_eq!(quality_report(&w, &f, Some(&e)).flipped_faces, 0);
+    }
+
+    #[test]
+    fn crossing_triangles_are_counted() {
+        // Two unit triangles in perpendicular planes, one poking through the other.
+        let v = vec![
+            Vec3::new(-1.0, -1.0, 0.0),
+            Vec3::new(1.0, -1.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(0.0, 0.0, -0.5),
+            Vec3::new(0.0, 0.0, 0.5),
+            Vec3::new(0.0, 2.0, 0.0),
+        ];
+        let f = vec![[0, 1, 2], [3, 4, 5]];
+        assert_eq!(self_intersecting_faces(&v, &f), 2);
+        assert!(triangles_cross([v[0], v[1], v[2]], [v[3], v[4], v[5]]));
+        // Moved above the first triangle's plane: the second no longer crosses it.
+        let w: Vec<Vec3> = v
+            .iter()
+            .enumerate()
+            .map(|(i, p)| if i >= 3 { *p + Vec3::Z } else { *p })
+            .collect();
+        assert_eq!(self_intersecting_faces(&w, &f), 0);
+        // Neighbours sharing a vertex are not counted, even when folded onto each other.
+        let g = vec![[0, 1, 2], [0, 4, 5]];
+        assert_eq!(self_intersecting_faces(&v, &g), 0);
+        // A closed convex mesh (octahedron) has none; two of them overlapping do (their
+        // surfaces meet along a closed curve), two apart do not.
+        let o = [Vec3::X, -Vec3::X, Vec3::Y, -Vec3::Y, Vec3::Z, -Vec3::Z];
+        let of: Vec<[u32; 3]> = vec![
+            [0, 2, 4],
+            [2, 1, 4],
+            [1, 3, 4],
+            [3, 0, 4],
+            [2, 0, 5],
+            [1, 2, 5],
+            [3, 1, 5],
+            [0, 3, 5],
+        ];
+        assert_eq!(self_intersecting_faces(&o, &of), 0);
+        let pair = |shift: Vec3| {
+            let v: Vec<Vec3> = o
+                .iter()
+                .copied()
+                .chain(o.iter().map(|p| *p + shift))
+                .collect();
+            let f: Vec<[u32; 3]> = of
+                .iter()
+                .copied()
+                .chain(of.iter().map(|t| t.map(|i| i + 6)))
+                .collect();
+            (v, f)
+        };
+        let (v2, f2) = pair(Vec3::new(0.7, 0.2, 0.1));
+        let n = self_intersecting_faces(&v2, &f2);
+        assert!((4..=16).contains(&n), "{n}");
+        assert_eq!(quality_report(&v2, &f2, None).self_intersecting_faces, n);
+        let (v3, f3) = pair(Vec3::new(3.0, 0.0, 0.0));
+        assert_eq!(self_intersecting_faces(&v3, &f3), 0);
     }
 
     #[test]

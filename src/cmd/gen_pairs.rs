@@ -1,5 +1,5 @@
-//! `stablescore gen-pairs --out DIR --n N --seed S [--tier iso|noniso] [--remesh] [--preview]
-//! [--character] [--subdivide K] [--faces N]`: source/target pairs with ground truth from the
+//! `stablescore gen-pairs --out DIR --n N --seed S [--tier iso|noniso] [--poses standard|hard]
+//! [--remesh] [--preview] [--character] [--subdivide K] [--faces N]`: source/target pairs with ground truth from the
 //! parametric MakeHuman template; with `--character` each source also comes as a textured,
 //! skinned GLB character; `--subdivide` / `--faces` give pairs at other resolutions (e.g.
 //! `--faces 10000` for 10k-face bodies like human scans, `--subdivide 2` for ~428k faces).
@@ -24,6 +24,12 @@ pub struct Args {
     /// iso: same body, two poses; noniso: two different bodies and poses.
     #[arg(long, default_value = "iso")]
     pub tier: PairTier,
+    /// standard: the sampler's usual joint ranges; hard: arms overhead or behind the back,
+    /// hands on head, hips or chest, crossed arms, deep forward/back/side bends, sitting,
+    /// kneeling, lunges, crossed legs, a raised knee, and each target pose the farthest from
+    /// its source pose of 4 draws. Works with every tier and resolution.
+    #[arg(long, value_enum, default_value_t = PoseSet::Standard)]
+    pub poses: PoseSet,
     /// Re-triangulate the target (different topology, shuffled vertices; gt = nearest vertex).
     #[arg(long)]
     pub remesh: bool,
@@ -54,6 +60,13 @@ pub struct Args {
     /// --tier noniso --faces 10000` for 10k-face (5k-vertex) bodies like human scans.
     #[arg(long)]
     pub faces: Option<usize>,
+}
+
+/// Which poses `gen-pairs` draws.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PoseSet {
+    Standard,
+    Hard,
 }
 
 /// The textured, skinned source character of `pair` (Mixamo rig, bound in the source pose);
@@ -116,6 +129,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         subdivide: args.subdivide,
         faces: args.faces,
         ..Default::default()
+    };
+    let cfg = match args.poses {
+        PoseSet::Standard => cfg,
+        PoseSet::Hard => cfg.hard_poses(),
     };
     let n = args.n;
     let bar = indicatif::ProgressBar::new(n as u64).with_style(
@@ -185,11 +202,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 / index.pairs.len() as f64
         );
     }
+    let crossing: f64 = index
+        .pairs
+        .iter()
+        .map(|p| {
+            p.source_quality.self_intersecting_faces as f64 / p.n_source_faces.max(1) as f64
+                + p.target_quality.self_intersecting_faces as f64 / p.n_target_faces.max(1) as f64
+        })
+        .sum::<f64>()
+        / (2 * index.pairs.len()) as f64;
     println!(
-        "wrote {} pairs to {} (tier {:?}{}{}{}); faces flipped by skinning: {:.1} per mesh, degenerate: {}",
+        "wrote {} pairs to {} (tier {:?}, {:?} poses{}{}{}); faces flipped by skinning: {:.1} per mesh, \
+         crossing another face: {:.2}% per mesh, degenerate: {}",
         index.pairs.len(),
         args.out.display(),
         args.tier,
+        args.poses,
         if args.remesh {
             ", remeshed targets"
         } else {
@@ -202,6 +230,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ""
         },
         flipped as f64 / (2 * index.pairs.len()) as f64,
+        100.0 * crossing,
         degenerate
     );
     Ok(())

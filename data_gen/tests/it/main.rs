@@ -4,6 +4,7 @@
 mod assets;
 mod assets_offline;
 mod character;
+mod hard_poses;
 mod pairs;
 mod resolution;
 mod sampler2d;

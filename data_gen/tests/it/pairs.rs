@@ -8,7 +8,7 @@ use stablescore_data_gen::pairs::{
 use stablescore_data_gen::{TemplateModel, ensure_assets};
 use stablescore_mesh::clean::topology_report;
 
-fn model() -> &'static TemplateModel {
+pub fn model() -> &'static TemplateModel {
     static M: OnceLock<TemplateModel> = OnceLock::new();
     M.get_or_init(|| TemplateModel::load_from(&ensure_assets().expect("assets")).expect("template"))
 }
