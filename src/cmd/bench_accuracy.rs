@@ -98,7 +98,7 @@ pub struct Args {
     #[arg(long)]
     pub json: Option<PathBuf>,
     /// Also write each run's `register` outputs to OUT/<variant>/<pair>/ (for diagnostics
-    /// on the same registrations, e.g. `examples/spectral_refine`).
+    /// on the same registrations, e.g. `diagnose spectral`, `crates/pipeline/examples/diagnose`).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -170,6 +170,8 @@ enum Truth {
 /// One pair to score.
 struct BenchPair {
     name: String,
+    /// The name of the folder it came from (outputs go to `OUT/<variant>/<folder>/<name>`).
+    folder: String,
     tier: String,
     source: PathBuf,
     target: PathBuf,
@@ -184,6 +186,13 @@ enum TruthFile {
     Vts(PathBuf, PathBuf),
 }
 
+/// The last component of `dir` (`pairs` where it has none).
+fn folder_name(dir: &Path) -> String {
+    dir.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "pairs".to_string())
+}
+
 /// The pairs of a gen-pairs folder.
 fn gen_pairs_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
     let index_path = dir.join("pairs.json");
@@ -195,13 +204,19 @@ fn gen_pairs_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
     let index: PairsIndex = serde_json::from_str(&text)
         .with_context(|| format!("{}: not a gen-pairs index", index_path.display()))?;
     let mut out = Vec::new();
+    let hard = if index.config.pose_limits.p_hard > 0.0 {
+        "+hard"
+    } else {
+        ""
+    };
     for rec in &index.pairs {
         let pdir = stablescore_mesh::io::output_path(dir, Path::new(&rec.name))
             .map_err(|e| anyhow::anyhow!("{}: pair {:?}: {e}", index_path.display(), rec.name))?;
         out.push(BenchPair {
             name: rec.name.clone(),
+            folder: folder_name(dir),
             tier: format!(
-                "{}{}",
+                "{}{hard}{}",
                 serde_json::to_value(rec.tier)?.as_str().unwrap_or("?"),
                 if rec.remeshed { "+remesh" } else { "" }
             ),
@@ -242,6 +257,7 @@ fn scape_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
         out.push(BenchPair {
             name: format!("{a}-{b}"),
             tier: "scape".to_string(),
+            folder: folder_name(dir),
             source: file("shapes", a, "off")?,
             target: file("shapes", b, "off")?,
             truth: TruthFile::Vts(file("corres", a, "vts")?, file("corres", b, "vts")?),
@@ -347,22 +363,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     'outer: for pair in &pairs {
         let (source, target, truth) = pair.load()?;
         let tier = pair.tier.clone();
-        let dense = match &truth {
+        let oracle_map = match &truth {
             Truth::Dense(gt) => Some(std::sync::Arc::new(
                 OracleMap::from_vertex_map(&source, &target, gt)
                     .with_context(|| pair.name.clone())?,
             )),
-            Truth::Sparse(_) => None,
+            Truth::Sparse(pairs) => Some(std::sync::Arc::new(
+                OracleMap::from_vertex_pairs(&source, &target, pairs)
+                    .with_context(|| pair.name.clone())?,
+            )),
         };
         for &variant in &args.variants {
             let vplan = variant_plan(&plan, variant);
             let oracle = match variant {
-                Variant::FlowOracle => Some(dense.clone().ok_or_else(|| {
-                    anyhow::anyhow!(
-                        "flow-oracle needs a dense ground truth ({} has a sparse one)",
-                        pair.name
-                    )
-                })?),
+                Variant::FlowOracle => oracle_map.clone(),
                 _ => None,
             };
             let run = RunContext {
@@ -374,7 +388,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 prepared: None,
                 diagnostics: Diagnostics {
                     oracle,
-                    match_truth: dense.clone(),
+                    match_truth: oracle_map.clone(),
                 },
             };
             let runner = PairRunner {
@@ -390,7 +404,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 Some(o) => Some(
                     stablescore_mesh::io::output_path(
                         o,
-                        &Path::new(&variant_name(variant)).join(&pair.name),
+                        &Path::new(&variant_name(variant))
+                            .join(&pair.folder)
+                            .join(&pair.name),
                     )
                     .map_err(|e| anyhow::anyhow!("{}: {e}", pair.name))?,
                 ),

@@ -27,6 +27,8 @@ use stablescore_render::{BACKGROUND, Camera, Raster};
 /// A ground-truth map of the source onto the target, by source position (so that it serves
 /// the decimated proxy of the coarse-to-fine schedule too: its vertices are input vertices).
 pub struct OracleMap {
+    /// The input source vertices that have a truth, and their index.
+    points: Vec<DVec3>,
     source: PointKnn,
     /// Per input source vertex its true point on the target (input frame of the target).
     truth: Vec<DVec3>,
@@ -67,6 +69,56 @@ impl OracleMap {
             .collect::<anyhow::Result<Vec<_>>>()?;
         Ok(Self {
             source: PointKnn::new(&source.v)?,
+            points: source.v.clone(),
+            truth,
+            depth_tolerance: 0.02,
+        })
+    }
+
+    /// The same map after the source was moved by `source_map` and the target by `target_map`
+    /// (the pipeline's frame and orientation stages turn the meshes it works on).
+    pub fn mapped(
+        &self,
+        source_map: impl Fn(DVec3) -> DVec3,
+        target_map: impl Fn(DVec3) -> DVec3,
+    ) -> anyhow::Result<Self> {
+        let points: Vec<DVec3> = self.points.iter().map(|&p| source_map(p)).collect();
+        Ok(Self {
+            source: PointKnn::new(&points)?,
+            points,
+            truth: self.truth.iter().map(|&q| target_map(q)).collect(),
+            depth_tolerance: self.depth_tolerance,
+        })
+    }
+
+    /// From sparse pairs of (source vertex, target vertex), as a real-scan set's `.vts` files
+    /// give: a source point takes the truth of the nearest source vertex that has a pair (the
+    /// first pair of a vertex listed twice). Dense enough where the pairs cover most vertices
+    /// (SCAPE: 12,500 template points on 6.6k-vertex scans).
+    pub fn from_vertex_pairs(
+        source: &Mesh,
+        target: &Mesh,
+        pairs: &[(u32, u32)],
+    ) -> anyhow::Result<Self> {
+        let mut seen = vec![false; source.v.len()];
+        let (mut points, mut truth) = (Vec::new(), Vec::new());
+        for (k, &(i, j)) in pairs.iter().enumerate() {
+            let (Some(p), Some(q)) = (source.v.get(i as usize), target.v.get(j as usize)) else {
+                anyhow::bail!(
+                    "ground-truth pair {k} ({i}, {j}) is out of range ({} source, {} target vertices)",
+                    source.v.len(),
+                    target.v.len()
+                );
+            };
+            if !std::mem::replace(&mut seen[i as usize], true) {
+                points.push(*p);
+                truth.push(*q);
+            }
+        }
+        anyhow::ensure!(!points.is_empty(), "the ground truth has no pairs");
+        Ok(Self {
+            source: PointKnn::new(&points)?,
+            points,
             truth,
             depth_tolerance: 0.02,
         })
@@ -167,6 +219,39 @@ mod tests {
         ViewRig::for_meshes(meshes, &[(0.0, 0.0)], &cfg)
             .expect("rig")
             .cameras
+    }
+
+    /// Sparse pairs: a vertex without a pair takes the truth of the nearest paired one; bad
+    /// indices are errors naming the pair.
+    #[test]
+    fn sparse_pairs_give_the_nearest_paired_truth() {
+        let (v, f) = grid(5, 5, 0.25, 0.25);
+        let src = Mesh::new(v.clone(), f.clone());
+        let tgt = Mesh::new(v.iter().map(|p| *p + DVec3::Z).collect(), f.clone());
+        // Every other vertex has a pair (its own copy on the target); vertex 0 twice.
+        let pairs: Vec<(u32, u32)> = (0..v.len() as u32)
+            .step_by(2)
+            .map(|i| (i, i))
+            .chain([(0, 3)])
+            .collect();
+        let o = OracleMap::from_vertex_pairs(&src, &tgt, &pairs).expect("oracle");
+        let id = Similarity {
+            center: [0.0; 3],
+            scale: 1.0,
+        };
+        let truth = o.truth_of(&v, &id, &id);
+        for (i, t) in truth.iter().enumerate() {
+            // Paired vertices map exactly; the others at most one grid step off.
+            let err = (*t - (v[i] + DVec3::Z)).length();
+            if i % 2 == 0 {
+                assert!(err < 1e-12, "vertex {i}: {err}");
+            } else {
+                assert!(err <= 0.25 + 1e-12, "vertex {i}: {err}");
+            }
+        }
+        let e = OracleMap::from_vertex_pairs(&src, &tgt, &[(0, 0), (1, 99)]).unwrap_err();
+        assert!(e.to_string().contains("pair 1 (1, 99)"), "{e}");
+        assert!(OracleMap::from_vertex_pairs(&src, &tgt, &[]).is_err());
     }
 
     /// Target = source shifted right by `d`: every visible pixel's oracle flow is the

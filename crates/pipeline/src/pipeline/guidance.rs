@@ -77,7 +77,7 @@ impl Job<'_> {
         let pairs: Vec<(&ViewImage, &ViewImage)> =
             r.source_images.iter().zip(&r.target_images).collect();
         let (sv, sf) = (reg.source_vertices(), reg.source_faces());
-        let (flows, grids) = match &self.run.diagnostics.oracle {
+        let (flows, grids) = match &self.diagnostics.oracle {
             Some(o) => {
                 let truth = o.truth_of(sv, &reg.source_frame(), &reg.target_frame());
                 let f = o.flows(sf, &truth, &r.cameras, &r.source_rasters, &r.target_rasters);
@@ -158,7 +158,7 @@ impl Job<'_> {
         let mut flows = raw.flows.clone();
         let grids = &raw.grids;
         let (sv, sf) = (reg.source_vertices(), reg.source_faces());
-        let match_truth = &self.run.diagnostics.match_truth;
+        let match_truth = &self.diagnostics.match_truth;
         let filtered = cfg.geodesic_filter.is_some();
         let before = match match_truth {
             Some(truth) if filtered => Some(wrong_matches(truth, reg, r, &flows)),
@@ -281,7 +281,7 @@ impl Job<'_> {
         timings.insert("prior_anchors".to_string(), keep.len() as f64);
         timings.insert("prior_matches".to_string(), matches.len() as f64);
         let tv = reg.target_vertices();
-        if let Some(truth) = &self.run.diagnostics.match_truth {
+        if let Some(truth) = &self.diagnostics.match_truth {
             let truth = truth.truth_of(
                 reg.source_vertices(),
                 &reg.source_frame(),

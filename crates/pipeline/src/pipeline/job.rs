@@ -29,6 +29,8 @@ pub(super) struct Job<'a> {
     pub(super) infer_device: &'a Device,
     pub(super) control: &'a RunControl,
     pub(super) run: &'a RunContext,
+    /// The run's diagnostics in the working frame of the stage that runs.
+    pub(super) diagnostics: Diagnostics,
 }
 
 /// The semantic guidance of one stage: the loss term and what it was made from.
@@ -81,6 +83,7 @@ impl Job<'_> {
             infer_device: self.infer_device,
             control,
             run: self.run,
+            diagnostics: self.diagnostics.clone(),
         }
     }
 
@@ -150,8 +153,7 @@ impl Job<'_> {
         }
     }
 
-    /// The frame stage: the up axis given, or detected (not with the oracle flows, which
-    /// need the meshes as given): the source's long axis; when the source has none (a
+    /// The frame stage: the up axis given, or detected: the source's long axis; when the source has none (a
     /// crouch), the target's, since the two files of a pair usually come from one tool.
     /// A source standing along Y keeps +Y whatever the target does (the orientation
     /// stage turns a lying target).
@@ -164,7 +166,6 @@ impl Job<'_> {
         let along = |m: &Mesh| long_axis_up(m, f.min_elongation, f.up_tolerance_deg);
         let (up, from) = match f.up {
             UpChoice::Axis(a) => (a, None),
-            UpChoice::Auto if self.run.diagnostics.oracle.is_some() => (UpAxis::PosY, None),
             UpChoice::Auto => match along(&state.source) {
                 Some(a) => (a, Some("the source's long axis")),
                 None => match along(&state.target) {
@@ -175,7 +176,7 @@ impl Job<'_> {
         };
         let detected = from.is_some() && up != UpAxis::PosY;
         if up != UpAxis::PosY {
-            state.set_up(up, detected);
+            state.set_up(up, detected)?;
         }
         report.note = Some(match from {
             Some(w) => format!("up {} (from {w})", up.name()),
@@ -185,15 +186,15 @@ impl Job<'_> {
     }
 
     /// The orientation stage: the target turned to face like the source. The quick check
-    /// steps aside where it cannot run: without a 2D model, and for the oracle flows.
+    /// steps aside without a 2D model.
     fn orient(
         &self,
         o: &OrientationSearch,
         state: &mut State,
         report: &mut StageReport,
     ) -> anyhow::Result<()> {
-        if o.quick && (self.model.is_none() || self.run.diagnostics.oracle.is_some()) {
-            report.note = Some("skipped: no 2D model, or the oracle flows".to_string());
+        if o.quick && self.model.is_none() {
+            report.note = Some("skipped: no 2D model".to_string());
             return Ok(());
         }
         let model = self.model("the orientation search")?;
@@ -213,7 +214,7 @@ impl Job<'_> {
             t.elapsed().as_secs_f64(),
         );
         if choice.angle_deg != 0.0 {
-            state.turn_target(choice.matrix());
+            state.turn_target(choice.matrix())?;
         }
         state.orientation = Some(choice);
         Ok(())

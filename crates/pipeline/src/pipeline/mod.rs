@@ -37,13 +37,33 @@ use state::State;
 #[derive(Clone, Debug, Default)]
 pub struct Diagnostics {
     /// Take the semantic flows from this ground-truth map instead of the 2D model (the
-    /// oracle diagnostic, [`crate::oracle`]). Needs the meshes as given: +Y up, no
-    /// orientation search beyond the quick check (which then steps aside).
+    /// oracle diagnostic, [`crate::oracle`]). The frame and orientation stages run as they
+    /// would without it (the map follows their turns), so the two runs differ in the flows
+    /// alone.
     pub oracle: Option<Arc<OracleMap>>,
     /// Measure the share of flow pixels whose match is wrong against this ground truth
     /// (more than [`WRONG_MATCH_DISTANCE`] from the true point), before and after the
     /// filters; reported as `match_*` metrics. Changes nothing else.
     pub match_truth: Option<Arc<OracleMap>>,
+}
+
+impl Diagnostics {
+    /// The same diagnostics for meshes moved by `source_map` and `target_map`.
+    pub fn mapped(
+        &self,
+        source_map: impl Fn(DVec3) -> DVec3 + Copy,
+        target_map: impl Fn(DVec3) -> DVec3 + Copy,
+    ) -> anyhow::Result<Self> {
+        let map = |m: &Option<Arc<OracleMap>>| -> anyhow::Result<Option<Arc<OracleMap>>> {
+            m.as_ref()
+                .map(|o| o.mapped(source_map, target_map).map(Arc::new))
+                .transpose()
+        };
+        Ok(Self {
+            oracle: map(&self.oracle)?,
+            match_truth: map(&self.match_truth)?,
+        })
+    }
 }
 
 /// What one run has besides its plan: the stop flag and progress, work made beforehand,
@@ -140,25 +160,23 @@ pub fn run_pipeline(
 ) -> anyhow::Result<PipelineOutput> {
     plan.check("the plan")?;
     if run.diagnostics.oracle.is_some() {
-        use crate::plan::{UpAxis, UpChoice};
         anyhow::ensure!(
-            plan.frame()
-                .is_none_or(|f| matches!(f.up, UpChoice::Auto | UpChoice::Axis(UpAxis::PosY)))
-                && plan.orientation().is_none_or(|o| o.quick)
-                && plan.guidance == crate::plan::Guidance::Flow,
-            "the oracle flow needs the flow guidance on the meshes as given (+Y up, no orientation search)"
+            plan.guidance == crate::plan::Guidance::Flow,
+            "the oracle flow needs the flow guidance"
         );
     }
-    let job = Job {
+    let mut job = Job {
         model,
         cfg: plan,
         device,
         infer_device,
         control: &run.control,
         run,
+        diagnostics: run.diagnostics.clone(),
     };
-    let mut state = State::new(source, target);
+    let mut state = State::new(source, target, &run.diagnostics);
     for stage in &plan.stages {
+        job.diagnostics = state.diagnostics.clone();
         let t = std::time::Instant::now();
         let mut report = StageReport::new(stage.kind());
         job.run_stage(stage, &mut state, &mut report)?;

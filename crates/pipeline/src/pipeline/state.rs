@@ -24,10 +24,12 @@ pub(super) struct State {
     /// The registration at full resolution (vertices in the working target's frame).
     pub(super) out: Option<PipelineOutput>,
     pub(super) reports: Vec<StageReport>,
+    /// The run's diagnostics, turned with the working meshes.
+    pub(super) diagnostics: Diagnostics,
 }
 
 impl State {
-    pub(super) fn new(source: &Mesh, target: &Mesh) -> Self {
+    pub(super) fn new(source: &Mesh, target: &Mesh, diagnostics: &Diagnostics) -> Self {
         Self {
             source: source.clone(),
             target: target.clone(),
@@ -38,30 +40,36 @@ impl State {
             proxy: None,
             out: None,
             reports: Vec::new(),
+            diagnostics: diagnostics.clone(),
         }
     }
 
     /// Turns both meshes so that `up` points along +Y.
-    pub(super) fn set_up(&mut self, up: UpAxis, detected: bool) {
+    pub(super) fn set_up(&mut self, up: UpAxis, detected: bool) -> anyhow::Result<()> {
         let u = up.to_y_up();
         for m in [&mut self.source, &mut self.target] {
             for p in &mut m.v {
                 *p = u * *p;
             }
         }
+        self.diagnostics = self.diagnostics.mapped(|p| u * p, |p| u * p)?;
         self.up = up;
         self.up_detected = detected;
+        Ok(())
     }
 
     /// Turns the target by `r^T` about its centre, so that the source turned by `r` would
     /// face like it: the camera rig keeps seeing the source (the user's reference, usually
     /// facing the front view) as it is.
-    pub(super) fn turn_target(&mut self, r: DMat3) {
+    pub(super) fn turn_target(&mut self, r: DMat3) -> anyhow::Result<()> {
         let tf = Similarity::unit_frame(&self.target.v, &self.target.f);
+        let turn = |p: DVec3| tf.from_unit(r.transpose() * tf.to_unit(p));
         for p in &mut self.target.v {
-            *p = tf.from_unit(r.transpose() * tf.to_unit(*p));
+            *p = turn(*p);
         }
+        self.diagnostics = self.diagnostics.mapped(|p| p, turn)?;
         self.turn = Some((r, tf));
+        Ok(())
     }
 
     /// A point of the working target's frame in the input target's frame (the turns undone).

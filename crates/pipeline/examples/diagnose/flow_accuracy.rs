@@ -4,41 +4,31 @@
 //! in the target view are skipped). Optionally, with a registration's output folder, the
 //! flow's accuracy is split between source vertices the registration got right and wrong.
 //!
-//! `cargo run --release -p stablescore-pipeline --example flow_accuracy -- PAIR_DIR [OUT_DIR]`
+//! `diagnose flow-accuracy PAIR_DIR [REG_DIR]`
 
-use std::path::PathBuf;
+use std::path::Path;
 
 use burn::prelude::Device;
 use glam::DVec3;
 use stablescore_infer::flow::{FlowConfig, semantic_flows};
 use stablescore_infer::model::load_default_model;
-use stablescore_mesh::Mesh;
 use stablescore_pipeline::render_views;
-use stablescore_register::correspond::read_ground_truth;
 use stablescore_register::frame::Similarity;
 use stablescore_render::{BACKGROUND, RigConfig, ViewRig, default_views};
 
-fn unit(m: &Mesh) -> Mesh {
-    let s = Similarity::unit_frame(&m.v, &m.f);
-    Mesh::new(m.v.iter().map(|p| s.to_unit(*p)).collect(), m.f.clone())
-}
+use crate::pair::{TruthPair, unit};
 
-fn main() -> anyhow::Result<()> {
-    let a: Vec<String> = std::env::args().collect();
-    anyhow::ensure!(a.len() >= 2, "usage: flow_accuracy PAIR_DIR [OUT_DIR]");
-    let dir = PathBuf::from(&a[1]);
-    let src = unit(&stablescore_mesh::io::load(&dir.join("source.obj"))?);
-    let tgt = unit(&stablescore_mesh::io::load(&dir.join("target.obj"))?);
-    let gt = read_ground_truth(&dir.join("gt.txt"), tgt.v.len())?;
+pub fn run(a: &[String]) -> anyhow::Result<()> {
+    anyhow::ensure!(!a.is_empty(), "usage: flow-accuracy PAIR_DIR [REG_DIR]");
+    let pair = TruthPair::gen_pairs(Path::new(&a[0]))?;
+    let gt = pair.dense()?;
+    let (src, tgt) = (unit(&pair.source), unit(&pair.target));
     // Source vertices the registration placed badly (geodesic-free proxy: > 0.1 unit from
     // the true target vertex, i.e. ~13 cm on an adult body).
-    let wrong: Option<Vec<bool>> = match a.get(2) {
+    let wrong: Option<Vec<bool>> = match a.get(1) {
         Some(out) => {
-            let reg = stablescore_mesh::io::load(&PathBuf::from(out).join("registered.obj"))?;
-            let tf = Similarity::unit_frame(
-                &stablescore_mesh::io::load(&dir.join("target.obj"))?.v,
-                &tgt.f,
-            );
+            let reg = stablescore_mesh::io::load(&Path::new(out).join("registered.obj"))?;
+            let tf = Similarity::unit_frame(&pair.target.v, &pair.target.f);
             Some(
                 reg.v
                     .iter()

@@ -1,25 +1,25 @@
 //! The patch fit ([`stablescore_pipeline::patch_fit`]) on finished registrations, scored
 //! against the ground truth, for comparing its settings without registering again:
-//! `cargo run --release -p stablescore-pipeline --example patch_fit_eval -- PAIRS_DIR BATCH_DIR [KEY=VALUE ...]`
+//! `diagnose patch-fit PAIRS_DIR BATCH_DIR [KEY=VALUE ...]`
 //! (PAIRS_DIR from `gen-pairs`, BATCH_DIR a `batch --no-patch-fit` output of it; keys are
 //! `PatchFitConfig` fields, e.g. `cover_radius=0.1 turns=1`; `PATCH_FIT_OUT=DIR` also writes
 //! the refined `registered.obj` of each pair under `DIR`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use stablescore_pipeline::{PatchFitConfig, fit_patches};
-use stablescore_register::correspond::{project_onto, read_ground_truth};
-use stablescore_register::eval::{geodesic_errors, opposed_face_fraction, summarize};
+use stablescore_register::eval::opposed_face_fraction;
 
-fn main() -> anyhow::Result<()> {
-    let a: Vec<String> = std::env::args().collect();
+use crate::pair::registered_pairs;
+
+pub fn run(a: &[String]) -> anyhow::Result<()> {
     anyhow::ensure!(
-        a.len() >= 3,
-        "usage: patch_fit_eval PAIRS_DIR BATCH_DIR [KEY=VALUE ...]"
+        a.len() >= 2,
+        "usage: patch-fit PAIRS_DIR BATCH_DIR [KEY=VALUE ...]"
     );
-    let (pairs, batch) = (PathBuf::from(&a[1]), PathBuf::from(&a[2]));
+    let (pairs, batch) = (Path::new(&a[0]), Path::new(&a[1]));
     let mut cfg = PatchFitConfig::default();
-    for kv in &a[3..] {
+    for kv in &a[2..] {
         let (k, v) = kv
             .split_once('=')
             .ok_or_else(|| anyhow::anyhow!("expected KEY=VALUE, got {kv}"))?;
@@ -41,34 +41,20 @@ fn main() -> anyhow::Result<()> {
             _ => anyhow::bail!("unknown key {k}"),
         }
     }
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&pairs)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("gt.txt").exists())
-        .collect();
-    dirs.sort();
     let (mut s0, mut s1, mut n) = (0.0, 0.0, 0usize);
-    for dir in dirs {
-        let name = dir.file_name().unwrap_or_default().to_owned();
-        let reg = batch.join(&name);
-        if !reg.join("registered.obj").exists() {
-            continue;
-        }
-        let src = stablescore_mesh::io::load(&dir.join("source.obj"))?;
-        let tgt = stablescore_mesh::io::load(&dir.join("target.obj"))?;
-        let gt = read_ground_truth(&dir.join("gt.txt"), tgt.v.len())?;
-        let x = stablescore_mesh::io::load(&reg.join("registered.obj"))?;
+    for (pair, x) in registered_pairs(pairs, batch)? {
+        let (name, src, tgt) = (&pair.name, &pair.source, &pair.target);
         let score = |v: &[glam::DVec3]| -> anyhow::Result<(f64, f64)> {
-            let pred = project_onto(&tgt.v, &tgt.f, v, "target")?;
-            let e = summarize(&geodesic_errors(&tgt.v, &tgt.f, &pred, &gt)?);
+            let e = pair.score(v)?;
             let opposed = opposed_face_fraction(v, &src.f, &tgt.v, &tgt.f)?;
             Ok((e.mean, opposed))
         };
         let (e0, o0) = score(&x.v)?;
-        let fit = fit_patches(&src, &tgt, &x.v, &cfg)?;
+        let fit = fit_patches(src, tgt, &x.v, &cfg)?;
         let (e1, o1) = score(&fit.vertices)?;
-        // PATCH_FIT_OUT=DIR: also write DIR/<pair>/registered.obj (e.g. for error_parts).
+        // PATCH_FIT_OUT=DIR: also write DIR/<pair>/registered.obj (e.g. for `diagnose error-parts`).
         if let Ok(out) = std::env::var("PATCH_FIT_OUT") {
-            let d = PathBuf::from(out).join(&name);
+            let d = PathBuf::from(out).join(name);
             std::fs::create_dir_all(&d)?;
             let mut m = x.clone();
             m.v = fit.vertices.clone();
@@ -76,8 +62,7 @@ fn main() -> anyhow::Result<()> {
         }
         let r = &fit.report;
         println!(
-            "{}: {e0:.2} -> {e1:.2} (opposed {:.2}% -> {:.2}%; {} patches, {} turned, score {:.4}, shift {:.4}, {:.2} s)",
-            name.to_string_lossy(),
+            "{name}: {e0:.2} -> {e1:.2} (opposed {:.2}% -> {:.2}%; {} patches, {} turned, score {:.4}, shift {:.4}, {:.2} s)",
             100.0 * o0,
             100.0 * o1,
             r.patches,

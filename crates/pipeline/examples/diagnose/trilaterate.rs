@@ -1,35 +1,28 @@
 //! Diagnostic: how well geodesic trilateration ([`stablescore_pipeline::layout_prior`])
 //! places a pair's source vertices on the target from anchors mapped by the ground truth.
 //!
-//! `cargo run --release -p stablescore-pipeline --example trilaterate_eval -- PAIR_DIR [ANCHORS] [NEAR]`
+//! `diagnose trilaterate PAIR_DIR [ANCHORS] [NEAR]`
 
-use std::path::PathBuf;
+use std::path::Path;
 
-use stablescore_mesh::Mesh;
 use stablescore_mesh::geodesic::EdgeGraph;
 use stablescore_pipeline::GeodesicFilterConfig;
 use stablescore_pipeline::geodesic_filter::AnchorDistances;
 use stablescore_pipeline::layout_prior::trilaterate;
-use stablescore_register::correspond::read_ground_truth;
-use stablescore_register::frame::Similarity;
 
-fn unit(m: &Mesh) -> Mesh {
-    let s = Similarity::unit_frame(&m.v, &m.f);
-    Mesh::new(m.v.iter().map(|p| s.to_unit(*p)).collect(), m.f.clone())
-}
+use crate::pair::{TruthPair, unit};
 
-fn main() -> anyhow::Result<()> {
-    let a: Vec<String> = std::env::args().collect();
+pub fn run(a: &[String]) -> anyhow::Result<()> {
     anyhow::ensure!(
-        a.len() >= 2,
-        "usage: trilaterate_eval PAIR_DIR [ANCHORS] [NEAR]"
+        !a.is_empty(),
+        "usage: trilaterate PAIR_DIR [ANCHORS] [NEAR]"
     );
-    let dir = PathBuf::from(&a[1]);
-    let k: usize = a.get(2).map(|s| s.parse()).transpose()?.unwrap_or(120);
-    let near: usize = a.get(3).map(|s| s.parse()).transpose()?.unwrap_or(24);
-    let src = unit(&stablescore_mesh::io::load(&dir.join("source.obj"))?);
-    let tgt = unit(&stablescore_mesh::io::load(&dir.join("target.obj"))?);
-    let gt = read_ground_truth(&dir.join("gt.txt"), tgt.v.len())?;
+    let dir = Path::new(&a[0]);
+    let k: usize = a.get(1).map(|s| s.parse()).transpose()?.unwrap_or(120);
+    let near: usize = a.get(2).map(|s| s.parse()).transpose()?.unwrap_or(24);
+    let pair = TruthPair::gen_pairs(dir)?;
+    let gt = pair.dense()?;
+    let (src, tgt) = (unit(&pair.source), unit(&pair.target));
     let (gs, gtg) = (
         EdgeGraph::new(&src.v, &src.f)?,
         EdgeGraph::new(&tgt.v, &tgt.f)?,

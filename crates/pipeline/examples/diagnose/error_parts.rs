@@ -3,18 +3,20 @@
 //! of its dominant template bone (sources with the template's connectivity only), and each
 //! part's mean error and share of the pair's total printed.
 //!
-//! `cargo run --release -p stablescore-pipeline --example error_parts -- PAIRS_DIR BATCH_DIR`
+//! `diagnose error-parts PAIRS_DIR BATCH_DIR` (`ERROR_PARTS_BONES=1`: per bone of the hands
+//! too).
 
-use std::path::PathBuf;
+use std::path::Path;
 
 use stablescore_data_gen::model::TemplateModel;
-use stablescore_register::correspond::{project_onto, read_ground_truth};
+use stablescore_register::correspond::project_onto;
 use stablescore_register::eval::geodesic_errors;
 
-fn main() -> anyhow::Result<()> {
-    let a: Vec<String> = std::env::args().collect();
-    anyhow::ensure!(a.len() >= 3, "usage: error_parts PAIRS_DIR BATCH_DIR");
-    let (pairs, batch) = (PathBuf::from(&a[1]), PathBuf::from(&a[2]));
+use crate::pair::registered_pairs;
+
+pub fn run(a: &[String]) -> anyhow::Result<()> {
+    anyhow::ensure!(a.len() >= 2, "usage: error-parts PAIRS_DIR BATCH_DIR");
+    let (pairs, batch) = (Path::new(&a[0]), Path::new(&a[1]));
     let model = TemplateModel::load()?;
     let parts = model.body_parts();
     let names: Vec<String> = {
@@ -28,31 +30,18 @@ fn main() -> anyhow::Result<()> {
     let bones = model.rig.weights.dominant_bone();
     let by_bone = std::env::var("ERROR_PARTS_BONES").is_ok();
     let mut bone_err = vec![(0.0f64, 0usize); model.rig.bones.len()];
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&pairs)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("gt.txt").exists())
-        .collect();
-    dirs.sort();
-    for dir in dirs {
-        let name = dir.file_name().unwrap_or_default().to_owned();
-        let reg = batch.join(&name);
-        if !reg.join("registered.obj").exists() {
-            continue;
-        }
-        let src = stablescore_mesh::io::load(&dir.join("source.obj"))?;
-        let tgt = stablescore_mesh::io::load(&dir.join("target.obj"))?;
+    for (pair, registered) in registered_pairs(pairs, batch)? {
+        let (name, tgt) = (&pair.name, &pair.target);
         anyhow::ensure!(
-            src.v.len() == parts.len(),
-            "{}: the source is not the template's connectivity",
-            dir.display()
+            pair.source.v.len() == parts.len(),
+            "{name}: the source is not the template's connectivity"
         );
-        let gt = read_ground_truth(&dir.join("gt.txt"), tgt.v.len())?;
-        let registered = stablescore_mesh::io::load(&reg.join("registered.obj"))?;
+        let gt = pair.dense()?;
         let pred = project_onto(&tgt.v, &tgt.f, &registered.v, "target")?;
         let err = geodesic_errors(&tgt.v, &tgt.f, &pred, &gt)?;
         let mean = err.iter().sum::<f64>() / err.len() as f64;
         if by_bone {
-            hand_rigidity(&tgt, &pred, &gt, &parts);
+            hand_rigidity(tgt, &pred, &gt, &parts);
         }
         let mut per = vec![(0.0f64, 0usize); names.len()];
         for ((e, p), b) in err.iter().zip(&parts).zip(&bones) {
@@ -67,7 +56,7 @@ fn main() -> anyhow::Result<()> {
             total[k].0 += e;
             total[k].1 += 1;
         }
-        print!("{}: mean {:.2} |", name.to_string_lossy(), 100.0 * mean);
+        print!("{name}: mean {:.2} |", 100.0 * mean);
         for (n, (s, c)) in names.iter().zip(&per) {
             print!(
                 " {n} {:.2} ({:.0}%)",
