@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use crate::common;
-use common::{ok, run};
+use common::{gen_character_pair, ok, read_json, run, s};
 
 use glam::{DMat3, DMat4, DVec3};
 use stablescore_apply::rig::{pose_with_rotations, rest_world, skin_vertices};
@@ -19,10 +19,6 @@ use stablescore_mesh::{Mesh, Skin, io};
 
 const TEXTURE: u32 = 512;
 const TILE: u32 = 128;
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
 
 /// One iso pair with `--character` and its 100-iteration geometry-only registration,
 /// made once for all tests of this file.
@@ -38,20 +34,7 @@ fn fixture() -> &'static Fixture {
         let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_apply");
         let _ = std::fs::remove_dir_all(&root);
         let pairs = root.join("pairs");
-        let size = TEXTURE.to_string();
-        ok(&run(&[
-            "gen-pairs",
-            "--out",
-            s(&pairs),
-            "--n",
-            "1",
-            "--seed",
-            "3",
-            "--character",
-            "--texture-size",
-            &size,
-        ]));
-        let pair = pairs.join("pair_000");
+        let pair = gen_character_pair(&pairs, &TEXTURE.to_string());
         let reg = root.join("reg");
         ok(&run(&[
             "register",
@@ -65,9 +48,7 @@ fn fixture() -> &'static Fixture {
             "100",
             "--quiet",
         ]));
-        let index: PairsIndex =
-            serde_json::from_str(&std::fs::read_to_string(pairs.join("pairs.json")).unwrap())
-                .unwrap();
+        let index: PairsIndex = read_json(&pairs.join("pairs.json"));
         Fixture { pair, reg, index }
     })
 }
@@ -102,6 +83,63 @@ fn skin_of(mesh: &Mesh, what: &str) -> Skin {
 fn head(mesh: &Mesh, n: usize) -> &[DVec3] {
     assert!(mesh.v.len() >= n, "{} < {n} vertices", mesh.v.len());
     &mesh.v[..n]
+}
+
+/// `transfer texture` from the fixture's character to its target through `corr` into
+/// `out` (a `TEXTURE`-sized bake) with `extra` arguments; must succeed. Returns stdout.
+fn transfer_texture(corr: &Path, out: &Path, extra: &[&str]) -> String {
+    let fx = fixture();
+    let (character, target) = (
+        fx.pair.join("source_character.glb"),
+        fx.pair.join("target.obj"),
+    );
+    let size = TEXTURE.to_string();
+    let mut args = vec!["transfer", "texture", "--source", s(&character)];
+    args.extend(["--target", s(&target), "--corr", s(corr)]);
+    args.extend(["--direction", "to-target", "--out", s(out), "--size", &size]);
+    args.extend_from_slice(extra);
+    ok(&run(&args))
+}
+
+/// `transfer rig --source SOURCE --registered REGISTERED --out OUT` (more may follow).
+fn rig_args<'a>(source: &'a Path, registered: &'a Path, out: &'a Path) -> Vec<&'a str> {
+    vec![
+        "transfer",
+        "rig",
+        "--source",
+        s(source),
+        "--registered",
+        s(registered),
+        "--out",
+        s(out),
+    ]
+}
+
+/// `transfer retopo` of `registered` with `source`'s appearance onto the fixture's
+/// target into `out` (5000 samples); must succeed. Returns stdout.
+fn retopo(registered: &Path, source: &Path, out: &Path) -> String {
+    let target = fixture().pair.join("target.obj");
+    ok(&run(&[
+        "transfer",
+        "retopo",
+        "--registered",
+        s(registered),
+        "--source",
+        s(source),
+        "--target",
+        s(&target),
+        "--out",
+        s(out),
+        "--samples",
+        "5000",
+    ]))
+}
+
+/// Writes the identity correspondence of `mesh` (the ground truth of a pair that shares
+/// the template's topology) to `path`, which it returns.
+fn write_identity(path: &Path, mesh: &Mesh) -> PathBuf {
+    write_correspondence(path, &Correspondence::identity(mesh), "# ground truth").unwrap();
+    path.to_path_buf()
 }
 
 #[test]
@@ -148,26 +186,12 @@ fn source_character_glb_matches_source_obj_and_round_trips() {
 fn texture_transfer_to_the_target_on_a_template_character() {
     let fx = fixture();
     let out = fx.reg.join("texture");
-    let size = TEXTURE.to_string();
     let tile = TILE.to_string();
-    let stdout = ok(&run(&[
-        "transfer",
-        "texture",
-        "--source",
-        s(&fx.pair.join("source_character.glb")),
-        "--target",
-        s(&fx.pair.join("target.obj")),
-        "--corr",
-        s(&fx.reg.join("target_to_source.txt")),
-        "--direction",
-        "to-target",
-        "--out",
-        s(&out),
-        "--size",
-        &size,
-        "--preview-size",
-        &tile,
-    ]));
+    let stdout = transfer_texture(
+        &fx.reg.join("target_to_source.txt"),
+        &out,
+        &["--preview-size", &tile],
+    );
     assert!(stdout.contains("baked"), "{stdout}");
     let target = io::load(&fx.pair.join("target.obj")).unwrap();
     for f in [
@@ -199,31 +223,9 @@ fn texture_transfer_to_the_target_on_a_template_character() {
 
     // With the true correspondence (the pair shares the template topology and UVs: target
     // vertex i is source vertex i), the baked texture reproduces the source's texture.
-    let identity = fx.reg.join("identity.txt");
-    write_correspondence(
-        &identity,
-        &Correspondence::identity(&target),
-        "# ground truth",
-    )
-    .unwrap();
+    let identity = write_identity(&fx.reg.join("identity.txt"), &target);
     let exact = fx.reg.join("texture_gt");
-    ok(&run(&[
-        "transfer",
-        "texture",
-        "--source",
-        s(&fx.pair.join("source_character.glb")),
-        "--target",
-        s(&fx.pair.join("target.obj")),
-        "--corr",
-        s(&identity),
-        "--direction",
-        "to-target",
-        "--out",
-        s(&exact),
-        "--size",
-        &size,
-        "--no-preview",
-    ]));
+    transfer_texture(&identity, &exact, &["--no-preview"]);
     let baked = io::load(&exact.join("target_textured.glb")).unwrap();
     let source = io::load(&fx.pair.join("source_character.glb")).unwrap();
     let (a, b) = (baked.texture.unwrap(), source.texture.unwrap());
@@ -302,22 +304,16 @@ fn rig_transfer_on_a_template_character() {
     let fx = fixture();
     let out = fx.reg.join("rig");
     let tile = TILE.to_string();
-    let stdout = ok(&run(&[
-        "transfer",
-        "rig",
-        "--source",
-        s(&fx.pair.join("source_character.glb")),
-        "--registered",
-        s(&fx.reg.join("registered.obj")),
-        "--target",
-        s(&fx.pair.join("target.obj")),
-        "--corr-back",
-        s(&fx.reg.join("target_to_source.txt")),
-        "--out",
-        s(&out),
-        "--preview-size",
-        &tile,
-    ]));
+    let (character, registered, target) = (
+        fx.pair.join("source_character.glb"),
+        fx.reg.join("registered.obj"),
+        fx.pair.join("target.obj"),
+    );
+    let mut args = rig_args(&character, &registered, &out);
+    let corr_back = fx.reg.join("target_to_source.txt");
+    args.extend(["--target", s(&target), "--corr-back", s(&corr_back)]);
+    args.extend(["--preview-size", &tile]);
+    let stdout = ok(&run(&args));
     assert!(stdout.contains("mixamorig:LeftForeArm"), "{stdout}");
     for f in [
         "registered_rigged.glb",
@@ -329,9 +325,7 @@ fn rig_transfer_on_a_template_character() {
     }
     // source | registered | target, front and back rows.
     assert_eq!(png_size(&out.join("rig_preview.png")), (3 * TILE, 2 * TILE));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("rig_report.json")).unwrap())
-            .unwrap();
+    let report: serde_json::Value = read_json(&out.join("rig_report.json"));
     assert_eq!(report["joints"].as_array().map(Vec::len), Some(52));
 
     let registered = io::load(&fx.reg.join("registered.obj")).unwrap();
@@ -384,29 +378,13 @@ fn rig_transfer_through_the_true_map_recovers_the_target_skeleton() {
     // The target shares the source's topology: rig it as if it were the registration.
     let target_path = fx.pair.join("target.obj");
     let target = io::load(&target_path).unwrap();
-    let identity = fx.reg.join("identity_rig.txt");
-    write_correspondence(
-        &identity,
-        &Correspondence::identity(&target),
-        "# ground truth",
-    )
-    .unwrap();
+    let identity = write_identity(&fx.reg.join("identity_rig.txt"), &target);
     let out = fx.reg.join("rig_gt");
-    ok(&run(&[
-        "transfer",
-        "rig",
-        "--source",
-        s(&fx.pair.join("source_character.glb")),
-        "--registered",
-        s(&target_path),
-        "--target",
-        s(&target_path),
-        "--corr-back",
-        s(&identity),
-        "--out",
-        s(&out),
-        "--no-preview",
-    ]));
+    let character = fx.pair.join("source_character.glb");
+    let mut args = rig_args(&character, &target_path, &out);
+    args.extend(["--target", s(&target_path), "--corr-back", s(&identity)]);
+    args.push("--no-preview");
+    ok(&run(&args));
     let rigged = io::load(&out.join("target_rigged.glb")).unwrap();
     let skin = skin_of(&rigged, "target_rigged.glb");
     // The true target skeleton: the same rig bound in the target's shape and pose.
@@ -454,16 +432,11 @@ fn rig_transfer_through_the_true_map_recovers_the_target_skeleton() {
 #[test]
 fn rig_transfer_from_a_source_without_skin_says_the_skin_is_missing() {
     let fx = fixture();
-    let out = run(&[
-        "transfer",
-        "rig",
-        "--source",
-        s(&fx.pair.join("source.obj")),
-        "--registered",
-        s(&fx.reg.join("registered.obj")),
-        "--out",
-        s(&fx.reg.join("rig_bad")),
-    ]);
+    let out = run(&rig_args(
+        &fx.pair.join("source.obj"),
+        &fx.reg.join("registered.obj"),
+        &fx.reg.join("rig_bad"),
+    ));
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("source.obj"), "{err}");
@@ -524,20 +497,11 @@ fn demo_writes_the_character_and_the_application_outputs() {
 fn retopo_and_interpolation_on_a_template_character() {
     let fx = fixture();
     let out = fx.reg.parent().unwrap().join("retopo");
-    let text = ok(&run(&[
-        "transfer",
-        "retopo",
-        "--registered",
-        s(&fx.reg.join("registered.obj")),
-        "--source",
-        s(&fx.pair.join("source_character.glb")),
-        "--target",
-        s(&fx.pair.join("target.obj")),
-        "--out",
-        s(&out),
-        "--samples",
-        "5000",
-    ]));
+    let text = retopo(
+        &fx.reg.join("registered.obj"),
+        &fx.pair.join("source_character.glb"),
+        &out,
+    );
     assert!(!text.is_empty());
     // The re-export carries the source's topology, UVs and texture on the registered shape.
     let glb = io::load(&out.join("registered.glb")).unwrap();
@@ -545,29 +509,16 @@ fn retopo_and_interpolation_on_a_template_character() {
     assert_eq!(glb.f.len(), reg.f.len());
     assert!(max_dist(head(&glb, reg.v.len()), &reg.v) < 1e-4);
     assert!(glb.uv.is_some() && glb.texture.is_some());
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("retopo_report.json")).unwrap())
-            .unwrap();
+    let report: serde_json::Value = read_json(&out.join("retopo_report.json"));
     // Even a short registration lies much closer to the target than the source itself.
     let rel = report["chamfer_relative"].as_f64().unwrap();
     let base = fx.reg.parent().unwrap().join("retopo_unregistered");
-    ok(&run(&[
-        "transfer",
-        "retopo",
-        "--registered",
-        s(&fx.pair.join("source.obj")),
-        "--source",
-        s(&fx.pair.join("source.obj")),
-        "--target",
-        s(&fx.pair.join("target.obj")),
-        "--out",
-        s(&base),
-        "--samples",
-        "5000",
-    ]));
-    let unreg: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(base.join("retopo_report.json")).unwrap())
-            .unwrap();
+    retopo(
+        &fx.pair.join("source.obj"),
+        &fx.pair.join("source.obj"),
+        &base,
+    );
+    let unreg: serde_json::Value = read_json(&base.join("retopo_report.json"));
     let rel0 = unreg["chamfer_relative"].as_f64().unwrap();
     assert!(
         rel > 0.0 && rel < 0.75 * rel0,

@@ -1,15 +1,9 @@
 //! End-to-end tests of the `stablescore` binary: `info`, `render` and error handling.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_stablescore"))
-}
-
-fn run(args: &[&str]) -> Output {
-    bin().args(args).output().expect("spawn stablescore")
-}
+use crate::common;
+use common::{ok, run, s};
 
 /// A unit cube as OBJ with quads (8 vertices, 12 triangles once split).
 const CUBE_OBJ: &str = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n\
@@ -24,24 +18,26 @@ fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
     p
 }
 
+/// `info --json PATH`, which must succeed and report the unit cube: 12 faces, one
+/// component, area 6 within `tol`. Returns the report.
+fn info_cube(path: &Path, what: &str, tol: f64) -> serde_json::Value {
+    let j: serde_json::Value =
+        serde_json::from_str(&ok(&run(&["info", "--json", s(path)]))).unwrap();
+    assert_eq!(j["faces"], 12, "{what}");
+    assert_eq!(j["components"], 1, "{what}");
+    assert!((j["area"].as_f64().unwrap() - 6.0).abs() < tol, "{what}");
+    j
+}
+
 #[test]
 fn info_reports_cube_topology_for_obj_and_off() {
     let dir = tempfile::tempdir().unwrap();
     for (name, text) in [("cube.obj", CUBE_OBJ), ("cube.off", CUBE_OFF)] {
         let p = write(dir.path(), name, text);
-        let out = run(&["info", "--json", p.to_str().unwrap()]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let j = info_cube(&p, name, 1e-9);
         assert_eq!(j["vertices"], 8, "{name}");
-        assert_eq!(j["faces"], 12, "{name}");
-        assert_eq!(j["components"], 1, "{name}");
         assert_eq!(j["boundary_loops"].as_array().unwrap().len(), 0, "{name}");
         assert_eq!(j["non_manifold_edges"], 0, "{name}");
-        assert!((j["area"].as_f64().unwrap() - 6.0).abs() < 1e-9, "{name}");
     }
 }
 
@@ -54,16 +50,7 @@ fn info_converts_through_ply_and_glb() {
     for ext in ["ply", "glb"] {
         let p = dir.path().join(format!("cube.{ext}"));
         stablescore_mesh::io::save(&p, &mesh).unwrap();
-        let out = run(&["info", "--json", p.to_str().unwrap()]);
-        assert!(
-            out.status.success(),
-            "{ext}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        assert_eq!(j["faces"], 12, "{ext}");
-        assert_eq!(j["components"], 1, "{ext}");
-        assert!((j["area"].as_f64().unwrap() - 6.0).abs() < 1e-5, "{ext}");
+        info_cube(&p, ext, 1e-5);
     }
 }
 
@@ -75,9 +62,9 @@ fn render_writes_one_png_per_view_with_the_object_centred() {
     for mode in ["normal", "mask", "depth", "rgb"] {
         let out = run(&[
             "render",
-            p.to_str().unwrap(),
+            s(&p),
             "--out",
-            out_dir.to_str().unwrap(),
+            s(&out_dir),
             "--size",
             "64",
             "--views",
@@ -85,11 +72,7 @@ fn render_writes_one_png_per_view_with_the_object_centred() {
             "--mode",
             mode,
         ]);
-        assert!(
-            out.status.success(),
-            "{mode}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        ok(&out);
         for i in 0..3 {
             let png = out_dir.join(format!("view_{i:02}_{mode}.png"));
             let img = image::open(&png).unwrap().to_luma8();
@@ -116,7 +99,7 @@ fn bad_inputs_fail_with_a_message_naming_the_file() {
     ];
     for (name, text) in cases {
         let p = write(dir.path(), name, text);
-        let out = run(&["info", p.to_str().unwrap()]);
+        let out = run(&["info", s(&p)]);
         assert!(!out.status.success(), "{name} should fail");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
@@ -125,18 +108,11 @@ fn bad_inputs_fail_with_a_message_naming_the_file() {
         );
         assert!(!err.contains("panicked"), "{name}: panicked: {err}");
     }
-    let out = run(&["info", dir.path().join("missing.obj").to_str().unwrap()]);
+    let out = run(&["info", s(&dir.path().join("missing.obj"))]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.obj"));
     let p = write(dir.path(), "ok.obj", CUBE_OBJ);
-    let out = run(&[
-        "render",
-        p.to_str().unwrap(),
-        "--out",
-        dir.path().to_str().unwrap(),
-        "--views",
-        "0:zz",
-    ]);
+    let out = run(&["render", s(&p), "--out", s(dir.path()), "--views", "0:zz"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("0:zz"));
 }
@@ -168,7 +144,7 @@ fn references_that_leave_the_folder_are_refused_and_never_reach_the_outputs() {
                 r#"{{"asset": {{"version": "2.0"}}, "buffers": [{{"byteLength": 36, "uri": "{uri}"}}]}}"#
             ),
         );
-        let out = run(&["info", g.to_str().unwrap()]);
+        let out = run(&["info", s(&g)]);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success());
         assert!(
@@ -176,7 +152,7 @@ fn references_that_leave_the_folder_are_refused_and_never_reach_the_outputs() {
             "{err}"
         );
         // Allowed outside references still refuse a device.
-        let out = run(&["info", "--allow-external-refs", g.to_str().unwrap()]);
+        let out = run(&["info", "--allow-external-refs", s(&g)]);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             !out.status.success() && err.contains("not a regular file"),
@@ -188,7 +164,7 @@ fn references_that_leave_the_folder_are_refused_and_never_reach_the_outputs() {
     secret.save(private.join("secret.png")).unwrap();
     write(&asset, "m.mtl", "newmtl m\nmap_Kd ../private/secret.png\n");
     let src = write(&asset, "source.obj", &square_obj("m.mtl"));
-    let out = run(&["info", src.to_str().unwrap()]);
+    let out = run(&["info", s(&src)]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(
@@ -198,24 +174,16 @@ fn references_that_leave_the_folder_are_refused_and_never_reach_the_outputs() {
         "{err}"
     );
     let plain = write(&asset, "plain.obj", &square_obj("none.mtl"));
+    // `transfer retopo` of the plain square with the source's appearance into `dir`.
+    let retopo = |dir: &Path, extra: &[&str]| {
+        let mut args = vec!["transfer", "retopo"];
+        args.extend_from_slice(extra);
+        args.extend(["--registered", s(&plain), "--source", s(&src)]);
+        args.extend(["--target", s(&plain), "--out", s(dir)]);
+        ok(&run(&args));
+    };
     let dir = tmp.path().join("retopo");
-    let out = run(&[
-        "transfer",
-        "retopo",
-        "--registered",
-        plain.to_str().unwrap(),
-        "--source",
-        src.to_str().unwrap(),
-        "--target",
-        plain.to_str().unwrap(),
-        "--out",
-        dir.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    retopo(&dir, &[]);
     let glb = std::fs::read(dir.join("registered.glb")).unwrap();
     let secret_png = std::fs::read(private.join("secret.png")).unwrap();
     assert!(
@@ -227,24 +195,7 @@ fn references_that_leave_the_folder_are_refused_and_never_reach_the_outputs() {
     assert!(m.texture.is_none(), "the outside texture was embedded");
     // With the opt-in it is read, so the check above would see it.
     let dir2 = tmp.path().join("retopo_allowed");
-    let out = run(&[
-        "transfer",
-        "retopo",
-        "--allow-external-refs",
-        "--registered",
-        plain.to_str().unwrap(),
-        "--source",
-        src.to_str().unwrap(),
-        "--target",
-        plain.to_str().unwrap(),
-        "--out",
-        dir2.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    retopo(&dir2, &["--allow-external-refs"]);
     let m = stablescore_mesh::io::load(&dir2.join("registered.glb")).unwrap();
     let color = m.texture.as_ref().map(|t| t.get_pixel(0, 0).0);
     assert_eq!(color, Some([201, 7, 99, 255]));

@@ -8,7 +8,7 @@ use stablescore_mesh::Mesh;
 use stablescore_register::shapes::{bend_stretch, closed_cylinder};
 
 use crate::common;
-use common::{ok, run};
+use common::{ok, read_json, run, s};
 
 const FAST: [&str; 5] = ["--guidance", "none", "--iters", "60", "--quiet"];
 
@@ -33,12 +33,8 @@ fn write_meshes(dir: &Path, n_targets: usize) -> (PathBuf, PathBuf) {
     (dir.join("source.obj"), tdir)
 }
 
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
 fn summary(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    read_json(path)
 }
 
 /// name -> status of a summary's pairs.
@@ -165,6 +161,18 @@ fn a_bad_pair_is_recorded_and_the_batch_goes_on_then_resumes() {
     assert_eq!(j4["pairs"][0]["iterations"].as_u64(), Some(30));
 }
 
+/// The stderr of `batch MANIFEST --out OUT` (fast settings) with `text` written to
+/// `manifest`, which must fail.
+fn refused(manifest: &Path, text: &str, out: &Path) -> String {
+    std::fs::write(manifest, text).unwrap();
+    let mut a = vec!["batch", s(manifest), "--out", s(out)];
+    a.extend_from_slice(&FAST);
+    let r = run(&a);
+    let name = manifest.file_name().unwrap().to_string_lossy();
+    assert!(!r.status.success(), "{name} accepted");
+    String::from_utf8_lossy(&r.stderr).into_owned()
+}
+
 #[test]
 fn all_pairs_failing_or_a_bad_manifest_exit_nonzero() {
     let tmp = tempfile::tempdir().unwrap();
@@ -212,13 +220,7 @@ fn all_pairs_failing_or_a_bad_manifest_exit_nonzero() {
             "[{\"source\": \"source.obj\", \"target\": \"targets/t0.obj\", \"out\": \"../x\"}]",
         ),
     ] {
-        let m = dir.join(name);
-        std::fs::write(&m, text).unwrap();
-        let mut a = vec!["batch", s(&m), "--out", s(&out)];
-        a.extend_from_slice(&FAST);
-        let r = run(&a);
-        assert!(!r.status.success(), "{name} accepted");
-        let err = String::from_utf8_lossy(&r.stderr);
+        let err = refused(&dir.join(name), text, &out);
         assert!(err.contains("error:"), "{name}: {err}");
     }
     // A manifest's `out` must stay inside --out: absolute or escaping folders, in JSON
@@ -244,13 +246,7 @@ fn all_pairs_failing_or_a_bad_manifest_exit_nonzero() {
             4,
         ),
     ] {
-        let m = dir.join(name);
-        std::fs::write(&m, text).unwrap();
-        let mut a = vec!["batch", s(&m), "--out", s(&out)];
-        a.extend_from_slice(&FAST);
-        let r = run(&a);
-        assert!(!r.status.success(), "{name} accepted");
-        let err = String::from_utf8_lossy(&r.stderr);
+        let err = refused(&dir.join(name), &text, &out);
         assert!(
             err.contains(name) && err.contains(&format!("line {line}")) && err.contains("inside --out"),
             "{name}: {err}"

@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::common;
-use common::{ok, run};
+use common::{ok, run, s};
 
 fn weights() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("crates/infer/tests/fixtures/dinov2-tiny")
@@ -91,58 +91,49 @@ fn train_an_adapter_then_flow_and_register_with_it() {
     std::fs::write(&src, ellipsoid_obj([0.3, 1.0, 0.25], 0.0)).unwrap();
     std::fs::write(&tgt, ellipsoid_obj([0.3, 1.0, 0.25], 0.15)).unwrap();
     let w = weights();
+    // `COMMAND SRC TGT --out OUT --model ADAPTER EXTRA...`.
+    let with_adapter = |command: &str, out: &Path, extra: &[&str]| {
+        let mut args = vec![command, s(&src), s(&tgt), "--out", s(out)];
+        args.extend(["--model", s(&adapter)]);
+        args.extend_from_slice(extra);
+        run(&args)
+    };
     let flow_out = dir.join("flow");
-    ok(&run(&[
+    ok(&with_adapter(
         "flow",
-        src.to_str().unwrap(),
-        tgt.to_str().unwrap(),
-        "--out",
-        flow_out.to_str().unwrap(),
-        "--model",
-        adapter.to_str().unwrap(),
-        "--backbone-weights",
-        w.to_str().unwrap(),
-        "--views",
-        "0:0",
-        "--size",
-        "96",
-    ]));
+        &flow_out,
+        &[
+            "--backbone-weights",
+            s(&w),
+            "--views",
+            "0:0",
+            "--size",
+            "96",
+        ],
+    ));
     assert!(flow_out.join("view_00_flow.npy").exists());
     assert!(flow_out.join("flow.json").exists());
 
     let reg_out = dir.join("reg");
-    ok(&run(&[
+    ok(&with_adapter(
         "register",
-        src.to_str().unwrap(),
-        tgt.to_str().unwrap(),
-        "--out",
-        reg_out.to_str().unwrap(),
-        "--quiet",
-        "--model",
-        adapter.to_str().unwrap(),
-        "--backbone-weights",
-        w.to_str().unwrap(),
-        "--iters",
-        "20",
-        "--views",
-        "0:0,90:0",
-    ]));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(reg_out.join("report.json")).unwrap())
-            .unwrap();
+        &reg_out,
+        &[
+            "--quiet",
+            "--backbone-weights",
+            s(&w),
+            "--iters",
+            "20",
+            "--views",
+            "0:0,90:0",
+        ],
+    ));
+    let report: serde_json::Value = common::read_json(&reg_out.join("report.json"));
     assert_eq!(report["plan"]["guidance"], "flow");
     assert!(report["final_losses"]["flow"].as_f64().unwrap().is_finite());
 
     // The adapter alone is refused with the way to load it.
-    let out = run(&[
-        "flow",
-        src.to_str().unwrap(),
-        tgt.to_str().unwrap(),
-        "--out",
-        dir.join("flow2").to_str().unwrap(),
-        "--model",
-        adapter.to_str().unwrap(),
-    ]);
+    let out = with_adapter("flow", &dir.join("flow2"), &[]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--backbone-weights"), "{err}");

@@ -18,7 +18,7 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 use crate::common;
-use common::{ok, run};
+use common::{gen_character_pair, ok, read_json, run, s};
 
 use glam::{DVec3, Vec2};
 use stablescore_mesh::bvh::Bvh;
@@ -36,10 +36,6 @@ const TEXTURE: &str = "256";
 /// character on both sides 5.52.
 const BOUND: f64 = 6.5;
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
-
 /// The pair (iso tier, seed 3, with `source_character.glb`), made once for all tests.
 struct Fixture {
     root: PathBuf,
@@ -55,19 +51,7 @@ fn fixture() -> &'static Fixture {
         let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_dirty");
         let _ = std::fs::remove_dir_all(&root);
         let pairs = root.join("pairs");
-        ok(&run(&[
-            "gen-pairs",
-            "--out",
-            s(&pairs),
-            "--n",
-            "1",
-            "--seed",
-            "3",
-            "--character",
-            "--texture-size",
-            TEXTURE,
-        ]));
-        let pair = pairs.join("pair_000");
+        let pair = gen_character_pair(&pairs, TEXTURE);
         let source = io::load(&pair.join("source.obj")).unwrap();
         let target = io::load(&pair.join("target.obj")).unwrap();
         let gt = std::fs::read_to_string(pair.join("gt.txt"))
@@ -412,6 +396,30 @@ fn register_case(name: &str, src: &Mesh, tgt: &Mesh, ext: (&str, &str)) -> (f64,
     (e, out)
 }
 
+/// `m` with its parts and every kind of dirt (on the body's vertices and faces).
+fn all_dirt(m: &Mesh) -> Mesh {
+    let mut d = with_parts(m);
+    dirty(&mut d, m.v.len(), m.f.len(), Dirt::all());
+    d
+}
+
+/// `transfer texture --source SOURCE --target TARGET --corr CORR --direction to-target
+/// --out OUT --size SIZE EXTRA...`.
+fn transfer_texture(
+    source: &Path,
+    target: &Path,
+    corr: &Path,
+    out: &Path,
+    size: &str,
+    extra: &[&str],
+) -> Output {
+    let mut args = vec!["transfer", "texture", "--source", s(source)];
+    args.extend(["--target", s(target), "--corr", s(corr)]);
+    args.extend(["--direction", "to-target", "--out", s(out), "--size", size]);
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
 #[test]
 fn multi_part_characters_on_both_sides() {
     let fx = fixture();
@@ -427,28 +435,16 @@ fn multi_part_characters_on_both_sides() {
 #[test]
 fn dirty_source() {
     let fx = fixture();
-    let mut src = with_parts(&fx.source);
-    dirty(&mut src, fx.source.v.len(), fx.source.f.len(), Dirt::all());
-    let (e, _) = register_case(
-        "dirty_source",
-        &src,
-        &with_parts(&fx.target),
-        ("obj", "obj"),
-    );
+    let (src, tgt) = (all_dirt(&fx.source), with_parts(&fx.target));
+    let (e, _) = register_case("dirty_source", &src, &tgt, ("obj", "obj"));
     assert!(e < BOUND, "dirty source: {e}");
 }
 
 #[test]
 fn dirty_target() {
     let fx = fixture();
-    let mut tgt = with_parts(&fx.target);
-    dirty(&mut tgt, fx.target.v.len(), fx.target.f.len(), Dirt::all());
-    let (e, _) = register_case(
-        "dirty_target",
-        &with_parts(&fx.source),
-        &tgt,
-        ("obj", "obj"),
-    );
+    let (src, tgt) = (with_parts(&fx.source), all_dirt(&fx.target));
+    let (e, _) = register_case("dirty_target", &src, &tgt, ("obj", "obj"));
     assert!(e < BOUND, "dirty target: {e}");
 }
 
@@ -467,11 +463,7 @@ fn failed(out: &Output) -> String {
 fn dirty_character_on_both_sides_through_the_transfers() {
     let fx = fixture();
     let character = io::load(&fx.pair.join("source_character.glb")).unwrap();
-    let (nv, nf) = (character.v.len(), character.f.len());
-    let mut src = with_parts(&character);
-    dirty(&mut src, nv, nf, Dirt::all());
-    let mut tgt = with_parts(&fx.target);
-    dirty(&mut tgt, fx.target.v.len(), fx.target.f.len(), Dirt::all());
+    let (src, tgt) = (all_dirt(&character), all_dirt(&fx.target));
     let (e, reg) = register_case("dirty_character", &src, &tgt, ("glb", "obj"));
     assert!(e < BOUND, "dirty character: {e}");
     let dir = case_dir("dirty_character");
@@ -482,24 +474,15 @@ fn dirty_character_on_both_sides_through_the_transfers() {
 
     // Texture: the character's texture baked into the dirty target's UVs.
     let tex = dir.join("texture");
-    let stdout = ok(&run(&[
-        "transfer",
-        "texture",
-        "--source",
-        s(&sp),
-        "--target",
-        s(&tp),
-        "--corr",
-        s(&reg.join("target_to_source.txt")),
-        "--direction",
-        "to-target",
-        "--out",
-        s(&tex),
-        "--size",
+    let back_map = reg.join("target_to_source.txt");
+    let stdout = ok(&transfer_texture(
+        &sp,
+        &tp,
+        &back_map,
+        &tex,
         TEXTURE,
-        "--preview-size",
-        "64",
-    ]));
+        &["--preview-size", "64"],
+    ));
     assert!(stdout.contains("baked"), "{stdout}");
     let baked = io::load(&tex.join("target_textured.glb")).unwrap();
     assert_eq!(baked.f.len(), tgt.f.len());
@@ -520,7 +503,7 @@ fn dirty_character_on_both_sides_through_the_transfers() {
         "--target",
         s(&tp),
         "--corr-back",
-        s(&reg.join("target_to_source.txt")),
+        s(&back_map),
         "--out",
         s(&rig),
         "--preview-size",
@@ -559,9 +542,7 @@ fn dirty_character_on_both_sides_through_the_transfers() {
         "--samples",
         "5000",
     ]));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(retopo.join("retopo_report.json")).unwrap())
-            .unwrap();
+    let report: serde_json::Value = read_json(&retopo.join("retopo_report.json"));
     let numbers = report.as_object().unwrap();
     for (k, v) in numbers {
         if let Some(x) = v.as_f64() {
@@ -574,22 +555,14 @@ fn dirty_character_on_both_sides_through_the_transfers() {
     // A back map made for another target: a clear error naming the file.
     let other = case_dir("dirty_character_other");
     io::save(&other.join("target.obj"), &fx.target).unwrap();
-    let err = failed(&run(&[
-        "transfer",
-        "texture",
-        "--source",
-        s(&sp),
-        "--target",
-        s(&other.join("target.obj")),
-        "--corr",
-        s(&reg.join("target_to_source.txt")),
-        "--direction",
-        "to-target",
-        "--out",
-        s(&other.join("tex")),
-        "--size",
+    let err = failed(&transfer_texture(
+        &sp,
+        &other.join("target.obj"),
+        &back_map,
+        &other.join("tex"),
         "64",
-    ]));
+        &[],
+    ));
     assert!(err.contains("target_to_source.txt"), "{err}");
     eprintln!("mismatched map: {}", err.trim());
 }

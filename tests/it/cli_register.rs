@@ -54,12 +54,24 @@ fn register_with(dir: &Path, out: &Path, extra: &[&str]) {
     ok(&run(&args));
 }
 
+/// The error of the starting point, registered into `DIR/start`: one iteration, the
+/// rigid unit-frame alignment only (without the patch fit, which would already refine it).
+fn start_error(dir: &Path) -> f64 {
+    let start = dir.join("start");
+    register_with(
+        dir,
+        &start,
+        &["--guidance", "none", "--iters", "1", "--no-patch-fit"],
+    );
+    eval_mean(dir, &start)
+}
+
 fn register_none(dir: &Path, out: &Path, iters: &str) {
     register_with(dir, out, &["--guidance", "none", "--iters", iters]);
 }
 
 fn report(out: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
+    common::read_json(&out.join("report.json"))
 }
 
 #[test]
@@ -67,14 +79,7 @@ fn geometry_only_registration_writes_outputs_and_reduces_the_error() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     write_pair(dir);
-    // One iteration: the rigid unit-frame alignment only (the starting point; without
-    // the patch fit, which would already refine it).
-    let start = dir.join("start");
-    register_with(
-        dir,
-        &start,
-        &["--guidance", "none", "--iters", "1", "--no-patch-fit"],
-    );
+    let before = start_error(dir);
     let out = dir.join("out");
     register_none(dir, &out, "600");
     for f in [
@@ -92,7 +97,6 @@ fn geometry_only_registration_writes_outputs_and_reduces_the_error() {
         .len();
     let corr = std::fs::read_to_string(out.join("correspondence.txt")).unwrap();
     assert_eq!(corr.lines().filter(|l| !l.starts_with('#')).count(), n);
-    let before = eval_mean(dir, &start);
     let after = eval_mean(dir, &out);
     assert!(
         after < 0.6 * before && after < 3.0,
@@ -138,13 +142,7 @@ fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
     let dir = tmp.path();
     write_pair(dir);
     // Without the patch fit, so that the deformation alone is measured.
-    let start = dir.join("start");
-    register_with(
-        dir,
-        &start,
-        &["--guidance", "none", "--iters", "1", "--no-patch-fit"],
-    );
-    let before = eval_mean(dir, &start);
+    let before = start_error(dir);
     // Per-vertex displacement baseline (geometry only): reduces the error too.
     let vert = dir.join("vertex");
     register_with(
@@ -295,8 +293,7 @@ fn demo_makes_scores_and_writes_a_template_pair() {
     ] {
         assert!(out.join(f).exists(), "{f} missing");
     }
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let report = self::report(&out);
     let ran: Vec<&str> = report["stages"]
         .as_array()
         .unwrap()
@@ -359,8 +356,7 @@ fn bench_accuracy_prints_a_table_and_writes_json() {
         .filter(|l| l.starts_with("| none") || l.starts_with("| vertex"))
         .collect();
     assert_eq!(rows.len(), 2, "{table}");
-    let j: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let j: serde_json::Value = common::read_json(&json);
     let rows = j["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 2);
     for r in rows {
@@ -412,8 +408,7 @@ fn bench_accuracy_scores_a_scan_set_on_its_sparse_vts_truth() {
         "--json",
         &s(&json),
     ]));
-    let j: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let j: serde_json::Value = common::read_json(&json);
     let row = &j["rows"][0];
     assert_eq!(row["tier"], "scape");
     assert_eq!(row["pair"], "source-target");

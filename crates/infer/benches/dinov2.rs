@@ -13,20 +13,9 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use stablescore_infer::dinov2::{Dinov2, Dinov2Config};
 
-fn env_usize(name: &str, default: usize) -> usize {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
+mod common;
 
-#[allow(deprecated)]
-fn device() -> Device {
-    match std::env::var("BENCH_BACKEND").as_deref() {
-        Ok("ndarray") => Device::ndarray(),
-        _ => Device::flex(),
-    }
-}
+use common::{device, env_usize};
 
 /// `VmHWM` (peak resident set) of this process in MiB, when /proc is there.
 fn peak_rss_mib() -> Option<f64> {

@@ -15,20 +15,11 @@ use stablescore_infer::flow::{FlowConfig, semantic_flows};
 use stablescore_infer::loss::{LossConfig, gather_points, total_loss};
 use stablescore_infer::model::{LoadedModel, ModelConfig};
 
-fn env_usize(name: &str, default: usize) -> usize {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
+mod common;
+#[path = "../tests/it/common/view.rs"]
+mod view;
 
-#[allow(deprecated)]
-fn device() -> Device {
-    match std::env::var("BENCH_BACKEND").as_deref() {
-        Ok("ndarray") => Device::ndarray(),
-        _ => Device::flex(),
-    }
-}
+use common::{device, env_usize};
 
 fn main() {
     let batch = env_usize("BENCH_BATCH", 8);
@@ -95,26 +86,7 @@ fn main() {
 
     // Semantic flow: 8 view pairs rendered at 512x512 (synthetic elliptic silhouettes with
     // smooth normals), matched on a 128 grid, flow upsampled to 512.
-    let view = |cx: f32, sx: f32| {
-        let n = 512usize;
-        let mut v = ViewImage {
-            width: n,
-            height: n,
-            pixels: vec![[0.0; 3]; n * n],
-            mask: vec![false; n * n],
-        };
-        for y in 0..n {
-            for x in 0..n {
-                let (u, w) = ((x as f32 - cx) / sx, (y as f32 - 256.0) / 230.0);
-                let r2 = u * u + w * w;
-                if r2 < 1.0 {
-                    v.pixels[y * n + x] = [u, -w, (1.0 - r2).sqrt()];
-                    v.mask[y * n + x] = true;
-                }
-            }
-        }
-        v
-    };
+    let view = |cx: f32, sx: f32| view::ellipse_view(512, [cx, 256.0], [sx, 230.0], 0.0);
     let loaded = LoadedModel::new(cfg.clone(), cfg.init(&base).expect("valid"));
     let views: Vec<(ViewImage, ViewImage)> = (0..8)
         .map(|k| (view(256.0, 60.0 + 5.0 * k as f32), view(250.0, 70.0)))

@@ -10,22 +10,14 @@ use stablescore_mesh::io;
 
 /// `n x n` quads of a wavy height field, two triangles each, with per-vertex UVs.
 fn grid(n: u32) -> Mesh {
-    let mut v = Vec::new();
-    let mut uv = Vec::new();
-    for j in 0..=n {
-        for i in 0..=n {
-            let (x, y) = (i as f64 / n as f64, j as f64 / n as f64);
-            v.push(DVec3::new(x, y, 0.05 * (6.0 * x).sin() * (5.0 * y).cos()));
-            uv.push(Vec2::new(x as f32, y as f32));
-        }
-    }
-    let id = |i: u32, j: u32| j * (n + 1) + i;
-    let mut f = Vec::new();
-    for j in 0..n {
-        for i in 0..n {
-            f.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
-            f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
-        }
+    // Unit spacing (positions are the integer grid indices), then scaled and waved.
+    let (mut v, f) =
+        stablescore_mesh::ops::primitives::grid(n as usize + 1, n as usize + 1, 1.0, 1.0);
+    let mut uv = Vec::with_capacity(v.len());
+    for p in &mut v {
+        let (x, y) = (p.x / n as f64, p.y / n as f64);
+        *p = DVec3::new(x, y, 0.05 * (6.0 * x).sin() * (5.0 * y).cos());
+        uv.push(Vec2::new(x as f32, y as f32));
     }
     let mut m = Mesh::new(v, f);
     m.color = Some(

@@ -28,7 +28,9 @@ use glam::{DMat4, DVec3, Vec2, Vec3};
 use stablescore_mesh::{Mesh, Skin, io};
 
 mod fuzz_common;
-use fuzz_common::{NUMBERS, ReadWatch, Rng, hostile_path, mutate, mutate_once, number_spans};
+use fuzz_common::{
+    NUMBERS, ReadWatch, Rng, cases_and_seed, hostile_path, mutate, mutate_once, number_spans,
+};
 
 // ---------------------------------------------------------------------------------
 // Counting allocator: current and peak bytes of the whole process.
@@ -41,32 +43,34 @@ static PEAK: AtomicUsize = AtomicUsize::new(0);
 /// failure, which the harness reports as a blow-up before it happens).
 const HARD_LIMIT: usize = 4 << 30;
 
+/// Refuses a request above [`HARD_LIMIT`] (a null pointer, after saying so).
+fn refuse() -> *mut u8 {
+    let _ =
+        std::io::stderr().write_all(b"fuzz_readers: refusing an allocation of more than 4 GiB\n");
+    std::ptr::null_mut()
+}
+
+/// Counts `grown` more bytes as in use (when the allocation `p` succeeded).
+fn count_growth(p: *mut u8, grown: usize) -> *mut u8 {
+    if !p.is_null() {
+        let now = CURRENT.fetch_add(grown, Ordering::Relaxed) + grown;
+        PEAK.fetch_max(now, Ordering::Relaxed);
+    }
+    p
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         if layout.size() > HARD_LIMIT {
-            let _ = std::io::stderr()
-                .write_all(b"fuzz_readers: refusing an allocation of more than 4 GiB\n");
-            return std::ptr::null_mut();
+            return refuse();
         }
-        let p = unsafe { System.alloc(layout) };
-        if !p.is_null() {
-            let now = CURRENT.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
-            PEAK.fetch_max(now, Ordering::Relaxed);
-        }
-        p
+        count_growth(unsafe { System.alloc(layout) }, layout.size())
     }
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         if layout.size() > HARD_LIMIT {
-            let _ = std::io::stderr()
-                .write_all(b"fuzz_readers: refusing an allocation of more than 4 GiB\n");
-            return std::ptr::null_mut();
+            return refuse();
         }
-        let p = unsafe { System.alloc_zeroed(layout) };
-        if !p.is_null() {
-            let now = CURRENT.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
-            PEAK.fetch_max(now, Ordering::Relaxed);
-        }
-        p
+        count_growth(unsafe { System.alloc_zeroed(layout) }, layout.size())
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) };
@@ -74,21 +78,17 @@ unsafe impl GlobalAlloc for Counting {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         if new_size > HARD_LIMIT {
-            let _ = std::io::stderr()
-                .write_all(b"fuzz_readers: refusing an allocation of more than 4 GiB\n");
-            return std::ptr::null_mut();
+            return refuse();
         }
         let p = unsafe { System.realloc(ptr, layout, new_size) };
-        if !p.is_null() {
-            if new_size >= layout.size() {
-                let now = CURRENT.fetch_add(new_size - layout.size(), Ordering::Relaxed)
-                    + (new_size - layout.size());
-                PEAK.fetch_max(now, Ordering::Relaxed);
-            } else {
+        if new_size >= layout.size() {
+            count_growth(p, new_size - layout.size())
+        } else {
+            if !p.is_null() {
                 CURRENT.fetch_sub(layout.size() - new_size, Ordering::Relaxed);
             }
+            p
         }
-        p
     }
 }
 
@@ -215,10 +215,14 @@ fn seed_ply_ascii(mesh: &Mesh) -> Vec<u8> {
     s.into_bytes()
 }
 
-/// The GLB's JSON with its BIN chunk moved into a base64 data URI (a `.gltf`).
-fn gltf_from_glb(glb: &[u8]) -> Vec<u8> {
-    let json_len = u32::from_le_bytes([glb[12], glb[13], glb[14], glb[15]]) as usize;
-    let json = &glb[20..20 + json_len];
+/// The length of a GLB's JSON chunk.
+fn glb_json_len(glb: &[u8]) -> usize {
+    u32::from_le_bytes([glb[12], glb[13], glb[14], glb[15]]) as usize
+}
+
+/// The JSON and BIN chunks of a GLB.
+fn glb_chunks(glb: &[u8]) -> (&[u8], &[u8]) {
+    let json_len = glb_json_len(glb);
     let bin_at = 20 + json_len;
     let bin_len = u32::from_le_bytes([
         glb[bin_at],
@@ -226,7 +230,15 @@ fn gltf_from_glb(glb: &[u8]) -> Vec<u8> {
         glb[bin_at + 2],
         glb[bin_at + 3],
     ]) as usize;
-    let bin = &glb[bin_at + 8..bin_at + 8 + bin_len];
+    (
+        &glb[20..20 + json_len],
+        &glb[bin_at + 8..bin_at + 8 + bin_len],
+    )
+}
+
+/// The GLB's JSON with its BIN chunk moved into a base64 data URI (a `.gltf`).
+fn gltf_from_glb(glb: &[u8]) -> Vec<u8> {
+    let (json, bin) = glb_chunks(glb);
     let mut root: serde_json::Value = serde_json::from_slice(json).expect("seed GLB JSON");
     root["buffers"][0]["uri"] = serde_json::Value::String(format!(
         "data:application/octet-stream;base64,{}",
@@ -238,9 +250,7 @@ fn gltf_from_glb(glb: &[u8]) -> Vec<u8> {
 /// Rewrite the GLB's chunk lengths after a mutation of its JSON (so that the mutation
 /// reaches the JSON and accessor code rather than the container checks).
 fn mutate_glb_json(rng: &mut Rng, glb: &[u8]) -> (Vec<u8>, String) {
-    let json_len = u32::from_le_bytes([glb[12], glb[13], glb[14], glb[15]]) as usize;
-    let mut json = glb[20..20 + json_len].to_vec();
-    let rest = &glb[20 + json_len..];
+    let mut json = glb_chunks(glb).0.to_vec();
     let n = 1 + rng.below(3);
     let what: Vec<String> = (0..n).map(|_| mutate_once(rng, &mut json, false)).collect();
     // Number replacements are the structure-aware part: do at least one.
@@ -249,17 +259,10 @@ fn mutate_glb_json(rng: &mut Rng, glb: &[u8]) -> (Vec<u8>, String) {
         let (a, b) = *rng.pick(&spans);
         json.splice(a..b, rng.pick(NUMBERS).bytes());
     }
-    while !json.len().is_multiple_of(4) {
-        json.push(b' ');
-    }
-    let mut out = Vec::new();
-    out.extend_from_slice(&glb[..8]);
-    out.extend_from_slice(&((20 + json.len() + rest.len()) as u32).to_le_bytes());
-    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&json);
-    out.extend_from_slice(rest);
-    (out, format!("GLB JSON: {}", what.join(", ")))
+    (
+        rebuild_glb(glb, &json),
+        format!("GLB JSON: {}", what.join(", ")),
+    )
 }
 
 /// The colour of the image outside the asset folder of [`Reader::GltfRefs`].
@@ -268,17 +271,9 @@ const SECRET_COLOR: [u8; 4] = [201, 7, 99, 255];
 /// A glTF JSON naming an external buffer `seed.bin` and texture `tex.png` (written beside
 /// it by [`hostile_layout`]), from the seed GLB.
 fn gltf_with_external_files(glb: &[u8]) -> (Vec<u8>, Vec<u8>, std::ops::Range<usize>) {
-    let json_len = u32::from_le_bytes([glb[12], glb[13], glb[14], glb[15]]) as usize;
-    let bin_at = 20 + json_len;
-    let bin_len = u32::from_le_bytes([
-        glb[bin_at],
-        glb[bin_at + 1],
-        glb[bin_at + 2],
-        glb[bin_at + 3],
-    ]) as usize;
-    let bin = glb[bin_at + 8..bin_at + 8 + bin_len].to_vec();
-    let mut root: serde_json::Value =
-        serde_json::from_slice(&glb[20..20 + json_len]).expect("seed GLB JSON");
+    let (json, bin) = glb_chunks(glb);
+    let bin = bin.to_vec();
+    let mut root: serde_json::Value = serde_json::from_slice(json).expect("seed GLB JSON");
     root["buffers"][0]["uri"] = serde_json::json!("seed.bin");
     root["images"] = serde_json::json!([{"uri": "tex.png"}]);
     // The bytes of the POSITION accessor (tightly packed vec3 f32).
@@ -397,11 +392,18 @@ fn huge_claims(name: &str, seed: &[u8]) -> Vec<Vec<u8>> {
             }
             "gltf" | "glb" => {
                 let json_text = if name == "glb" {
-                    let json_len =
-                        u32::from_le_bytes([seed[12], seed[13], seed[14], seed[15]]) as usize;
-                    String::from_utf8_lossy(&seed[20..20 + json_len]).into_owned()
+                    String::from_utf8_lossy(glb_chunks(seed).0).into_owned()
                 } else {
                     text.clone()
+                };
+                // The JSON as the file: a GLB around it, or the text itself.
+                let encode = |r: &serde_json::Value| {
+                    let js = serde_json::to_vec(r).expect("JSON");
+                    if name == "glb" {
+                        rebuild_glb(seed, &js)
+                    } else {
+                        js
+                    }
                 };
                 let mut root: serde_json::Value =
                     serde_json::from_str(&json_text).expect("seed JSON");
@@ -415,12 +417,7 @@ fn huge_claims(name: &str, seed: &[u8]) -> Vec<Vec<u8>> {
                         obj.remove("bufferView");
                     }
                     for r in [r, r2] {
-                        let js = serde_json::to_vec(&r).expect("JSON");
-                        out.push(if name == "glb" {
-                            rebuild_glb(seed, &js)
-                        } else {
-                            js
-                        });
+                        out.push(encode(&r));
                     }
                 }
                 if let Some(first) = root["buffers"][0].as_object_mut() {
@@ -429,22 +426,12 @@ fn huge_claims(name: &str, seed: &[u8]) -> Vec<Vec<u8>> {
                         serde_json::json!(huge.parse::<u64>().ok()),
                     );
                 }
-                let js = serde_json::to_vec(&root).expect("JSON");
-                out.push(if name == "glb" {
-                    rebuild_glb(seed, &js)
-                } else {
-                    js
-                });
+                out.push(encode(&root));
                 root = serde_json::from_str(&json_text).expect("seed JSON");
                 // A node hierarchy that loops, and a scene naming missing nodes.
                 root["nodes"][0]["children"] = serde_json::json!([0]);
                 root["scenes"][0]["nodes"] = serde_json::json!([0, 99999999]);
-                let js = serde_json::to_vec(&root).expect("JSON");
-                out.push(if name == "glb" {
-                    rebuild_glb(seed, &js)
-                } else {
-                    js
-                });
+                out.push(encode(&root));
             }
             _ => {}
         }
@@ -453,8 +440,7 @@ fn huge_claims(name: &str, seed: &[u8]) -> Vec<Vec<u8>> {
 }
 
 fn rebuild_glb(glb: &[u8], json: &[u8]) -> Vec<u8> {
-    let json_len = u32::from_le_bytes([glb[12], glb[13], glb[14], glb[15]]) as usize;
-    let rest = &glb[20 + json_len..];
+    let rest = &glb[20 + glb_json_len(glb)..];
     let mut json = json.to_vec();
     while !json.len().is_multiple_of(4) {
         json.push(b' ');
@@ -588,13 +574,6 @@ fn memory_limit(input_len: usize) -> usize {
     (256 << 20) + 4096 * input_len
 }
 
-fn env_usize(name: &str, default: usize) -> usize {
-    std::env::var(name)
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(default)
-}
-
 fn save_failure(name: &str, case: &Case) -> PathBuf {
     let dir = std::env::var_os("STABLESCORE_FUZZ_OUT")
         .map(PathBuf::from)
@@ -615,8 +594,7 @@ fn save_failure(name: &str, case: &Case) -> PathBuf {
 
 #[test]
 fn fuzz_mesh_readers() {
-    let per_reader = env_usize("STABLESCORE_FUZZ_CASES", 2000);
-    let seed = env_usize("STABLESCORE_FUZZ_SEED", 13) as u64;
+    let (per_reader, seed) = cases_and_seed(2000, 13);
     let mesh = seed_mesh();
     let glb = io::glb_to_bytes(&mesh).expect("seed GLB");
     let ply_binary = io::ply_to_bytes(&mesh).expect("seed PLY");
@@ -786,12 +764,5 @@ fn hash(s: &str) -> u64 {
 }
 
 fn report(failures: &[String], total: usize, start: Instant) {
-    eprintln!(
-        "fuzz_readers: {total} cases in {:.1} s, {} failing",
-        start.elapsed().as_secs_f64(),
-        failures.len()
-    );
-    for f in failures.iter().take(40) {
-        eprintln!("  {f}");
-    }
+    fuzz_common::report(&format!("fuzz_readers: {total} cases"), start, failures, 40);
 }

@@ -7,44 +7,18 @@ use std::time::Instant;
 use glam::DVec3;
 use stablescore_render::{RigConfig, ViewRig, default_views, normal_map, rasterize_views};
 
+#[path = "../tests/it/common/mod.rs"]
+mod common;
+
 /// UV sphere with bumps `r = 1 + 0.08 sin(7 theta) sin(5 phi)`.
 fn bumpy_sphere(n_lon: usize, n_lat: usize) -> (Vec<DVec3>, Vec<[u32; 3]>) {
-    let mut v = vec![DVec3::Y];
+    let (mut v, f) = common::uv_sphere(DVec3::ZERO, 1.0, n_lon, n_lat);
     for i in 1..n_lat {
         let theta = std::f64::consts::PI * i as f64 / n_lat as f64;
         for j in 0..n_lon {
             let phi = 2.0 * std::f64::consts::PI * j as f64 / n_lon as f64;
-            let r = 1.0 + 0.08 * (7.0 * theta).sin() * (5.0 * phi).sin();
-            v.push(
-                r * DVec3::new(
-                    theta.sin() * phi.sin(),
-                    theta.cos(),
-                    theta.sin() * phi.cos(),
-                ),
-            );
+            v[1 + (i - 1) * n_lon + j] *= 1.0 + 0.08 * (7.0 * theta).sin() * (5.0 * phi).sin();
         }
-    }
-    v.push(-DVec3::Y);
-    let south = (v.len() - 1) as u32;
-    let ring = |i: usize, j: usize| (1 + (i - 1) * n_lon + j % n_lon) as u32;
-    let mut f = Vec::new();
-    for j in 0..n_lon {
-        f.push([0, ring(1, j), ring(1, j + 1)]);
-    }
-    for i in 1..n_lat - 1 {
-        for j in 0..n_lon {
-            let (a, b, c, d) = (
-                ring(i, j),
-                ring(i, j + 1),
-                ring(i + 1, j),
-                ring(i + 1, j + 1),
-            );
-            f.push([a, c, d]);
-            f.push([a, d, b]);
-        }
-    }
-    for j in 0..n_lon {
-        f.push([south, ring(n_lat - 1, j + 1), ring(n_lat - 1, j)]);
     }
     (v, f)
 }

@@ -104,50 +104,30 @@ pub fn save_normal_png(
     normals: &[[f32; 3]],
     bg: Background,
 ) -> Result<()> {
-    let img = normal_image(raster, normals, bg)?;
-    write_png_atomic(
-        path,
-        img.as_raw(),
-        img.width(),
-        img.height(),
-        image::ExtendedColorType::Rgb8,
-    )
+    write_image_png_atomic(path, &normal_image(raster, normals, bg)?)
 }
 
 /// Save a linear colour image (see [`rgb_image`]) as PNG, atomically.
 pub fn save_rgb_png(path: &Path, raster: &Raster, rgb: &[[f32; 3]], bg: Background) -> Result<()> {
-    let img = rgb_image(raster, rgb, bg)?;
-    write_png_atomic(
-        path,
-        img.as_raw(),
-        img.width(),
-        img.height(),
-        image::ExtendedColorType::Rgb8,
-    )
+    write_image_png_atomic(path, &rgb_image(raster, rgb, bg)?)
 }
 
 /// Save the foreground mask (see [`mask_image`]) as PNG, atomically.
 pub fn save_mask_png(path: &Path, raster: &Raster) -> Result<()> {
-    let img = mask_image(raster);
-    write_png_atomic(
-        path,
-        img.as_raw(),
-        img.width(),
-        img.height(),
-        image::ExtendedColorType::L8,
-    )
+    write_image_png_atomic(path, &mask_image(raster))
 }
 
 /// Save the normalized depth (see [`depth_image_u8`]) as PNG, atomically.
 pub fn save_depth_png(path: &Path, raster: &Raster) -> Result<()> {
-    let img = depth_image_u8(raster);
-    write_png_atomic(
-        path,
-        img.as_raw(),
-        img.width(),
-        img.height(),
-        image::ExtendedColorType::L8,
-    )
+    write_image_png_atomic(path, &depth_image_u8(raster))
+}
+
+/// [`write_png_atomic`] of an 8-bit image (its colour type from its pixel type).
+fn write_image_png_atomic<P>(path: &Path, img: &image::ImageBuffer<P, Vec<u8>>) -> Result<()>
+where
+    P: image::Pixel<Subpixel = u8> + image::PixelWithColorType,
+{
+    write_png_atomic(path, img.as_raw(), img.width(), img.height(), P::COLOR_TYPE)
 }
 
 /// Encode `pixels` as PNG and write them to `path` atomically: the bytes go to a

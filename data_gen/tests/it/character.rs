@@ -44,6 +44,12 @@ fn small(pose: Option<Pose>) -> CharacterConfig {
     }
 }
 
+/// The average body as a character on the Mixamo rig.
+fn default_mixamo_character(cfg: &CharacterConfig) -> anyhow::Result<Mesh> {
+    let m = model();
+    template_character(m, &ShapeParams::default(), &m.mixamo, cfg)
+}
+
 #[test]
 fn rest_character_carries_uvs_texture_and_a_normalised_skin() {
     let m = model();
@@ -209,14 +215,7 @@ fn mixamo_joints_follow_the_posed_body() {
 
 #[test]
 fn glb_round_trip_keeps_uvs_texture_and_skin() {
-    let m = model();
-    let c = template_character(
-        m,
-        &ShapeParams::default(),
-        &m.mixamo,
-        &small(Some(bent_pose())),
-    )
-    .unwrap();
+    let c = default_mixamo_character(&small(Some(bent_pose()))).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("character.glb");
     stablescore_mesh::io::save(&path, &c).unwrap();
@@ -261,16 +260,10 @@ fn glb_round_trip_keeps_uvs_texture_and_skin() {
 
 #[test]
 fn bad_texture_size_is_an_error() {
-    let m = model();
-    let e = template_character(
-        m,
-        &ShapeParams::default(),
-        &m.mixamo,
-        &CharacterConfig {
-            texture_size: 0,
-            ..CharacterConfig::default()
-        },
-    )
+    let e = default_mixamo_character(&CharacterConfig {
+        texture_size: 0,
+        ..CharacterConfig::default()
+    })
     .unwrap_err();
     assert!(e.to_string().contains("texture size"), "{e}");
 }

@@ -102,20 +102,10 @@ fn decimated_noniso_pair_has_close_gt() {
     assert!(p.source.uv.is_none());
     // Decimated vertices are original ones: find each source vertex's template index, whose
     // true target point is the base target's vertex of that index.
-    let index: HashMap<[u64; 3], usize> = base
-        .source
-        .v
-        .iter()
-        .enumerate()
-        .map(|(i, &v)| (key(v), i))
-        .collect();
-    let target_index: HashMap<[u64; 3], usize> = base
-        .target
-        .v
-        .iter()
-        .enumerate()
-        .map(|(i, &v)| (key(v), i))
-        .collect();
+    let index_of = |v: &[DVec3]| -> HashMap<[u64; 3], usize> {
+        v.iter().enumerate().map(|(i, &p)| (key(p), i)).collect()
+    };
+    let (index, target_index) = (index_of(&base.source.v), index_of(&base.target.v));
     assert!(
         p.target
             .v

@@ -96,40 +96,27 @@ fn macro_parameters_change_the_body_as_named() {
     };
     let volume = |p: &ShapeParams| signed_volume(&m.instance(p, &Pose::rest()).rest, &m.faces);
     let base = ShapeParams::default();
-    let male = ShapeParams {
-        gender: 1.0,
-        ..base.clone()
+    // `base` with some settings changed.
+    let with = |edit: fn(&mut ShapeParams)| {
+        let mut s = base.clone();
+        edit(&mut s);
+        s
     };
-    let female = ShapeParams {
-        gender: 0.0,
-        ..base.clone()
-    };
+    let male = with(|s| s.gender = 1.0);
+    let female = with(|s| s.gender = 0.0);
     assert!(height(&male) > height(&female) + 0.08);
-    let child = ShapeParams {
-        age: 0.1,
-        ..base.clone()
-    };
+    let child = with(|s| s.age = 0.1);
     assert!(height(&child) < 1.4, "child {}", height(&child));
-    let tall = ShapeParams {
-        height: 1.0,
-        ..base.clone()
-    };
-    let short = ShapeParams {
-        height: 0.0,
-        ..base.clone()
-    };
+    let tall = with(|s| s.height = 1.0);
+    let short = with(|s| s.height = 0.0);
     assert!(height(&tall) > height(&base) + 0.05 && height(&short) < height(&base) - 0.05);
     // MakeHuman's fat look is max weight with low muscle (max weight with average muscle
     // is a heavier build, only ~10% more volume).
-    let heavy = ShapeParams {
-        weight: 1.0,
-        muscle: 0.1,
-        ..base.clone()
-    };
-    let light = ShapeParams {
-        weight: 0.0,
-        ..base.clone()
-    };
+    let heavy = with(|s| {
+        s.weight = 1.0;
+        s.muscle = 0.1;
+    });
+    let light = with(|s| s.weight = 0.0);
     assert!(
         volume(&heavy) > 1.2 * volume(&base),
         "{} {}",
@@ -142,8 +129,7 @@ fn macro_parameters_change_the_body_as_named() {
         let i = m.instance(p, &Pose::rest());
         posed_head(m, &i, "lowerarm01.L").distance(posed_head(m, &i, "upperarm01.L"))
     };
-    let mut long = base.clone();
-    long.local.upperarm_length = 1.0;
+    let long = with(|s| s.local.upperarm_length = 1.0);
     assert!(arm_len(&long) > arm_len(&base) + 0.02);
     // Head scale grows the head (distance head joint to top of the skull).
     let head_size = |p: &ShapeParams| {
@@ -151,8 +137,7 @@ fn macro_parameters_change_the_body_as_named() {
         let top = i.rest.iter().map(|v| v.y).fold(f32::MIN, f32::max);
         top - posed_head(m, &i, "head").y
     };
-    let mut big = base.clone();
-    big.local.head_scale = 1.5;
+    let big = with(|s| s.local.head_scale = 1.5);
     assert!(head_size(&big) > 1.1 * head_size(&base));
 }
 

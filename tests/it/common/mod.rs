@@ -20,3 +20,31 @@ pub fn ok(out: &Output) -> String {
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
+
+/// A path as a command-line argument.
+pub fn s(p: &std::path::Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// The JSON file at `path` (as a [`serde_json::Value`] or any other type it holds).
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> T {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// `gen-pairs --out PAIRS --n 1 --seed 3 --character --texture-size SIZE`, which must
+/// succeed; returns the pair's folder `PAIRS/pair_000`.
+pub fn gen_character_pair(pairs: &std::path::Path, texture_size: &str) -> std::path::PathBuf {
+    ok(&run(&[
+        "gen-pairs",
+        "--out",
+        s(pairs),
+        "--n",
+        "1",
+        "--seed",
+        "3",
+        "--character",
+        "--texture-size",
+        texture_size,
+    ]));
+    pairs.join("pair_000")
+}

@@ -96,6 +96,29 @@ fn small_preview() -> Option<PreviewConfig> {
     })
 }
 
+/// A texture job from the scene's GLB source to its target through `corr` into `out`,
+/// baking `size` x `size` texels dilated by `dilate`, without vertex colours or preview.
+fn texture_job(
+    s: &Scene,
+    corr: &Path,
+    direction: Direction,
+    out: &Path,
+    size: u32,
+    dilate: u32,
+) -> TextureJob {
+    TextureJob {
+        inputs: Default::default(),
+        source: s.source_glb.clone(),
+        target: s.target.clone(),
+        corr: corr.to_path_buf(),
+        direction,
+        out: out.to_path_buf(),
+        bake: BakeConfig { size, dilate },
+        vertex_colors: false,
+        preview: None,
+    }
+}
+
 fn assert_files(files: &[PathBuf]) {
     for f in files {
         assert!(f.exists(), "{} was not written", f.display());
@@ -144,18 +167,8 @@ fn texture_jobs_bake_both_ways() {
     let s = scene();
     let out = s.root.join("tex");
     let res = TextureJob {
-        inputs: Default::default(),
-        source: s.source_glb.clone(),
-        target: s.target.clone(),
-        corr: s.corr.clone(),
-        direction: Direction::ToSource,
-        out: out.clone(),
-        bake: BakeConfig {
-            size: 128,
-            dilate: 2,
-        },
-        vertex_colors: false,
         preview: small_preview(),
+        ..texture_job(&s, &s.corr, Direction::ToSource, &out, 128, 2)
     }
     .run()
     .unwrap();
@@ -170,22 +183,9 @@ fn texture_jobs_bake_both_ways() {
     let (left, right) = (tex.get_pixel(20, 64).0[0], tex.get_pixel(108, 64).0[0]);
     assert!(right as i32 - left as i32 > 100, "{left} {right}");
 
-    let res = TextureJob {
-        inputs: Default::default(),
-        source: s.source_glb.clone(),
-        target: s.target.clone(),
-        corr: s.corr_back.clone(),
-        direction: Direction::ToTarget,
-        out: out.clone(),
-        bake: BakeConfig {
-            size: 64,
-            dilate: 2,
-        },
-        vertex_colors: false,
-        preview: None,
-    }
-    .run()
-    .unwrap();
+    let res = texture_job(&s, &s.corr_back, Direction::ToTarget, &out, 64, 2)
+        .run()
+        .unwrap();
     assert_files(&res.files);
     assert!(out.join("target_textured.glb").exists());
 }
@@ -195,18 +195,9 @@ fn texture_job_errors_name_the_files() {
     let s = scene();
     let out = s.root.join("tex_err");
     let job = |corr: &Path, direction, target: &Path, vertex_colors| TextureJob {
-        inputs: Default::default(),
-        source: s.source_glb.clone(),
         target: target.to_path_buf(),
-        corr: corr.to_path_buf(),
-        direction,
-        out: out.clone(),
-        bake: BakeConfig {
-            size: 32,
-            dilate: 1,
-        },
         vertex_colors,
-        preview: None,
+        ..texture_job(&s, corr, direction, &out, 32, 1)
     };
     // The wrong correspondence file for the direction.
     let e = job(&s.corr, Direction::ToTarget, &s.target, false)

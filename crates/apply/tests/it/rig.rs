@@ -6,7 +6,7 @@ use stablescore_apply::rig::{
     rig_registered, rig_target, skin_vertices, transfer_weights,
 };
 use stablescore_apply::{ApplyError, Correspondence, Role};
-use stablescore_mesh::{Mesh, io};
+use stablescore_mesh::{Mesh, Skin, io};
 
 use common::{LENGTH, arm_weights, max_abs_diff, rigged_arm};
 
@@ -27,6 +27,16 @@ fn elbow_quarter_turn() -> Vec<(usize, DMat3)> {
     vec![(1, DMat3::from_rotation_x(QUARTER))]
 }
 
+/// Skins `v` with the joint matrices `posed` (the elbow quarter turn) and asserts that
+/// the result is the hand-computed pose within `tol`; returns it.
+fn assert_hand_posed(v: &[DVec3], skin: &Skin, posed: &[DMat4], tol: f64) -> Vec<DVec3> {
+    let got = skin_vertices(v, skin, posed);
+    let want: Vec<DVec3> = v.iter().map(|&p| hand_pose(p)).collect();
+    let err = max_abs_diff(&got, &want);
+    assert!(err < tol, "{err}");
+    got
+}
+
 #[test]
 fn lbs_with_one_rotated_joint_matches_hand_computation() {
     let arm = rigged_arm(12, 8);
@@ -38,13 +48,7 @@ fn lbs_with_one_rotated_joint_matches_hand_computation() {
         (wrist - DVec3::new(0.0, -LENGTH / 2.0, LENGTH / 2.0)).length() < 1e-12,
         "{wrist}"
     );
-    let got = skin_vertices(&arm.v, skin, &posed);
-    let want: Vec<DVec3> = arm.v.iter().map(|&p| hand_pose(p)).collect();
-    assert!(
-        max_abs_diff(&got, &want) < 1e-6,
-        "{}",
-        max_abs_diff(&got, &want)
-    );
+    let got = assert_hand_posed(&arm.v, skin, &posed, 1e-6);
     // Some vertices really moved, and rest pose is the identity.
     assert!(max_abs_diff(&got, &arm.v) > 0.5);
     let rest = skin_vertices(&arm.v, skin, &rest_world(skin));
@@ -68,13 +72,7 @@ fn posing_the_written_glb_reproduces_hand_computed_lbs() {
     assert!(back.v.len() > arm.v.len());
     assert!(max_abs_diff(&back.v[..arm.v.len()], &arm.v) < 1e-6);
     let posed = pose_with_rotations(skin, &elbow_quarter_turn()).unwrap();
-    let got = skin_vertices(&back.v, skin, &posed);
-    let want: Vec<DVec3> = back.v.iter().map(|&p| hand_pose(p)).collect();
-    assert!(
-        max_abs_diff(&got, &want) < 1e-5,
-        "{}",
-        max_abs_diff(&got, &want)
-    );
+    assert_hand_posed(&back.v, skin, &posed, 1e-5);
 }
 
 fn affine() -> (DMat3, DVec3) {
@@ -90,14 +88,16 @@ fn affine() -> (DMat3, DVec3) {
     (rot * stretch, DVec3::new(0.4, -1.0, 2.5))
 }
 
+/// `mesh` (geometry only) moved by `p -> m p + t`.
+fn affine_copy(mesh: &Mesh, m: DMat3, t: DVec3) -> Mesh {
+    Mesh::new(mesh.v.iter().map(|&p| m * p + t).collect(), mesh.f.clone())
+}
+
 #[test]
 fn joints_move_exactly_with_an_affine_deformation() {
     let source = rigged_arm(16, 8);
     let (m, t) = affine();
-    let registered = Mesh::new(
-        source.v.iter().map(|&p| m * p + t).collect(),
-        source.f.clone(),
-    );
+    let registered = affine_copy(&source, m, t);
     for rotate_frames in [true, false] {
         let config = RigTransferConfig {
             rotate_frames,
@@ -247,16 +247,10 @@ fn top_four_weights_are_kept_and_renormalised() {
 fn rig_glbs_round_trip_skin_joints_and_weights() {
     let source = rigged_arm(16, 8);
     let (m, t) = affine();
-    let registered = Mesh::new(
-        source.v.iter().map(|&p| m * p + t).collect(),
-        source.f.clone(),
-    );
+    let registered = affine_copy(&source, m, t);
     let (rigged, refit) =
         rig_registered(&source, &registered, &RigTransferConfig::default()).unwrap();
-    let target = Mesh::new(
-        common::arm(24, 10).v.iter().map(|&p| m * p + t).collect(),
-        common::arm(24, 10).f,
-    );
+    let target = affine_copy(&common::arm(24, 10), m, t);
     let corr = Correspondence::from_closest_points(&target.v, &registered).unwrap();
     let rigged_target = rig_target(&target, &refit.skin, &registered.f, &corr).unwrap();
     let dir = tempfile::tempdir().unwrap();

@@ -41,6 +41,17 @@ fn mean_abs_error(a: &image::RgbaImage, b: &image::RgbaImage, texels: &[usize]) 
     acc / texels.len().max(1) as f64
 }
 
+/// [`bake_texture`] into a `size` x `size` texture dilated by `dilate` texels; must succeed.
+fn bake(
+    receiver: &Mesh,
+    donor: &Mesh,
+    corr: &Correspondence,
+    size: u32,
+    dilate: u32,
+) -> stablescore_apply::texture::BakeResult {
+    bake_texture(receiver, donor, corr, &BakeConfig { size, dilate }).unwrap()
+}
+
 #[test]
 fn re_export_reproduces_source_texels_exactly() {
     let source = common::rigged_arm(12, 4);
@@ -108,16 +119,7 @@ fn baking_from_same_mesh_with_other_texture_reproduces_it() {
     // Identity correspondence: corners map to different donor faces, so every texel
     // takes the projection path.
     let corr = Correspondence::identity(&receiver);
-    let baked = bake_texture(
-        &receiver,
-        &donor,
-        &corr,
-        &BakeConfig {
-            size: 128,
-            dilate: 3,
-        },
-    )
-    .unwrap();
+    let baked = bake(&receiver, &donor, &corr, 128, 3);
     assert!(
         baked.n_covered() > 128 * 128 / 2,
         "covered {}",
@@ -132,16 +134,7 @@ fn baking_from_same_mesh_with_other_texture_reproduces_it() {
     // With the exact path: corner correspondences on the receiver's own faces.
     let checker = common::checker(128, 8);
     donor.texture = Some(checker.clone());
-    let baked = bake_texture(
-        &receiver,
-        &donor,
-        &corr,
-        &BakeConfig {
-            size: 128,
-            dilate: 3,
-        },
-    )
-    .unwrap();
+    let baked = bake(&receiver, &donor, &corr, 128, 3);
     let err = mean_abs_error(&baked.image, &checker, &inside);
     eprintln!("same-mesh checker bake: mean abs error {err}");
     assert!(err < 0.5, "checker mean abs error {err}");
@@ -165,16 +158,7 @@ fn baking_through_a_deformation_and_a_different_topology() {
         .map(|p| DVec3::new(p.x, p.y, 1.5 * p.z))
         .collect();
     let corr = Correspondence::from_closest_points(&deformed, &donor).unwrap();
-    let baked = bake_texture(
-        &receiver,
-        &donor,
-        &corr,
-        &BakeConfig {
-            size: 256,
-            dilate: 4,
-        },
-    )
-    .unwrap();
+    let baked = bake(&receiver, &donor, &corr, 256, 4);
     let inside = interior(&baked.coverage, 256, 256);
     let err = mean_abs_error(&baked.image, &tex, &inside);
     // The facets differ (24 vs 48 segments), so u shifts slightly between them.
@@ -245,22 +229,21 @@ fn vertex_colours_transfer_through_identity() {
     }
 }
 
+/// Asserts that `e` says that the input of `role` lacks something.
+fn assert_missing(e: &ApplyError, role: Role) {
+    assert!(
+        matches!(e, ApplyError::Missing { role: r, .. } if *r == role),
+        "{e}"
+    );
+}
+
 #[test]
 fn bad_inputs_say_what_is_missing() {
     let receiver = common::arm(8, 3);
     let donor = common::arm(8, 3); // no texture, no colours
     let corr = Correspondence::identity(&receiver);
     let e = bake_texture(&receiver, &donor, &corr, &BakeConfig::default()).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            ApplyError::Missing {
-                role: Role::Donor,
-                ..
-            }
-        ),
-        "{e}"
-    );
+    assert_missing(&e, Role::Donor);
     let e = e
         .name_file(Role::Donor, std::path::Path::new("t.obj"))
         .to_string();
@@ -270,16 +253,7 @@ fn bad_inputs_say_what_is_missing() {
     let mut textured = common::arm(8, 3);
     textured.texture = Some(common::checker(16, 4));
     let e = bake_texture(&no_uv, &textured, &corr, &BakeConfig::default()).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            ApplyError::Missing {
-                role: Role::Receiver,
-                ..
-            }
-        ),
-        "{e}"
-    );
+    assert_missing(&e, Role::Receiver);
     assert!(e.to_string().contains("UV coordinates"));
 
     let short = Correspondence {
@@ -341,16 +315,7 @@ fn corners_on_one_donor_face_use_exact_barycentrics() {
     let tex = common::gradient(256);
     donor.texture = Some(tex.clone());
     let corr = Correspondence::from_closest_points(&receiver.v, &donor).unwrap();
-    let baked = bake_texture(
-        &receiver,
-        &donor,
-        &corr,
-        &BakeConfig {
-            size: 32,
-            dilate: 0,
-        },
-    )
-    .unwrap();
+    let baked = bake(&receiver, &donor, &corr, 32, 0);
     assert_eq!(baked.n_covered(), 32 * 32);
     assert_eq!(baked.n_same_face, 32 * 32);
     let mut worst = 0.0f64;

@@ -28,26 +28,9 @@ fn fresh(device: &Device) -> FoundationModel {
     .unwrap()
 }
 
+/// A shaded disc of radius `r` centred at `(cx, n / 2)` on an `n x n` view.
 fn disc(n: usize, cx: f32, r: f32) -> ViewImage {
-    let mut v = ViewImage {
-        width: n,
-        height: n,
-        pixels: vec![[0.0; 3]; n * n],
-        mask: vec![false; n * n],
-    };
-    for y in 0..n {
-        for x in 0..n {
-            let (u, w) = (
-                (x as f32 + 0.5 - cx) / r,
-                (y as f32 + 0.5 - n as f32 / 2.0) / r,
-            );
-            if u * u + w * w < 1.0 {
-                v.pixels[y * n + x] = [u, -w, (1.0 - u * u - w * w).sqrt()];
-                v.mask[y * n + x] = true;
-            }
-        }
-    }
-    v
+    crate::common::view::ellipse_view(n, [cx, n as f32 / 2.0], [r, r], 0.5)
 }
 
 fn embeddings(m: &FoundationModel, views: &[&ViewImage], device: &Device) -> Vec<f32> {

@@ -20,6 +20,24 @@ fn load_err(dir: &Path) -> String {
     }
 }
 
+/// The load error of `tensors` (as f32) with the fixture's config edited by `edit`,
+/// written as `root/name`.
+fn checkpoint_err(
+    root: &Path,
+    name: &str,
+    tensors: &[common::Entry],
+    edit: impl FnOnce(&mut serde_json::Value),
+) -> String {
+    load_err(&write_checkpoint(root, name, tensors, Dtype::F32, edit))
+}
+
+/// Asserts that `err` holds every one of `parts`.
+fn assert_names(err: &str, parts: &[&str]) {
+    for part in parts {
+        assert!(err.contains(part), "no {part:?} in: {err}");
+    }
+}
+
 #[test]
 fn a_rewritten_copy_loads_with_the_same_fingerprint() {
     let tmp = tempfile::tempdir().unwrap();
@@ -50,12 +68,13 @@ fn missing_tensor_is_named() {
     let tmp = tempfile::tempdir().unwrap();
     let mut t = fixture_tensors();
     t.retain(|e| e.0 != "encoder.layer.2.attention.attention.value.bias");
-    let dir = write_checkpoint(tmp.path(), "missing", &t, Dtype::F32, |_| {});
-    let err = load_err(&dir);
-    assert!(
-        err.contains("missing tensor `encoder.layer.2.attention.attention.value.bias`")
-            && err.contains("model.safetensors"),
-        "{err}"
+    let err = checkpoint_err(tmp.path(), "missing", &t, |_| {});
+    assert_names(
+        &err,
+        &[
+            "missing tensor `encoder.layer.2.attention.attention.value.bias`",
+            "model.safetensors",
+        ],
     );
 }
 
@@ -69,13 +88,10 @@ fn wrong_shape_is_named_with_both_shapes() {
         .unwrap();
     // [192, 48] stored as [48, 192]: same element count, wrong layout.
     e.1 = vec![48, 192];
-    let dir = write_checkpoint(tmp.path(), "shape", &t, Dtype::F32, |_| {});
-    let err = load_err(&dir);
-    assert!(
-        err.contains("`encoder.layer.0.mlp.fc1.weight`")
-            && err.contains("[48, 192]")
-            && err.contains("[192, 48]"),
-        "{err}"
+    let err = checkpoint_err(tmp.path(), "shape", &t, |_| {});
+    assert_names(
+        &err,
+        &["`encoder.layer.0.mlp.fc1.weight`", "[48, 192]", "[192, 48]"],
     );
 }
 
@@ -92,12 +108,8 @@ fn extra_tensor_is_named_but_the_mask_token_is_accepted() {
         vec![48],
         vec![1.0; 48],
     ));
-    let dir = write_checkpoint(tmp.path(), "extra", &t, Dtype::F32, |_| {});
-    let err = load_err(&dir);
-    assert!(
-        err.contains("unexpected") && err.contains("encoder.layer.3.norm1.weight"),
-        "{err}"
-    );
+    let err = checkpoint_err(tmp.path(), "extra", &t, |_| {});
+    assert_names(&err, &["unexpected", "encoder.layer.3.norm1.weight"]);
     // Without the mask token the file is still complete.
     let mut t = fixture_tensors();
     t.retain(|e| e.0 != "embeddings.mask_token");
@@ -109,29 +121,19 @@ fn extra_tensor_is_named_but_the_mask_token_is_accepted() {
 fn bad_configs_are_refused_with_the_reason() {
     let tmp = tempfile::tempdir().unwrap();
     let t = fixture_tensors();
-    let dir = write_checkpoint(tmp.path(), "swiglu", &t, Dtype::F32, |c| {
+    let err = checkpoint_err(tmp.path(), "swiglu", &t, |c| {
         c["use_swiglu_ffn"] = true.into()
     });
-    let err = load_err(&dir);
-    assert!(
-        err.contains("SwiGLU") && err.contains("config.json"),
-        "{err}"
-    );
-    let dir = write_checkpoint(tmp.path(), "act", &t, Dtype::F32, |c| {
-        c["hidden_act"] = "silu".into()
-    });
-    assert!(load_err(&dir).contains("silu"));
+    assert_names(&err, &["SwiGLU", "config.json"]);
+    let err = checkpoint_err(tmp.path(), "act", &t, |c| c["hidden_act"] = "silu".into());
+    assert!(err.contains("silu"), "{err}");
     // A config with more layers than the weights: the first absent block is named.
-    let dir = write_checkpoint(tmp.path(), "layers", &t, Dtype::F32, |c| {
+    let err = checkpoint_err(tmp.path(), "layers", &t, |c| {
         c["num_hidden_layers"] = 4.into()
     });
-    let err = load_err(&dir);
     assert!(err.contains("missing tensor `encoder.layer.3."), "{err}");
     // Hidden size disagreeing with the weights.
-    let dir = write_checkpoint(tmp.path(), "hidden", &t, Dtype::F32, |c| {
-        c["hidden_size"] = 96.into()
-    });
-    let err = load_err(&dir);
+    let err = checkpoint_err(tmp.path(), "hidden", &t, |c| c["hidden_size"] = 96.into());
     assert!(err.contains("has shape") && err.contains("96"), "{err}");
     // Not JSON / no weights.
     let dir = tmp.path().join("garbage");
@@ -140,10 +142,7 @@ fn bad_configs_are_refused_with_the_reason() {
     std::fs::write(dir.join("model.safetensors"), [0u8; 4]).unwrap();
     assert!(load_err(&dir).contains("config.json"));
     let err = load_err(&tmp.path().join("nowhere"));
-    assert!(
-        err.contains("config.json") && err.contains("not found"),
-        "{err}"
-    );
+    assert_names(&err, &["config.json", "not found"]);
 }
 
 #[test]

@@ -407,3 +407,157 @@ impl ReadWatch {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------
+// Running the cases.
+
+/// The value of the environment variable `name` (`STABLESCORE_FUZZ_CASES`,
+/// `STABLESCORE_FUZZ_SEED`), or `default` when it is unset or does not parse.
+pub fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
+}
+
+/// The number of cases and the seed of a run: `STABLESCORE_FUZZ_CASES` and
+/// `STABLESCORE_FUZZ_SEED`, or the defaults.
+pub fn cases_and_seed(cases: usize, seed: u64) -> (usize, u64) {
+    (
+        env_or("STABLESCORE_FUZZ_CASES", cases),
+        env_or("STABLESCORE_FUZZ_SEED", seed),
+    )
+}
+
+/// Prints `{summary} in {seconds} s, {n} failing` and the first `shown` failures.
+pub fn report(summary: &str, start: std::time::Instant, failures: &[String], shown: usize) {
+    eprintln!(
+        "{summary} in {:.2} s, {} failing",
+        start.elapsed().as_secs_f64(),
+        failures.len()
+    );
+    for f in failures.iter().take(shown) {
+        eprintln!("  {f}");
+    }
+}
+
+/// The tally of a reader's fuzz run: accepted inputs and failures (a panic, or an error
+/// that does not name the file it is about).
+pub struct Tally {
+    pub n_ok: usize,
+    pub failures: Vec<String>,
+    start: std::time::Instant,
+}
+
+impl Default for Tally {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Tally {
+    pub fn new() -> Self {
+        Self {
+            n_ok: 0,
+            failures: Vec::new(),
+            start: std::time::Instant::now(),
+        }
+    }
+
+    /// Runs one case: `parse` must give `Ok` (counted and returned) or an error whose
+    /// message holds `file`, and must not panic. `label` names the case in failures;
+    /// `input` gives the text shown for a panic.
+    pub fn case<T>(
+        &mut self,
+        label: &str,
+        file: &str,
+        input: impl FnOnce() -> String,
+        parse: impl FnOnce() -> Result<T, String>,
+    ) -> Option<T> {
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(parse)) {
+            Ok(Ok(v)) => {
+                self.n_ok += 1;
+                Some(v)
+            }
+            Ok(Err(msg)) => {
+                if !msg.contains(file) {
+                    self.failures
+                        .push(format!("{label}: error without the file: {msg}"));
+                }
+                None
+            }
+            Err(_) => {
+                self.failures
+                    .push(format!("{label}: panic on\n{}", input()));
+                None
+            }
+        }
+    }
+
+    /// Prints the summary of `name`'s `cases` and the first failures, and asserts that
+    /// there were none.
+    pub fn finish(&self, name: &str, cases: usize) {
+        report(
+            &format!("{name}: {cases} cases, {} accepted,", self.n_ok),
+            self.start,
+            &self.failures,
+            10,
+        );
+        assert!(
+            self.failures.is_empty(),
+            "{} failing cases",
+            self.failures.len()
+        );
+    }
+}
+
+/// Fuzzes a TOML reader with mutations of `text` (TOML-aware ones on even cases, line
+/// and byte ones on odd cases): `parse(input, "fuzz.toml")` must give `Ok` or an error
+/// naming `fuzz.toml`, never panic. Returns the tally (already checked for failures).
+pub fn fuzz_toml_text<T, E: std::fmt::Display>(
+    name: &str,
+    text: &str,
+    cases: usize,
+    seed: u64,
+    parse: impl Fn(&str, &str) -> Result<T, E>,
+) -> Tally {
+    let mut rng = Rng::new(seed);
+    let mut tally = Tally::new();
+    for i in 0..cases {
+        let (data, what) = if i % 2 == 0 {
+            mutate_toml(&mut rng, text.as_bytes())
+        } else {
+            mutate(&mut rng, text.as_bytes(), true)
+        };
+        let input = String::from_utf8_lossy(&data).into_owned();
+        tally.case(
+            &format!("case {i} ({what})"),
+            "fuzz.toml",
+            || input.clone(),
+            || parse(&input, "fuzz.toml").map_err(|e| e.to_string()),
+        );
+    }
+    tally.finish(name, cases);
+    tally
+}
+
+/// [`fuzz_toml_text`] on the shipped `configs/{file}` (which must load as is): at least
+/// one mutated `what` must be accepted, else the mutations are too coarse.
+pub fn fuzz_shipped_toml<T, E: std::fmt::Display>(
+    name: &str,
+    file: &str,
+    what: &str,
+    (cases, seed): (usize, u64),
+    parse: impl Fn(&str, &str) -> Result<T, E>,
+) {
+    let path = format!("{}/../../configs/{file}", env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("configs/{file}: {e}"));
+    if let Err(e) = parse(&text, file) {
+        panic!("the shipped {what} loads: {e}");
+    }
+    let tally = fuzz_toml_text(name, &text, cases, seed, parse);
+    assert!(
+        tally.n_ok > 0,
+        "no mutated {what} was accepted: the mutations are too coarse"
+    );
+}

@@ -1,18 +1,10 @@
 //! BVH closest point (Voronoi regions by hand, brute force) and ray casting.
 
 use glam::DVec3;
+
+use crate::common::lcg;
 use stablescore_mesh::bvh::{Bvh, closest_point_triangle, ray_triangle};
 use stablescore_mesh::ops::{self, primitives};
-
-fn lcg(seed: u64) -> impl FnMut() -> f64 {
-    let mut s = seed;
-    move || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (s >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-    }
-}
 
 fn close(a: DVec3, b: DVec3) -> bool {
     (a - b).length() < 1e-12

@@ -145,22 +145,9 @@ fn weld_map_finds_pairs_across_cell_boundaries() {
     assert_eq!(reps, vec![0, 2]);
 }
 
-/// An `n x n` grid of quads (two triangles each) in the plane z = 0.
+/// An `n x n` grid of quads (two triangles each) in the plane z = 0, unit spacing.
 fn grid(n: u32) -> Mesh {
-    let mut v = Vec::new();
-    for j in 0..=n {
-        for i in 0..=n {
-            v.push(DVec3::new(i as f64, j as f64, 0.0));
-        }
-    }
-    let id = |i: u32, j: u32| j * (n + 1) + i;
-    let mut f = Vec::new();
-    for j in 0..n {
-        for i in 0..n {
-            f.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
-            f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
-        }
-    }
+    let (v, f) = stablescore_mesh::ops::primitives::grid(n as usize + 1, n as usize + 1, 1.0, 1.0);
     Mesh::new(v, f)
 }
 

@@ -5,21 +5,15 @@ use glam::DVec3;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::{connected_components, topology_report};
 use stablescore_mesh::decimate::{DecimateOptions, decimate};
+
+use crate::common::decimate_to;
 use stablescore_mesh::ops::primitives::{grid, icosphere};
 use stablescore_mesh::ops::{edges, face_areas};
 
 #[test]
 fn sphere_stays_a_closed_sphere_within_budget() {
     let (v, f) = icosphere(4); // 5120 faces
-    let d = decimate(
-        &v,
-        &f,
-        &DecimateOptions {
-            target_faces: 800,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let d = decimate_to(&v, &f, 800);
     assert!(
         d.faces.len() <= 800 && d.faces.len() >= 700,
         "{}",
@@ -60,15 +54,7 @@ fn open_grid_keeps_its_border_and_components_survive() {
     v2.extend(sv.iter().map(|p| *p * 0.1 + DVec3::new(2.0, 0.0, 0.0)));
     let mut f2 = f.clone();
     f2.extend(sf.iter().map(|t| t.map(|i| i + off)));
-    let d = decimate(
-        &v2,
-        &f2,
-        &DecimateOptions {
-            target_faces: 300,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let d = decimate_to(&v2, &f2, 300);
     let border: Vec<u32> = (0..900u32)
         .filter(|&i| {
             let p = v[i as usize];

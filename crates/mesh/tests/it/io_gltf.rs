@@ -277,28 +277,15 @@ fn glb_binary_chunk_is_used() {
         "nodes": [{{"mesh": 0}}], "scenes": [{{"nodes": [0]}}]}}"#,
         accessors_json()
     );
-    let mut jb = json.into_bytes();
-    while jb.len() % 4 != 0 {
-        jb.push(b' ');
-    }
-    let bin = triangle_blob();
-    let total = 12 + 8 + jb.len() + 8 + bin.len();
-    let mut glb = Vec::new();
-    glb.extend_from_slice(b"glTF");
-    glb.extend_from_slice(&2u32.to_le_bytes());
-    glb.extend_from_slice(&(total as u32).to_le_bytes());
-    glb.extend_from_slice(&(jb.len() as u32).to_le_bytes());
-    glb.extend_from_slice(b"JSON");
-    glb.extend_from_slice(&jb);
-    glb.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-    glb.extend_from_slice(b"BIN\0");
-    glb.extend_from_slice(&bin);
+    let glb = crate::common::glb(json, &triangle_blob());
+    // The padded JSON chunk's length.
+    let json_len = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
     let m = parse_gltf(&glb, None).unwrap();
     assert_eq!(m.n_faces(), 1);
     assert_eq!(m.v[2], DVec3::Y);
     // Dropping the BIN chunk: the buffer has no data.
-    let mut no_bin = glb[..12 + 8 + jb.len()].to_vec();
-    no_bin[8..12].copy_from_slice(&((12 + 8 + jb.len()) as u32).to_le_bytes());
+    let mut no_bin = glb[..12 + 8 + json_len].to_vec();
+    no_bin[8..12].copy_from_slice(&((12 + 8 + json_len) as u32).to_le_bytes());
     let err = parse_gltf(&no_bin, None).unwrap_err();
     assert!(matches!(err.kind, MeshErrorKind::Invalid(_)), "{err}");
 }

@@ -90,20 +90,27 @@ impl Glb {
             .unwrap_or_else(|| panic!("no {name} attribute")) as usize
     }
 
-    fn f32s(&self, a: usize) -> Vec<f32> {
-        assert_eq!(self.json["accessors"][a]["componentType"], 5126);
+    /// The components of accessor `a`, which must be of `component_type`, decoded from
+    /// `N` little-endian bytes each.
+    fn components<T, const N: usize>(
+        &self,
+        a: usize,
+        component_type: u32,
+        decode: fn([u8; N]) -> T,
+    ) -> Vec<T> {
+        assert_eq!(self.json["accessors"][a]["componentType"], component_type);
         self.accessor_bytes(a)
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+            .chunks_exact(N)
+            .map(|b| decode(b.try_into().unwrap()))
             .collect()
     }
 
+    fn f32s(&self, a: usize) -> Vec<f32> {
+        self.components(a, 5126, f32::from_le_bytes)
+    }
+
     fn u16s(&self, a: usize) -> Vec<u16> {
-        assert_eq!(self.json["accessors"][a]["componentType"], 5123);
-        self.accessor_bytes(a)
-            .chunks_exact(2)
-            .map(|b| u16::from_le_bytes(b.try_into().unwrap()))
-            .collect()
+        self.components(a, 5123, u16::from_le_bytes)
     }
 
     /// `(JOINTS_0, WEIGHTS_0)` rows per written vertex.

@@ -149,22 +149,7 @@ fn glb_with_image(image_bytes: &[u8], mime: &str) -> Vec<u8> {
         image_bytes.len(),
         bin.len()
     );
-    let mut json = json.into_bytes();
-    while !json.len().is_multiple_of(4) {
-        json.push(b' ');
-    }
-    let total = 12 + 8 + json.len() + 8 + bin.len();
-    let mut out = Vec::with_capacity(total);
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&json);
-    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(&bin);
-    out
+    crate::common::glb(json, &bin)
 }
 
 #[test]
@@ -192,39 +177,38 @@ fn glb_with_a_jpeg_base_colour_loads_its_texture() {
     );
 }
 
-#[test]
-fn corrupt_or_missing_textures_warn_and_keep_the_geometry() {
+/// Loads an OBJ (in a new folder) whose material names the texture `name` holding
+/// `bytes`, which cannot be used: no texture, and one warning, naming the file. Returns
+/// the folder, the OBJ, the mesh and the warning.
+fn load_with_texture_file(
+    name: &str,
+    bytes: &[u8],
+) -> (tempfile::TempDir, std::path::PathBuf, Mesh, String) {
     let dir = tempfile::tempdir().unwrap();
-    // A file named .jpg holding garbage.
-    std::fs::write(
-        dir.path().join("broken.jpg"),
-        b"\xff\xd8\xff\xe0 not really a jpeg",
-    )
-    .unwrap();
-    let obj = write_obj_with_texture(dir.path(), "broken.jpg");
+    std::fs::write(dir.path().join(name), bytes).unwrap();
+    let obj = write_obj_with_texture(dir.path(), name);
     let (mesh, warnings) = io::load_with_warnings(&obj).unwrap();
-    assert_eq!(mesh.f.len(), 2);
-    assert!(mesh.uv.is_some());
     assert!(mesh.texture.is_none());
     assert_eq!(warnings.len(), 1, "{warnings:?}");
-    assert!(warnings[0].contains("broken.jpg"), "{}", warnings[0]);
-    assert!(warnings[0].contains("cannot be decoded"), "{}", warnings[0]);
-    assert!(warnings[0].contains("mesh.obj"), "{}", warnings[0]);
+    assert!(warnings[0].contains(name), "{}", warnings[0]);
+    let warning = warnings[0].clone();
+    (dir, obj, mesh, warning)
+}
+
+#[test]
+fn corrupt_or_missing_textures_warn_and_keep_the_geometry() {
+    // A file named .jpg holding garbage.
+    let (_dir, obj, mesh, warning) =
+        load_with_texture_file("broken.jpg", b"\xff\xd8\xff\xe0 not really a jpeg");
+    assert_eq!(mesh.f.len(), 2);
+    assert!(mesh.uv.is_some());
+    assert!(warning.contains("cannot be decoded"), "{warning}");
+    assert!(warning.contains("mesh.obj"), "{warning}");
     // `load` prints it and succeeds.
     assert!(io::load(&obj).unwrap().texture.is_none());
 
     // An unsupported format (GIF is not built in).
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(
-        dir.path().join("t.gif"),
-        b"GIF89a\x01\x00\x01\x00\x00\x00\x00;",
-    )
-    .unwrap();
-    let obj = write_obj_with_texture(dir.path(), "t.gif");
-    let (mesh, warnings) = io::load_with_warnings(&obj).unwrap();
-    assert!(mesh.texture.is_none());
-    assert_eq!(warnings.len(), 1, "{warnings:?}");
-    assert!(warnings[0].contains("t.gif"), "{}", warnings[0]);
+    load_with_texture_file("t.gif", b"GIF89a\x01\x00\x01\x00\x00\x00\x00;");
 
     // A missing texture file and a missing material library.
     let dir = tempfile::tempdir().unwrap();
@@ -260,16 +244,8 @@ fn corrupt_or_missing_textures_warn_and_keep_the_geometry() {
     );
 
     // A texture file whose header claims a huge image is refused, not allocated.
-    let dir = tempfile::tempdir().unwrap();
     let mut bmp = encode(&blocks(8), ImageFormat::Bmp);
     bmp[18..22].copy_from_slice(&1_000_000i32.to_le_bytes()); // width
     bmp[22..26].copy_from_slice(&1_000_000i32.to_le_bytes()); // height
-    std::fs::write(dir.path().join("huge.bmp"), bmp).unwrap();
-    let obj = write_obj_with_texture(dir.path(), "huge.bmp");
-    let (mesh, warnings) = io::load_with_warnings(&obj).unwrap();
-    assert!(mesh.texture.is_none());
-    assert!(
-        warnings.len() == 1 && warnings[0].contains("huge.bmp"),
-        "{warnings:?}"
-    );
+    load_with_texture_file("huge.bmp", &bmp);
 }

@@ -3,6 +3,7 @@
 
 mod bvh_closest;
 mod clean_topology;
+mod common;
 mod decimate;
 #[path = "../fuzz_common/mod.rs"]
 mod fuzz_common;

@@ -2,18 +2,9 @@
 #![allow(clippy::needless_range_loop)] // matrix-index loops read like the formulas
 
 use glam::DVec3;
-use stablescore_mesh::ops::{self, primitives};
 
-/// Deterministic jitter in [-1, 1).
-fn lcg(seed: u64) -> impl FnMut() -> f64 {
-    let mut s = seed;
-    move || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (s >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-    }
-}
+use crate::common::lcg;
+use stablescore_mesh::ops::{self, primitives};
 
 /// Icosphere with vertices moved randomly by up to `amp` in each axis (irregular mesh).
 fn jittered_icosphere(subdiv: u32, amp: f64, seed: u64) -> (Vec<DVec3>, Vec<[u32; 3]>) {

@@ -9,7 +9,7 @@ use crate::fuzz_common;
 
 use std::path::Path;
 
-use fuzz_common::{Rng, hostile_path, mutate, mutate_toml};
+use fuzz_common::{Rng, Tally, cases_and_seed, hostile_path, mutate, mutate_toml};
 use stablescore_pipeline::batch_pairs::read_manifest;
 
 /// Whether `dir` lies inside `out`: lexically, and for its deepest existing ancestor
@@ -37,14 +37,7 @@ fn inside(dir: &Path, out: &Path) -> bool {
 
 #[test]
 fn fuzz_batch_manifests() {
-    let cases: usize = std::env::var("STABLESCORE_FUZZ_CASES")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(3000);
-    let seed: u64 = std::env::var("STABLESCORE_FUZZ_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(13);
+    let (cases, seed) = cases_and_seed(3000, 13);
     let tmp = tempfile::tempdir().expect("temp dir");
     let root = tmp.path();
     let out = root.join("out");
@@ -66,8 +59,7 @@ fn fuzz_batch_manifests() {
 "#;
     let toml = "[[pairs]]\nsource = \"a/source.obj\"\ntarget = \"b/t0.obj\"\nout = \"pair_a\"\n\n[[pairs]]\nsource = \"a/source.obj\"\ntarget = \"b/t1.obj\"\n";
     let mut rng = Rng::new(seed);
-    let (mut n_ok, mut failures) = (0usize, Vec::new());
-    let start = std::time::Instant::now();
+    let mut tally = Tally::new();
     for i in 0..cases {
         let toml_case = i % 2 == 1;
         let seed_text = if toml_case { toml } else { json };
@@ -101,39 +93,24 @@ fn fuzz_batch_manifests() {
         };
         let path = root.join(if toml_case { "m.toml" } else { "m.json" });
         std::fs::write(&path, &data).unwrap();
-        match std::panic::catch_unwind(|| read_manifest(&path, &out)) {
-            Ok(Ok(pairs)) => {
-                n_ok += 1;
-                for p in &pairs {
-                    if !inside(&p.dir, &out) {
-                        failures.push(format!(
-                            "case {i} ({what}): pair folder {} outside OUT",
-                            p.dir.display()
-                        ));
-                    }
-                }
+        let label = format!("case {i} ({what})");
+        let accepted = tally.case(
+            &label,
+            &path.display().to_string(),
+            || String::from_utf8_lossy(&data).into_owned(),
+            || read_manifest(&path, &out).map_err(|e| format!("{e:#}")),
+        );
+        for p in accepted.iter().flatten() {
+            if !inside(&p.dir, &out) {
+                tally.failures.push(format!(
+                    "{label}: pair folder {} outside OUT",
+                    p.dir.display()
+                ));
             }
-            Ok(Err(e)) => {
-                let msg = format!("{e:#}");
-                if !msg.contains(&path.display().to_string()) {
-                    failures.push(format!("case {i} ({what}): error without the file: {msg}"));
-                }
-            }
-            Err(_) => failures.push(format!(
-                "case {i} ({what}): panic on\n{}",
-                String::from_utf8_lossy(&data)
-            )),
         }
     }
-    eprintln!(
-        "fuzz_batch_manifests: {cases} cases in {:.2} s, {n_ok} accepted, {} failing",
-        start.elapsed().as_secs_f64(),
-        failures.len()
-    );
-    for f in failures.iter().take(10) {
-        eprintln!("  {f}");
-    }
-    assert!(failures.is_empty(), "{} failing cases", failures.len());
+    tally.finish("fuzz_batch_manifests", cases);
+    let n_ok = tally.n_ok;
     assert!(
         n_ok > cases / 20,
         "only {n_ok} manifests accepted: the mutations are too coarse"

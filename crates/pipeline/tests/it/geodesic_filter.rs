@@ -3,7 +3,9 @@
 //! matched to the other arm (the 2D model's typical confusion) lose that arm's matches.
 
 use glam::DVec3;
-use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
+use stablescore_data_gen::Pose;
+
+use crate::common::template_pair;
 use stablescore_mesh::knn::PointKnn;
 use stablescore_pipeline::consensus::flow_votes;
 use stablescore_pipeline::{GeodesicFilterConfig, OracleMap, geodesic_consistency, render_views};
@@ -12,15 +14,8 @@ use stablescore_render::{Raster, RigConfig, ViewRig, default_views};
 
 #[test]
 fn oracle_flows_pass_and_a_swapped_arm_is_dropped() {
-    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
     // Both in the T pose, so that the arms are clearly apart; the target is another body.
-    let src = model.mesh(&ShapeParams::default(), &Pose::t_pose());
-    let heavy = ShapeParams {
-        weight: 0.9,
-        height: 0.3,
-        ..ShapeParams::default()
-    };
-    let tgt = model.mesh(&heavy, &Pose::t_pose());
+    let (_, src, tgt) = template_pair(&Pose::t_pose(), &Pose::t_pose(), |s| s.height = 0.3);
     // Unit frames (area 1), as the pipeline registers them.
     let (sf, tf) = (
         Similarity::unit_frame(&src.v, &src.f),

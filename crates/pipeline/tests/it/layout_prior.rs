@@ -4,8 +4,10 @@
 //! the prior is for). The anchor check removes that group, and the cleaned anchors place the
 //! hand on the target's hand.
 
+use stablescore_data_gen::Pose;
 use stablescore_data_gen::rig::BodyPart;
-use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
+
+use crate::common::template_pair;
 use stablescore_mesh::geodesic::EdgeGraph;
 use stablescore_pipeline::GeodesicFilterConfig;
 use stablescore_pipeline::geodesic_filter::AnchorDistances;
@@ -16,14 +18,7 @@ use stablescore_register::frame::Similarity;
 
 #[test]
 fn wrong_hand_anchors_are_removed_and_the_hand_is_placed_right() {
-    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
-    let src = model.mesh(&ShapeParams::default(), &Pose::rest());
-    let heavy = ShapeParams {
-        weight: 0.9,
-        height: 0.3,
-        ..ShapeParams::default()
-    };
-    let tgt = model.mesh(&heavy, &Pose::t_pose());
+    let (model, src, tgt) = template_pair(&Pose::rest(), &Pose::t_pose(), |s| s.height = 0.3);
     let (src, tgt) = (
         Similarity::unit_frame(&src.v, &src.f).map_mesh(&src),
         Similarity::unit_frame(&tgt.v, &tgt.f).map_mesh(&tgt),

@@ -1,6 +1,7 @@
 //! The package's integration tests, one module per file, linked into one binary
 //! (one link of Burn instead of one per file).
 
+mod common;
 mod flow_loss;
 mod frame_and_orientation;
 #[path = "../../../mesh/tests/fuzz_common/mod.rs"]

@@ -3,7 +3,9 @@
 //! source's topology and as close to the target as the stage it came from.
 
 use burn::prelude::Device;
-use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
+use stablescore_data_gen::Pose;
+
+use crate::common::template_pair;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{Guidance, Plan, RunContext, run_pipeline};
 use stablescore_register::config::MultiresConfig;
@@ -63,15 +65,10 @@ fn register(
 
 #[test]
 fn large_source_fine_stage_on_a_decimation_then_one_solve() {
-    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
-    let source = model.mesh(&ShapeParams::default(), &Pose::rest());
-    let heavy = ShapeParams {
-        weight: 0.9,
-        muscle: 0.8,
-        height: 0.3,
-        ..ShapeParams::default()
-    };
-    let target = model.mesh(&heavy, &Pose::rest());
+    let (_, source, target) = template_pair(&Pose::rest(), &Pose::rest(), |s| {
+        s.muscle = 0.8;
+        s.height = 0.3;
+    });
     let run = |multires: MultiresConfig, iterations: usize| {
         register(&source, &target, multires, iterations, None)
     };
@@ -122,13 +119,7 @@ fn large_source_fine_stage_on_a_decimation_then_one_solve() {
 fn prepared_source_is_reused_only_for_its_own_mesh() {
     use stablescore_pipeline::SourcePreparation;
     use std::sync::Arc;
-    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
-    let source = model.mesh(&ShapeParams::default(), &Pose::rest());
-    let heavy = ShapeParams {
-        weight: 0.9,
-        ..ShapeParams::default()
-    };
-    let target = model.mesh(&heavy, &Pose::rest());
+    let (_, source, target) = template_pair(&Pose::rest(), &Pose::rest(), |_| {});
     let mr = MultiresConfig {
         proxy_faces: 2000,
         fine_iterations: 20,

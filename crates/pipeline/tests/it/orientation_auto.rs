@@ -4,7 +4,9 @@
 
 use burn::prelude::Device;
 use glam::{DMat3, DVec3};
-use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
+use stablescore_data_gen::Pose;
+
+use crate::common::template_pair;
 use stablescore_infer::model::load_default_model;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::orientation::angle_deg;
@@ -18,15 +20,11 @@ fn unit(m: &Mesh) -> Mesh {
 
 #[test]
 fn auto_orientation_keeps_an_aligned_pair_and_finds_a_z_up_turn() {
-    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
-    let source = unit(&model.mesh(&ShapeParams::default(), &Pose::rest()));
-    let heavy = ShapeParams {
-        weight: 0.9,
-        muscle: 0.8,
-        height: 0.3,
-        ..ShapeParams::default()
-    };
-    let target = unit(&model.mesh(&heavy, &Pose::rest()));
+    let (_, source, target) = template_pair(&Pose::rest(), &Pose::rest(), |s| {
+        s.muscle = 0.8;
+        s.height = 0.3;
+    });
+    let (source, target) = (unit(&source), unit(&target));
     let device = Device::flex();
     let net = load_default_model(&device).unwrap();
     let cfg = Plan::shipped();

@@ -3,23 +3,15 @@
 //! the attempt that distorts less is the one kept.
 
 use burn::prelude::Device;
-use stablescore_data_gen::{Pose, ShapeParams, TemplateModel};
+use stablescore_data_gen::Pose;
+
+use crate::common::{run_for, template_pair};
 use stablescore_infer::model::load_default_model;
-use stablescore_pipeline::{
-    Plan, RetryConfig, RunContext, Stage, StageKind, registration_distortion, run_pipeline,
-};
-use stablescore_register::RunControl;
+use stablescore_pipeline::{Plan, RetryConfig, Stage, StageKind, registration_distortion};
 
 #[test]
 fn the_retry_runs_above_its_ratio_and_keeps_the_less_distorted_attempt() {
-    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
-    let source = model.mesh(&ShapeParams::default(), &Pose::rest());
-    let heavy = ShapeParams {
-        weight: 0.9,
-        muscle: 0.8,
-        ..ShapeParams::default()
-    };
-    let target = model.mesh(&heavy, &Pose::rest());
+    let (_, source, target) = template_pair(&Pose::rest(), &Pose::rest(), |s| s.muscle = 0.8);
     // A registration onto its own target is undistorted; the undeformed heavy body is not.
     let same = registration_distortion(&target, &target.v, &target, 16).unwrap();
     assert!(same.abs() < 1e-12, "{same}");
@@ -34,21 +26,7 @@ fn the_retry_runs_above_its_ratio_and_keeps_the_less_distorted_attempt() {
                 ..RetryConfig::default()
             }));
         cfg.register.multires.fine_iterations = 10;
-        let control = RunControl {
-            iterations: Some(60),
-            ..RunControl::default()
-        };
-        let out = run_pipeline(
-            &source,
-            &target,
-            Some(&net),
-            &cfg,
-            &RunContext::new(control),
-            device.clone().autodiff(),
-            &device,
-        )
-        .unwrap();
-        out.timings
+        run_for(&source, &target, Some(&net), &cfg, 60).timings
     };
     // Ratio 0: every pair retries.
     let t = run(0.0);

@@ -37,20 +37,26 @@ fn cfg() -> Plan {
     }
 }
 
-#[test]
-fn rgb_model_sees_shaded_colours_not_normals() {
+/// The pipeline of [`cfg`] from `src` to `tgt` with an (untrained) RGB model on the CPU.
+fn run_rgb(src: &Mesh, tgt: &Mesh) -> anyhow::Result<stablescore_pipeline::PipelineOutput> {
     let device = Device::flex();
     let model = rgb_model(&device);
-    let src = red_sphere(DVec3::ONE);
-    let tgt = red_sphere(DVec3::new(1.2, 0.9, 1.0));
-    let out = run_pipeline(
-        &src,
-        &tgt,
+    run_pipeline(
+        src,
+        tgt,
         Some(&model),
         &cfg(),
         &RunContext::default(),
         device.clone().autodiff(),
         &device,
+    )
+}
+
+#[test]
+fn rgb_model_sees_shaded_colours_not_normals() {
+    let out = run_rgb(
+        &red_sphere(DVec3::ONE),
+        &red_sphere(DVec3::new(1.2, 0.9, 1.0)),
     )
     .unwrap();
     assert_eq!(out.flows.len(), 2);
@@ -73,22 +79,11 @@ fn rgb_model_sees_shaded_colours_not_normals() {
 
 #[test]
 fn rgb_model_refuses_a_mesh_without_appearance() {
-    let device = Device::flex();
-    let model = rgb_model(&device);
-    let src = red_sphere(DVec3::ONE);
     let mut tgt = red_sphere(DVec3::ONE);
     tgt.color = None;
-    let err = run_pipeline(
-        &src,
-        &tgt,
-        Some(&model),
-        &cfg(),
-        &RunContext::default(),
-        device.clone().autodiff(),
-        &device,
-    )
-    .err()
-    .expect("target without colours must be refused");
+    let err = run_rgb(&red_sphere(DVec3::ONE), &tgt)
+        .err()
+        .expect("target without colours must be refused");
     let msg = err.to_string();
     assert!(msg.contains("target mesh has neither"), "{msg}");
 }

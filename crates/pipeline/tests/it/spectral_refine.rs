@@ -1,15 +1,13 @@
 //! The spectral refinement stage on a small pair: maps on the input meshes, in range, and
 //! at least as close to the truth as the registration's when the truth is the identity.
 
-use burn::prelude::Device;
 use glam::DVec3;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::ops::primitives::icosphere;
-use stablescore_pipeline::{
-    Guidance, Plan, RunContext, SpectralConfig, Stage, StageKind, correspondence_maps, run_pipeline,
-};
-use stablescore_register::RunControl;
+use stablescore_pipeline::{Guidance, Plan, SpectralConfig, Stage, StageKind, correspondence_maps};
 use stablescore_register::correspond::eval_point;
+
+use crate::common::run_for;
 
 #[test]
 fn refined_maps_cover_both_meshes_and_stay_accurate() {
@@ -29,20 +27,7 @@ fn refined_maps_cover_both_meshes_and_stay_accurate() {
             }))
     };
     cfg.register.lambda_normal = 0.0;
-    let ctl = RunControl {
-        iterations: Some(150),
-        ..Default::default()
-    };
-    let out = run_pipeline(
-        &source,
-        &target,
-        None,
-        &cfg,
-        &RunContext::new(ctl),
-        Device::flex().autodiff(),
-        &Device::flex(),
-    )
-    .unwrap();
+    let out = run_for(&source, &target, None, &cfg, 150);
     assert!(out.timings.contains_key("spectral_zoomout_s"));
     assert!(out.timings.contains_key("spectral_final_stage_s"));
     let maps = correspondence_maps(&source, &target, &out).unwrap();

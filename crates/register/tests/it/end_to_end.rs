@@ -67,32 +67,35 @@ fn run_pair(remesh: bool, iters: usize) -> (EvalSummary, EvalSummary) {
     )
 }
 
-#[test]
-fn registers_bent_stretched_cylinder_same_mesh() {
-    let (init, done) = run_pair(false, 1500);
-    eprintln!("same mesh: init {init:?}\n  registered {done:?}");
-    assert!(done.mean < 1.5, "mean geodesic error x100 {}", done.mean);
+/// Registers the pair (remeshed or not) for 1500 iterations: the mean geodesic error
+/// ends below `max_mean` and below `max_gain` times the initial one, with PCK@5 above
+/// `min_pck5`.
+fn registers_well(remesh: bool, max_mean: f64, max_gain: f64, min_pck5: f64) {
+    let (init, done) = run_pair(remesh, 1500);
+    let what = if remesh { "remeshed" } else { "same mesh" };
+    eprintln!("{what}: init {init:?}\n  registered {done:?}");
     assert!(
-        done.mean < 0.5 * init.mean,
+        done.mean < max_mean,
+        "mean geodesic error x100 {}",
+        done.mean
+    );
+    assert!(
+        done.mean < max_gain * init.mean,
         "{} vs initial {}",
         done.mean,
         init.mean
     );
-    assert!(done.pck5 > 0.99, "PCK@5 {}", done.pck5);
+    assert!(done.pck5 > min_pck5, "PCK@5 {}", done.pck5);
+}
+
+#[test]
+fn registers_bent_stretched_cylinder_same_mesh() {
+    registers_well(false, 1.5, 0.5, 0.99);
 }
 
 #[test]
 fn registers_bent_stretched_cylinder_remeshed() {
-    let (init, done) = run_pair(true, 1500);
-    eprintln!("remeshed: init {init:?}\n  registered {done:?}");
-    assert!(done.mean < 2.5, "mean geodesic error x100 {}", done.mean);
-    assert!(
-        done.mean < 0.6 * init.mean,
-        "{} vs initial {}",
-        done.mean,
-        init.mean
-    );
-    assert!(done.pck5 > 0.95, "PCK@5 {}", done.pck5);
+    registers_well(true, 2.5, 0.6, 0.95);
 }
 
 #[test]
@@ -122,17 +125,25 @@ fn flex_and_ndarray_registrations_agree() {
     );
 }
 
+/// A registrar with the default settings on the CPU; `names` name the meshes in errors.
+fn registrar(
+    source: &Mesh,
+    target: &Mesh,
+    names: (&str, &str),
+) -> stablescore_register::Result<Registrar> {
+    Registrar::new(
+        source,
+        target,
+        RegisterConfig::default(),
+        Device::flex().autodiff(),
+        names,
+    )
+}
+
 #[test]
 fn stop_flag_returns_the_current_state() {
     let (source, target, _) = pair(false);
-    let reg = Registrar::new(
-        &source,
-        &target,
-        RegisterConfig::default(),
-        Device::flex().autodiff(),
-        ("s", "t"),
-    )
-    .unwrap();
+    let reg = registrar(&source, &target, ("s", "t")).unwrap();
     let res = reg
         .run(&RunControl {
             stop: Some(Arc::new(AtomicBool::new(true))),
@@ -152,15 +163,9 @@ fn stop_flag_returns_the_current_state() {
 fn rejects_meshes_without_faces() {
     let (source, target, _) = pair(false);
     let empty = Mesh::new(source.v.clone(), vec![]);
-    let e = Registrar::new(
-        &empty,
-        &target,
-        RegisterConfig::default(),
-        Device::flex().autodiff(),
-        ("empty.obj", "t"),
-    )
-    .err()
-    .unwrap()
-    .to_string();
+    let e = registrar(&empty, &target, ("empty.obj", "t"))
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("empty.obj") && e.contains("no faces"), "{e}");
 }

@@ -108,63 +108,27 @@ fn project_jacobian_matches_finite_differences() {
 
 #[test]
 fn invalid_cameras_are_errors() {
-    let p = Projection::Perspective {
-        fov_y_deg: 45.0,
-        near: 0.1,
+    // A camera at +Z looking at the origin, 10x10 pixels, with projection `proj`.
+    let front = |proj| Camera::look_at(DVec3::Z, DVec3::ZERO, DVec3::Y, proj, 10, 10);
+    let persp = |fov_y_deg, near| Projection::Perspective {
+        fov_y_deg,
+        near,
         far: 10.0,
     };
+    let ortho = |half_height, near, far| Projection::Orthographic {
+        half_height,
+        near,
+        far,
+    };
+    let p = persp(45.0, 0.1);
     let bad = [
         Camera::look_at(DVec3::Z, DVec3::ZERO, DVec3::Y, p, 0, 10),
         Camera::look_at(DVec3::Z, DVec3::Z, DVec3::Y, p, 10, 10),
         Camera::look_at(DVec3::Y, DVec3::ZERO, DVec3::Y, p, 10, 10),
-        Camera::look_at(
-            DVec3::Z,
-            DVec3::ZERO,
-            DVec3::Y,
-            Projection::Perspective {
-                fov_y_deg: 180.0,
-                near: 0.1,
-                far: 10.0,
-            },
-            10,
-            10,
-        ),
-        Camera::look_at(
-            DVec3::Z,
-            DVec3::ZERO,
-            DVec3::Y,
-            Projection::Perspective {
-                fov_y_deg: 45.0,
-                near: 0.0,
-                far: 10.0,
-            },
-            10,
-            10,
-        ),
-        Camera::look_at(
-            DVec3::Z,
-            DVec3::ZERO,
-            DVec3::Y,
-            Projection::Orthographic {
-                half_height: 1.0,
-                near: 1.0,
-                far: 1.0,
-            },
-            10,
-            10,
-        ),
-        Camera::look_at(
-            DVec3::Z,
-            DVec3::ZERO,
-            DVec3::Y,
-            Projection::Orthographic {
-                half_height: -1.0,
-                near: 0.0,
-                far: 1.0,
-            },
-            10,
-            10,
-        ),
+        front(persp(180.0, 0.1)),
+        front(persp(45.0, 0.0)),
+        front(ortho(1.0, 1.0, 1.0)),
+        front(ortho(-1.0, 0.0, 1.0)),
     ];
     for (k, b) in bad.into_iter().enumerate() {
         match b {

@@ -5,7 +5,7 @@ use crate::common;
 
 use std::collections::BTreeSet;
 
-use common::{Rng, ortho_front, persp_origin, uv_sphere};
+use common::{Rng, SphereScene, ortho_front, persp_origin, sphere_scene, uv_sphere};
 use glam::DVec3;
 use stablescore_render::{BACKGROUND, Camera, Projection, Raster, rasterize, rasterize_views};
 
@@ -397,10 +397,7 @@ fn triangles_behind_camera_or_beyond_far_are_not_drawn() {
 /// intersection.
 #[test]
 fn sphere_front_faces_area_and_depth() {
-    let c = DVec3::new(0.0, 0.0, -4.0);
-    let (v, f) = uv_sphere(c, 1.0, 96, 48);
-    let cam = persp_origin(40.0, 160, 160);
-    let r = rasterize(&v, &f, &cam);
+    let SphereScene { c, cam, r, .. } = sphere_scene(96, 48, 160);
     assert!(
         r.front
             .iter()

@@ -186,24 +186,12 @@ fn rig_errors() {
         Err(RenderError::EmptyScene(_))
     ));
     assert!(ViewRig::orbit(&[(0.0, 90.0)], DVec3::ZERO, 1.0, &cfg).is_err());
-    assert!(
-        ViewRig::orbit(
-            &[(0.0, 0.0)],
-            DVec3::ZERO,
-            1.0,
-            &RigConfig { width: 0, ..cfg }
-        )
-        .is_err()
-    );
-    assert!(
-        ViewRig::orbit(
-            &[(0.0, 0.0)],
-            DVec3::ZERO,
-            1.0,
-            &RigConfig { margin: 0.5, ..cfg }
-        )
-        .is_err()
-    );
+    for bad in [
+        RigConfig { width: 0, ..cfg },
+        RigConfig { margin: 0.5, ..cfg },
+    ] {
+        assert!(ViewRig::orbit(&[(0.0, 0.0)], DVec3::ZERO, 1.0, &bad).is_err());
+    }
 }
 
 /// A vertex no face uses is not rendered, so it must not enlarge the framing sphere.

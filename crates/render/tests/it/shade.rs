@@ -3,7 +3,7 @@
 
 use crate::common;
 
-use common::{ortho_front, persp_origin, uv_sphere};
+use common::{SphereScene, ortho_front, sphere_scene};
 use glam::{DVec3, Vec2, Vec3};
 use stablescore_mesh::Mesh;
 use stablescore_render::{
@@ -66,10 +66,7 @@ fn flat_face_towards_camera_has_normal_001() {
 
 #[test]
 fn sphere_normal_map_points_outward() {
-    let c = DVec3::new(0.0, 0.0, -4.0);
-    let (v, f) = uv_sphere(c, 1.0, 64, 32);
-    let cam = persp_origin(40.0, 96, 96);
-    let r = rasterize(&v, &f, &cam);
+    let SphereScene { c, v, f, cam, r } = sphere_scene(64, 32, 96);
     let n = normal_map(&r, &v, &f, &cam, true);
     for i in 0..r.len() {
         let Some(p) = r.surface_point(i, &v, &f) else {

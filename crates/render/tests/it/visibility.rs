@@ -3,7 +3,7 @@
 
 use crate::common;
 
-use common::{persp_origin, uv_sphere};
+use common::{SphereScene, persp_origin, sphere_scene};
 use glam::DVec3;
 use stablescore_render::{is_visible, rasterize, visible_faces, visible_vertices};
 
@@ -24,30 +24,16 @@ fn occluded_points_are_not_visible() {
     let f = vec![[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]];
     let r = rasterize(&v, &f, &cam);
     let eps = 1e-3;
-    assert!(
-        is_visible(&r, &cam, DVec3::new(0.1, 0.05, -2.0), eps),
-        "on the front face"
-    );
-    assert!(
-        !is_visible(&r, &cam, DVec3::new(0.1, 0.05, -5.0), eps),
-        "behind the occluder"
-    );
-    assert!(
-        is_visible(&r, &cam, DVec3::new(1.5, 1.0, -5.0), eps),
-        "wall beside the occluder"
-    );
-    assert!(
-        !is_visible(&r, &cam, DVec3::new(1.5, 1.0, -5.5), eps),
-        "behind the wall"
-    );
-    assert!(
-        !is_visible(&r, &cam, DVec3::new(0.0, 0.0, 3.0), eps),
-        "behind the camera"
-    );
-    assert!(
-        !is_visible(&r, &cam, DVec3::new(50.0, 0.0, -5.0), eps),
-        "outside the image"
-    );
+    for (p, seen, what) in [
+        (DVec3::new(0.1, 0.05, -2.0), true, "on the front face"),
+        (DVec3::new(0.1, 0.05, -5.0), false, "behind the occluder"),
+        (DVec3::new(1.5, 1.0, -5.0), true, "wall beside the occluder"),
+        (DVec3::new(1.5, 1.0, -5.5), false, "behind the wall"),
+        (DVec3::new(0.0, 0.0, 3.0), false, "behind the camera"),
+        (DVec3::new(50.0, 0.0, -5.0), false, "outside the image"),
+    ] {
+        assert_eq!(is_visible(&r, &cam, p, eps), seen, "{what}");
+    }
     // All corners are seen (the wall corners are inside the 60-degree view);
     // points straight behind the occluder are not.
     assert_eq!(visible_vertices(&r, &cam, &v, eps), vec![true; 8]);
@@ -65,10 +51,7 @@ fn occluded_points_are_not_visible() {
 
 #[test]
 fn sphere_visible_vertices_are_the_front_hemisphere() {
-    let c = DVec3::new(0.0, 0.0, -4.0);
-    let (v, f) = uv_sphere(c, 1.0, 48, 24);
-    let cam = persp_origin(40.0, 256, 256);
-    let r = rasterize(&v, &f, &cam);
+    let SphereScene { c, v, cam, r, .. } = sphere_scene(48, 24, 256);
     // eps = 0.05 covers the depth change within half a pixel at up to ~70 degrees
     // from the view direction (pixel footprint ~0.011 at depth 4).
     let vis = visible_vertices(&r, &cam, &v, 0.05);

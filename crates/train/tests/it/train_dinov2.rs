@@ -4,58 +4,30 @@
 //! resume works, and another backbone is refused.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 use burn::prelude::*;
 use stablescore_infer::ViewImage;
 use stablescore_infer::foundation::load_adapter;
-use stablescore_train::config::{BackboneName, SourceName};
-use stablescore_train::{TrainConfig, TrainOptions, build_source, train};
+use stablescore_train::config::BackboneName;
+use stablescore_train::{TrainConfig, build_source, train};
+
+use crate::common::{losses, options, resume_options, short_config};
 
 fn weights() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../infer/tests/fixtures/dinov2-tiny")
 }
 
 fn config(steps: usize) -> TrainConfig {
-    let mut c = TrainConfig::default();
-    c.data.source = SourceName::Synthetic;
+    let mut c = short_config(steps);
     c.model.backbone = BackboneName::Dinov2;
     c.model.backbone_weights = Some(weights());
     c.model.backbone_layers = vec![2, 3];
     c.model.input_size = 112; // 8 x 8 patches
     c.model.embed_dim = 16;
-    c.train.steps = steps;
-    c.train.batch_pairs = 4;
     c.train.points_per_pair = 32;
-    c.train.lr = 3e-3;
     c.train.warmup_steps = 5;
-    c.train.neg_threshold = 0.3;
-    c.val.every = 0;
     c.val.pairs = 4;
-    c.checkpoint.every = 0;
     c
-}
-
-fn options(cfg: TrainConfig, out: &std::path::Path) -> TrainOptions {
-    TrainOptions {
-        config: cfg,
-        out: out.to_path_buf(),
-        resume: None,
-        init: None,
-        device: Device::flex(),
-        stop: Arc::new(AtomicBool::new(false)),
-        progress: false,
-    }
-}
-
-fn losses(out: &std::path::Path) -> Vec<f64> {
-    std::fs::read_to_string(out.join("log.csv"))
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
-        .collect()
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -110,8 +82,7 @@ fn adapter_trains_on_the_frozen_backbone_and_round_trips() {
     // Resume continues from the checkpoint.
     let mut more = cfg.clone();
     more.train.steps = 84;
-    let mut opts = options(more, dir.path());
-    opts.resume = Some(dir.path().join("checkpoint"));
+    let opts = resume_options(more, dir.path());
     let report = train(&opts, source.clone()).unwrap();
     assert_eq!((report.start_step, report.steps), (80, 84));
     assert_eq!(losses(dir.path()).len(), 84);
@@ -119,8 +90,7 @@ fn adapter_trains_on_the_frozen_backbone_and_round_trips() {
     // The same run on other backbone layers is refused at resume.
     let mut other = cfg;
     other.model.backbone_layers = vec![3];
-    let mut opts = options(other, dir.path());
-    opts.resume = Some(dir.path().join("checkpoint"));
+    let opts = resume_options(other, dir.path());
     let err = format!("{:#}", train(&opts, source).unwrap_err());
     assert!(err.contains("architecture"), "{err}");
 }

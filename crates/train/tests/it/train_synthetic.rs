@@ -1,55 +1,25 @@
 //! End-to-end training on the synthetic stick-figure source: the loss falls, matching
 //! improves over the untrained model, checkpoints resume, and the stop flag stops cleanly.
 
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-
 use burn::prelude::*;
-use stablescore_train::config::SourceName;
-use stablescore_train::{TrainConfig, TrainOptions, build_source, train};
+use stablescore_train::{TrainConfig, build_source, train};
+
+use crate::common::{log_column, losses, options, resume_options, short_config};
 
 fn tiny_config(steps: usize) -> TrainConfig {
-    let mut c = TrainConfig::default();
-    c.data.source = SourceName::Synthetic;
+    let mut c = short_config(steps);
     c.model.input_size = 64;
     c.model.embed_dim = 32;
     c.model.encoder_channels = vec![16, 24, 32, 48];
     c.model.decoder_channels = vec![32, 24, 16];
-    c.train.steps = steps;
-    c.train.batch_pairs = 4;
     c.train.points_per_pair = 128;
-    c.train.lr = 3e-3;
     c.train.warmup_steps = 10;
-    c.train.neg_threshold = 0.3;
-    c.val.every = 0;
     c.val.pairs = 6;
-    c.checkpoint.every = 0;
     c
-}
-
-fn options(cfg: TrainConfig, out: &std::path::Path) -> TrainOptions {
-    TrainOptions {
-        config: cfg,
-        out: out.to_path_buf(),
-        resume: None,
-        init: None,
-        device: Device::flex(),
-        stop: Arc::new(AtomicBool::new(false)),
-        progress: false,
-    }
 }
 
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
-}
-
-fn losses(out: &std::path::Path) -> Vec<f64> {
-    std::fs::read_to_string(out.join("log.csv"))
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
-        .collect()
 }
 
 #[test]
@@ -97,25 +67,18 @@ fn resume_continues_from_the_checkpoint() {
     train(&options(cfg.clone(), dir.path()), source.clone()).unwrap();
     let mut more = cfg.clone();
     more.train.steps = 10;
-    let mut opts = options(more, dir.path());
-    opts.resume = Some(dir.path().join("checkpoint"));
+    let opts = resume_options(more, dir.path());
     let report = train(&opts, source.clone()).unwrap();
     assert_eq!(report.start_step, 6);
     assert_eq!(report.steps, 10);
     let l = losses(dir.path());
     assert_eq!(l.len(), 10, "log continues");
-    let steps: Vec<usize> = std::fs::read_to_string(dir.path().join("log.csv"))
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|x| x.split(',').next().unwrap().parse().unwrap())
-        .collect();
+    let steps: Vec<usize> = log_column(dir.path(), 0);
     assert_eq!(steps, (1..=10).collect::<Vec<_>>());
     // A different architecture is refused with the checkpoint named.
     let mut other = cfg;
     other.model.embed_dim = 16;
-    let mut opts = options(other, dir.path());
-    opts.resume = Some(dir.path().join("checkpoint"));
+    let opts = resume_options(other, dir.path());
     let err = format!("{:#}", train(&opts, source).unwrap_err());
     assert!(
         err.contains("state.json") && err.contains("architecture"),

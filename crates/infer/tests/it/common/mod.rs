@@ -2,6 +2,8 @@
 //! it written into temporary directories.
 #![allow(dead_code)] // each test binary uses a subset
 
+pub mod view;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use glam::DVec3;
-use stablescore_render::{Camera, Projection};
+use stablescore_render::{Camera, Projection, Raster, rasterize};
 
 /// UV sphere of radius `r` around `c` (`n_lon` x `n_lat` segments), outward CCW faces.
 pub fn uv_sphere(c: DVec3, r: f64, n_lon: usize, n_lat: usize) -> (Vec<DVec3>, Vec<[u32; 3]>) {
@@ -77,6 +77,25 @@ pub fn persp_origin(fov: f64, w: u32, h: u32) -> Camera {
         h,
     )
     .unwrap()
+}
+
+/// A unit sphere in front of the origin, its camera and raster (see [`sphere_scene`]).
+pub struct SphereScene {
+    pub c: DVec3,
+    pub v: Vec<DVec3>,
+    pub f: Vec<[u32; 3]>,
+    pub cam: Camera,
+    pub r: Raster,
+}
+
+/// The unit UV sphere (`n_lon` x `n_lat` segments) at `(0, 0, -4)`, seen by a 40-degree
+/// [`persp_origin`] camera of `size` x `size` pixels, and its raster.
+pub fn sphere_scene(n_lon: usize, n_lat: usize, size: u32) -> SphereScene {
+    let c = DVec3::new(0.0, 0.0, -4.0);
+    let (v, f) = uv_sphere(c, 1.0, n_lon, n_lat);
+    let cam = persp_origin(40.0, size, size);
+    let r = rasterize(&v, &f, &cam);
+    SphereScene { c, v, f, cam, r }
 }
 
 /// Tiny deterministic PRNG (xorshift) in [0, 1).
