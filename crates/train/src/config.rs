@@ -197,6 +197,10 @@ pub struct DataSection {
     pub p_same_camera: f64,
     pub p_same_shape: f64,
     pub p_extreme: f64,
+    /// Probability that a pose is a hard one (`gen-pairs --poses hard`'s set: arms overhead
+    /// or behind the back, hands on the body, crossed arms, deep bends, sitting, kneeling,
+    /// lunges); 0 keeps the standard poses.
+    pub p_hard_pose: f64,
     /// Farthest-point samples of the template geodesic table.
     pub geodesic_samples: usize,
     /// Batches rendered ahead by the loader thread.
@@ -210,6 +214,7 @@ impl Default for DataSection {
             p_same_camera: 0.5,
             p_same_shape: 0.3,
             p_extreme: 0.3,
+            p_hard_pose: 0.0,
             geodesic_samples: 3000,
             prefetch: 2,
         }
@@ -319,6 +324,10 @@ impl TrainConfig {
             (0.0..=1.0).contains(&self.data.p_same_camera),
             "data.p_same_camera must be in [0, 1]"
         );
+        anyhow::ensure!(
+            (0.0..=1.0).contains(&self.data.p_hard_pose),
+            "data.p_hard_pose must be in [0, 1]"
+        );
         anyhow::ensure!(self.val.pairs > 0, "val.pairs must be positive");
         Ok(())
     }
@@ -353,6 +362,23 @@ mod tests {
             err.contains("c.toml") && err.contains("input_size"),
             "{err}"
         );
+        std::fs::write(&p, "[data]\np_hard_pose = 1.5\n").unwrap();
+        let err = format!("{:#}", TrainConfig::load(&p).unwrap_err());
+        assert!(
+            err.contains("c.toml") && err.contains("p_hard_pose"),
+            "{err}"
+        );
+        // The shipped configs load, and the hard-pose ones ask for hard poses.
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        for (name, p_hard) in [
+            ("train.toml", 0.0),
+            ("train-finetune.toml", 0.0),
+            ("train-hard.toml", 0.5),
+            ("eval-hard.toml", 1.0),
+        ] {
+            let cfg = TrainConfig::load(&root.join(name)).unwrap();
+            assert_eq!(cfg.data.p_hard_pose, p_hard, "{name}");
+        }
     }
 
     #[test]

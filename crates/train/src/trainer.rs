@@ -102,6 +102,7 @@ pub fn build_source(cfg: &TrainConfig) -> anyhow::Result<Arc<dyn PairSource>> {
                 ..Default::default()
             };
             s.camera.p_same = cfg.data.p_same_camera;
+            s.pose_limits.p_hard = cfg.data.p_hard_pose;
             Arc::new(
                 TemplatePairs::load(s, cfg.data.geodesic_samples)
                     .context("cannot load the template")?,

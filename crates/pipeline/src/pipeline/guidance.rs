@@ -1,6 +1,7 @@
 //! The semantic guidance of a stage: flows from the 2D model (filtered, re-matched), 3D
 //! correspondences, and the layout prior.
 
+use super::GuideSummary;
 use super::job::*;
 use crate::consensus::flow_votes;
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
@@ -51,14 +52,14 @@ impl Job<'_> {
         }
         let mut own = None;
         let slot = cache.unwrap_or(&mut own);
-        match slot {
-            Some(_) => {
-                timings.insert("flow_cached".to_string(), 1.0);
-            }
-            None => *slot = Some(self.raw_flows(model, reg, source, target, timings)?),
+        let flows_cached = slot.is_some();
+        if !flows_cached {
+            *slot = Some(self.raw_flows(model, reg, source, target, timings)?);
         }
         let raw = slot.as_ref().ok_or_else(|| anyhow::anyhow!("no flows"))?;
-        self.flow_guidance(reg, raw, timings)
+        let mut guide = self.flow_guidance(reg, raw, timings)?;
+        guide.record.summary.flows_cached = flows_cached;
+        Ok(guide)
     }
 
     /// Renders both meshes and computes the flow of every view pair.
@@ -141,6 +142,7 @@ impl Job<'_> {
                 flows: Vec::new(),
                 cameras: r.cameras,
                 corr3d_matches: matches.len(),
+                summary: GuideSummary::default(),
             },
         })
     }
@@ -165,6 +167,7 @@ impl Job<'_> {
             _ => None,
         };
         let mut prior = None;
+        let mut inlier_distortion = None;
         if let Some(g) = &cfg.geodesic_filter {
             let t = Instant::now();
             let (keep, report, anchors) = geodesic_consistency(
@@ -195,6 +198,7 @@ impl Job<'_> {
                 "geo_inlier_distortion".to_string(),
                 report.inlier_distortion,
             );
+            inlier_distortion = Some(report.inlier_distortion);
             if let (true, Some(anchors), Some(grids)) = (g.rematch, &anchors, &grids) {
                 let t = Instant::now();
                 let views: Vec<RematchView<'_>> = (0..r.source_images.len())
@@ -257,6 +261,10 @@ impl Job<'_> {
                 flows,
                 cameras: r.cameras.clone(),
                 corr3d_matches: 0,
+                summary: GuideSummary {
+                    inlier_distortion,
+                    flows_cached: false,
+                },
             },
         })
     }

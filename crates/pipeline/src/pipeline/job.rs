@@ -56,6 +56,7 @@ pub(super) struct GuideRecord {
     pub(super) flows: Vec<SemanticFlow>,
     pub(super) cameras: Vec<Camera>,
     pub(super) corr3d_matches: usize,
+    pub(super) summary: GuideSummary,
 }
 
 /// Both meshes rendered under the shared rig (unit frames) for the 2D model.
@@ -280,6 +281,7 @@ impl Job<'_> {
             },
             orientation: None,
             corr3d_matches: record.corr3d_matches,
+            guide: record.summary,
             refined_maps: None,
             before_patch_fit: None,
         })

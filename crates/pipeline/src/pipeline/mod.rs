@@ -139,11 +139,24 @@ pub struct PipelineOutput {
     pub orientation: Option<OrientationChoice>,
     /// Number of 3D vertex matches (`corr3d` guidance).
     pub corr3d_matches: usize,
+    /// What the last registration stage's guidance found (the retry reads it).
+    pub guide: GuideSummary,
     /// The spectrally refined maps (forward: per source vertex a target point; backward:
     /// per target vertex a source point), when the plan has the spectral stage.
     pub refined_maps: Option<(Vec<SurfacePoint>, Vec<SurfacePoint>)>,
     /// The registered vertices before the patch fit, when it ran (benchmarks compare both).
     pub before_patch_fit: Option<Vec<DVec3>>,
+}
+
+/// What a registration stage's guidance found, for the stages after it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GuideSummary {
+    /// The geodesic filter's distortion of the consistent matches (its anchors), the
+    /// retry's reference; `None` without the filter.
+    pub inlier_distortion: Option<f64>,
+    /// The flows were the cached ones of an earlier run on the same renders (no 2D model
+    /// run).
+    pub flows_cached: bool,
 }
 
 /// Registers `source` onto `target` by running `plan`'s stages in order. `device` runs the

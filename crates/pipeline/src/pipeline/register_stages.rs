@@ -97,7 +97,7 @@ impl Job<'_> {
             .insert("proxy_faces".to_string(), prep.proxy.f.len() as f64);
         proxy_metrics(&out, report);
         state.proxy = Some(ProxyRun {
-            inlier_distortion: out.timings.get("geo_inlier_distortion").copied(),
+            inlier_distortion: out.guide.inlier_distortion,
             fine_filter: self.cfg.geodesic_filter,
             prep,
             cfg,
@@ -164,7 +164,7 @@ impl Job<'_> {
         m.insert("proxy_retry_kept".to_string(), if kept { 1.0 } else { 0.0 });
         m.insert("proxy_retry_s".to_string(), t.elapsed().as_secs_f64());
         // 1: the retry filtered the proxy stage's flows again (no 2D model run).
-        let reused = second.timings.get("flow_cached").copied().unwrap_or(0.0);
+        let reused = if second.guide.flows_cached { 1.0 } else { 0.0 };
         m.insert("proxy_retry_flows_reused".to_string(), reused);
         if kept {
             proxy_metrics(&second, report);
