@@ -271,12 +271,7 @@ impl crate::model::TemplateModel {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use stablescore_mesh::ops::primitives::icosphere;
-
-    fn sphere() -> (Vec<Vec3>, Vec<[u32; 3]>) {
-        let (v, f) = icosphere(3);
-        (v.iter().map(|p| p.as_vec3()).collect(), f)
-    }
+    use crate::test_util::sphere;
 
     #[test]
     fn triangle_index_is_dense() {

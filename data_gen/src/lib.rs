@@ -49,3 +49,14 @@ pub use geodesic_table::GeodesicTable;
 pub use model::{Instance, TemplateModel};
 pub use pose::{Pose, PoseLimits};
 pub use shape::{ShapeParams, ShapeTier};
+
+#[cfg(test)]
+mod test_util {
+    use glam::Vec3;
+
+    /// A level-3 unit icosphere in single precision: the meshes' unit tests' sphere.
+    pub fn sphere() -> (Vec<Vec3>, Vec<[u32; 3]>) {
+        let (v, f) = stablescore_mesh::ops::primitives::icosphere(3);
+        (v.iter().map(|p| p.as_vec3()).collect(), f)
+    }
+}

@@ -242,22 +242,18 @@ impl TemplateModel {
             .collect::<Result<_>>()?;
 
         let n_body = body_to_base.len();
-        let rig = Rig::load(
-            "default",
-            &paths.rig("default"),
-            &paths.weights("default"),
-            &obj,
-            &base_to_body,
-            n_body,
-        )?;
-        let mixamo = Rig::load(
-            "mixamo",
-            &paths.rig("mixamo"),
-            &paths.weights("mixamo"),
-            &obj,
-            &base_to_body,
-            n_body,
-        )?;
+        let load_rig = |name: &str| {
+            Rig::load(
+                name,
+                &paths.rig(name),
+                &paths.weights(name),
+                &obj,
+                &base_to_body,
+                n_body,
+            )
+        };
+        let rig = load_rig("default")?;
+        let mixamo = load_rig("mixamo")?;
         // The mesh crate's OBJ reader keeps the body's vertex order (body = the leading base
         // vertices) and its UVs; a mismatch only costs the UVs.
         let uv = stablescore_mesh::io::load_obj_group(&obj_path, "body")

@@ -474,47 +474,53 @@ impl Pose {
                 q[b] = r * q[b];
             }
         }
-        let n_spine = SPINE.len() as f32;
-        let spine = Quat::from_rotation_x(self.spine_flex / n_spine)
-            * Quat::from_rotation_z(-self.spine_side / n_spine)
-            * Quat::from_rotation_y(self.spine_twist / n_spine);
-        for s in SPINE {
-            apply_to(&mut q, rig, s, spine);
+        // Flexion, side bend and twist, each spread evenly over the spine's (neck's) bones.
+        let chains: [(&[&str], f32, f32, f32); 2] = [
+            (&SPINE, self.spine_flex, self.spine_side, self.spine_twist),
+            (&NECK, self.neck_flex, self.neck_side, self.neck_twist),
+        ];
+        for (chain, flex, side, twist) in chains {
+            let n = chain.len() as f32;
+            let r = Quat::from_rotation_x(flex / n)
+                * Quat::from_rotation_z(-side / n)
+                * Quat::from_rotation_y(twist / n);
+            for s in chain {
+                apply_to(&mut q, rig, s, r);
+            }
         }
-        let n_neck = NECK.len() as f32;
-        let neck = Quat::from_rotation_x(self.neck_flex / n_neck)
-            * Quat::from_rotation_z(-self.neck_side / n_neck)
-            * Quat::from_rotation_y(self.neck_twist / n_neck);
-        for s in NECK {
-            apply_to(&mut q, rig, s, neck);
-        }
-        let pos = |name: &str, head: bool| -> Option<Vec3> {
-            rig.bone(name)
-                .map(|b| if head { skel.heads[b] } else { skel.tails[b] })
+        // The two segments of a limb from the heads of its three bones.
+        let segments = |top: &str, mid: &str, end: &str, left: bool| -> Option<(Vec3, Vec3)> {
+            let head = |name: &str| rig.bone(&sided(name, left)).map(|b| skel.heads[b]);
+            let (a, b, c) = (head(top)?, head(mid)?, head(end)?);
+            Some((b - a, c - b))
+        };
+        // A hinge joint (elbow, knee): absolute bend about the bone's X axis, oriented so
+        // + bends; `None` keeps the rest bend.
+        let bend_hinge =
+            |q: &mut [Quat], name: &str, a: Vec3, b: Vec3, fallback: Vec3, bend: Option<f32>| {
+                if let Some(i) = rig.bone(name) {
+                    let x = skel.frames[i].x_axis;
+                    let bend_rest = angle_between(a, b);
+                    let axis = hinge_axis(x, a, b, fallback);
+                    let target = bend.unwrap_or(bend_rest);
+                    q[i] = Quat::from_axis_angle(axis, target - bend_rest) * q[i];
+                }
+            };
+        // A rotation about the bone's own X axis (wrist, ankle).
+        let turn_x = |q: &mut [Quat], name: &str, angle: f32| {
+            if let Some(i) = rig.bone(name) {
+                q[i] = Quat::from_axis_angle(skel.frames[i].x_axis, angle) * q[i];
+            }
         };
         for left in [true, false] {
             let side = if left { 1.0 } else { -1.0 };
             let arm = if left { &self.arm_l } else { &self.arm_r };
-            let (Some(shoulder), Some(elbow), Some(wrist)) = (
-                pos(&sided("upperarm01", left), true),
-                pos(&sided("lowerarm01", left), true),
-                pos(&sided("wrist", left), true),
-            ) else {
+            let Some((upper, fore)) = segments("upperarm01", "lowerarm01", "wrist", left) else {
                 continue;
             };
-            let upper = elbow - shoulder;
-            let fore = wrist - elbow;
-            // Elbow: absolute bend about the hinge (bone X axis, oriented so + bends).
-            if let Some(b) = rig.bone(&sided("lowerarm01", left)) {
-                let x = skel.frames[b].x_axis;
-                let bend_rest = angle_between(upper, fore);
-                let axis = hinge_axis(x, upper, fore, Vec3::Z);
-                let target = arm.elbow.unwrap_or(bend_rest);
-                q[b] = Quat::from_axis_angle(axis, target - bend_rest) * q[b];
-            }
-            if let Some(b) = rig.bone(&sided("wrist", left)) {
-                q[b] = Quat::from_axis_angle(skel.frames[b].x_axis, arm.wrist) * q[b];
-            }
+            let elbow = sided("lowerarm01", left);
+            bend_hinge(&mut q, &elbow, upper, fore, Vec3::Z, arm.elbow);
+            turn_x(&mut q, &sided("wrist", left), arm.wrist);
             // Shoulder: twist about the arm, abduction to the target elevation, then flexion.
             let rest_elev = upper.y.atan2(upper.x.abs().max(1e-6));
             let abd = arm.elevation.map(|e| e - rest_elev).unwrap_or(0.0);
@@ -531,25 +537,12 @@ impl Pose {
             );
 
             let leg = if left { &self.leg_l } else { &self.leg_r };
-            let (Some(hip), Some(knee), Some(ankle)) = (
-                pos(&sided("upperleg01", left), true),
-                pos(&sided("lowerleg01", left), true),
-                pos(&sided("foot", left), true),
-            ) else {
+            let Some((thigh, shin)) = segments("upperleg01", "lowerleg01", "foot", left) else {
                 continue;
             };
-            let thigh = knee - hip;
-            let shin = ankle - knee;
-            if let Some(b) = rig.bone(&sided("lowerleg01", left)) {
-                let x = skel.frames[b].x_axis;
-                let bend_rest = angle_between(thigh, shin);
-                let axis = hinge_axis(x, thigh, shin, -Vec3::Z);
-                let target = leg.knee.unwrap_or(bend_rest);
-                q[b] = Quat::from_axis_angle(axis, target - bend_rest) * q[b];
-            }
-            if let Some(b) = rig.bone(&sided("foot", left)) {
-                q[b] = Quat::from_axis_angle(skel.frames[b].x_axis, leg.ankle) * q[b];
-            }
+            let knee = sided("lowerleg01", left);
+            bend_hinge(&mut q, &knee, thigh, shin, -Vec3::Z, leg.knee);
+            turn_x(&mut q, &sided("foot", left), leg.ankle);
             let r = swing(thigh, side, leg.abduction, 0.0, leg.flexion, leg.twist);
             apply_to(&mut q, rig, &sided("upperleg01", left), r);
 

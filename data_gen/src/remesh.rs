@@ -396,16 +396,11 @@ impl Remesh {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_util::sphere;
     use rand::SeedableRng;
     use rand::rngs::StdRng;
     use stablescore_mesh::Mesh;
     use stablescore_mesh::clean::topology_report;
-    use stablescore_mesh::ops::primitives::icosphere;
-
-    fn sphere() -> (Vec<Vec3>, Vec<[u32; 3]>) {
-        let (v, f) = icosphere(3);
-        (v.iter().map(|p| p.as_vec3()).collect(), f)
-    }
 
     #[test]
     fn remesh_keeps_a_closed_manifold_with_exact_points() {

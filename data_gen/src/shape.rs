@@ -113,110 +113,40 @@ macro_rules! pair {
     };
 }
 
+/// A [`LocalModifier`]: its name, the folder of its targets and their stems (each stem a
+/// `-decr` / `-incr` pair).
+macro_rules! local {
+    ($name:literal, $dir:literal: $($stem:literal),+) => {
+        LocalModifier {
+            name: $name,
+            pairs: &[$(pair!($dir, $stem)),+],
+        }
+    };
+}
+
 /// Local modifiers in [`LocalShape`] field order.
 pub const LOCAL_MODIFIERS: &[LocalModifier] = &[
-    LocalModifier {
-        name: "head_scale",
-        pairs: &[
-            pair!("head", "head-scale-vert"),
-            pair!("head", "head-scale-horiz"),
-            pair!("head", "head-scale-depth"),
-        ],
-    },
-    LocalModifier {
-        name: "head_fat",
-        pairs: &[pair!("head", "head-fat")],
-    },
-    LocalModifier {
-        name: "neck_length",
-        pairs: &[pair!("neck", "measure-neck-height")],
-    },
-    LocalModifier {
-        name: "neck_thickness",
-        pairs: &[pair!("neck", "measure-neck-circ")],
-    },
-    LocalModifier {
-        name: "shoulder_width",
-        pairs: &[pair!("torso", "measure-shoulder-dist")],
-    },
-    LocalModifier {
-        name: "torso_length",
-        pairs: &[pair!("torso", "torso-scale-vert")],
-    },
-    LocalModifier {
-        name: "torso_width",
-        pairs: &[pair!("torso", "torso-scale-horiz")],
-    },
-    LocalModifier {
-        name: "bust",
-        pairs: &[pair!("torso", "measure-bust-circ")],
-    },
-    LocalModifier {
-        name: "waist",
-        pairs: &[pair!("torso", "measure-waist-circ")],
-    },
-    LocalModifier {
-        name: "belly",
-        pairs: &[pair!("stomach", "stomach-pregnant")],
-    },
-    LocalModifier {
-        name: "hips",
-        pairs: &[pair!("torso", "measure-hips-circ")],
-    },
-    LocalModifier {
-        name: "buttocks",
-        pairs: &[pair!("buttocks", "buttocks-volume")],
-    },
-    LocalModifier {
-        name: "upperarm_length",
-        pairs: &[pair!("arms", "measure-upperarm-length")],
-    },
-    LocalModifier {
-        name: "lowerarm_length",
-        pairs: &[pair!("arms", "measure-lowerarm-length")],
-    },
-    LocalModifier {
-        name: "arm_thickness",
-        pairs: &[
-            pair!("arms", "l-upperarm-fat"),
-            pair!("arms", "r-upperarm-fat"),
-            pair!("arms", "l-lowerarm-fat"),
-            pair!("arms", "r-lowerarm-fat"),
-        ],
-    },
-    LocalModifier {
-        name: "upperleg_length",
-        pairs: &[pair!("legs", "measure-upperleg-height")],
-    },
-    LocalModifier {
-        name: "lowerleg_length",
-        pairs: &[pair!("legs", "measure-lowerleg-height")],
-    },
-    LocalModifier {
-        name: "leg_thickness",
-        pairs: &[
-            pair!("legs", "measure-thigh-circ"),
-            pair!("legs", "measure-calf-circ"),
-        ],
-    },
-    LocalModifier {
-        name: "hand_scale",
-        pairs: &[
-            pair!("hands", "l-hand-scale"),
-            pair!("hands", "r-hand-scale"),
-        ],
-    },
-    LocalModifier {
-        name: "foot_scale",
-        pairs: &[pair!("feet", "l-foot-scale"), pair!("feet", "r-foot-scale")],
-    },
-    LocalModifier {
-        name: "finger_length",
-        pairs: &[
-            pair!("hands", "l-hand-fingers-length"),
-            pair!("hands", "r-hand-fingers-length"),
-        ],
-    },
+    local!("head_scale", "head": "head-scale-vert", "head-scale-horiz", "head-scale-depth"),
+    local!("head_fat", "head": "head-fat"),
+    local!("neck_length", "neck": "measure-neck-height"),
+    local!("neck_thickness", "neck": "measure-neck-circ"),
+    local!("shoulder_width", "torso": "measure-shoulder-dist"),
+    local!("torso_length", "torso": "torso-scale-vert"),
+    local!("torso_width", "torso": "torso-scale-horiz"),
+    local!("bust", "torso": "measure-bust-circ"),
+    local!("waist", "torso": "measure-waist-circ"),
+    local!("belly", "stomach": "stomach-pregnant"),
+    local!("hips", "torso": "measure-hips-circ"),
+    local!("buttocks", "buttocks": "buttocks-volume"),
+    local!("upperarm_length", "arms": "measure-upperarm-length"),
+    local!("lowerarm_length", "arms": "measure-lowerarm-length"),
+    local!("arm_thickness", "arms": "l-upperarm-fat", "r-upperarm-fat", "l-lowerarm-fat", "r-lowerarm-fat"),
+    local!("upperleg_length", "legs": "measure-upperleg-height"),
+    local!("lowerleg_length", "legs": "measure-lowerleg-height"),
+    local!("leg_thickness", "legs": "measure-thigh-circ", "measure-calf-circ"),
+    local!("hand_scale", "hands": "l-hand-scale", "r-hand-scale"),
+    local!("foot_scale", "feet": "l-foot-scale", "r-foot-scale"),
+    local!("finger_length", "hands": "l-hand-fingers-length", "r-hand-fingers-length"),
 ];
 
 impl LocalShape {

@@ -20,8 +20,8 @@ use anyhow::{Context, bail};
 use stablescore_pipeline::batch_jobs::{BatchJob, BatchSummary, write_summary};
 use stablescore_pipeline::batch_pairs::{Pair, folder_pairs, gen_pairs, read_manifest};
 
-use super::common::{self, InputArgs, ModelArgs};
-use super::plan_args::PlanArgs;
+use super::common::{self, InputArgs};
+use super::plan_args::RunArgs;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -55,12 +55,7 @@ pub struct Args {
     #[arg(long)]
     pub force: bool,
     #[command(flatten)]
-    pub plan: PlanArgs,
-    #[command(flatten)]
-    pub model: ModelArgs,
-    /// Hide the progress bar.
-    #[arg(long)]
-    pub quiet: bool,
+    pub run: RunArgs,
     #[command(flatten)]
     pub inputs: InputArgs,
 }
@@ -91,10 +86,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.threads_per_job == Some(0) {
         bail!("--threads-per-job must be at least 1");
     }
-    let plan = args.plan.plan()?;
-    if args.plan.print_if_asked(&plan)? {
+    let Some(plan) = args.run.plan_to_run()? else {
         return Ok(());
-    }
+    };
     let out_dir = args.out.clone();
     let all = match (&args.manifest, &args.source, &args.targets, &args.pairs) {
         (Some(m), None, None, None) => read_manifest(m, &out_dir)?,
@@ -125,15 +119,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // A re-run with another plan or model redoes the pair.
     let settings = serde_json::json!({
         "plan": plan,
-        "model": args.model.describe(),
+        "model": args.run.model.describe(),
     });
     std::fs::create_dir_all(&out_dir)
         .with_context(|| format!("cannot create output directory {}", out_dir.display()))?;
-    let infer = args.model.device()?;
-    let mut extra = args.model.describe();
-    if let Some(o) = extra.as_object_mut() {
-        o.insert("batch".into(), true.into());
-    }
+    let infer = args.run.model.device()?;
+    let extra = args.run.model.describe_with("batch", true.into());
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
@@ -147,7 +138,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         jobs: args.jobs,
         threads: 1,
         force: args.force,
-        quiet: args.quiet,
+        quiet: args.run.quiet,
         stop: common::stop_flag(),
     };
     let todo = job.todo(&mine);
@@ -160,7 +151,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let model = if todo.is_empty() {
         None
     } else {
-        args.model.load_for(&plan, &infer)?
+        args.run.model.load_for(&plan, &infer)?
     };
     job.model = model.as_ref();
     let records = job.run(&mine)?;

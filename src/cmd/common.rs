@@ -32,22 +32,20 @@ pub fn device(b: Backend) -> anyhow::Result<Device> {
     }
 }
 
-/// The 2D model as `--model PATH [--backbone-weights DIR]` name it: with `backbone` set,
-/// `path` is an adapter trained on the frozen DINOv2 checkpoint in that directory (see
-/// docs/dinov2.md); otherwise the U-Net model at `path`, or the weights embedded in the
-/// binary.
-pub fn model_with_backbone(
-    path: Option<&std::path::Path>,
-    backbone: Option<&std::path::Path>,
-    device: &Device,
-) -> anyhow::Result<LoadedModel> {
-    match (path, backbone) {
-        (Some(p), b) => stablescore_infer::load_any(p, b, device),
-        (None, Some(_)) => anyhow::bail!(
-            "--backbone-weights needs --model ADAPTER (an adapter trained on those weights)"
-        ),
-        (None, None) => load_default_model(device),
+/// `--views` ("azimuth:elevation,..." in degrees, or "default" / "paper"), or the
+/// registration rig's default views when it is not given.
+pub fn views_or_default(views: Option<&str>) -> anyhow::Result<Vec<(f64, f64)>> {
+    use anyhow::Context;
+    match views {
+        Some(s) => stablescore_render::parse_views(s).with_context(|| format!("bad --views '{s}'")),
+        None => Ok(stablescore_render::default_views()),
     }
+}
+
+/// Create the output directory `dir` (and its parents); the error names it.
+pub fn create_out_dir(dir: &std::path::Path) -> anyhow::Result<()> {
+    use anyhow::Context;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))
 }
 
 /// A stop flag set by Ctrl-C (a second Ctrl-C exits at once).
@@ -88,12 +86,18 @@ impl InputArgs {
     pub fn load(&self, path: &std::path::Path) -> anyhow::Result<stablescore_mesh::Mesh> {
         Ok(stablescore_mesh::io::load_with(path, &self.options())?)
     }
+
+    /// [`InputArgs::load`], its error headed "cannot load PATH".
+    pub fn load_or_say(&self, path: &std::path::Path) -> anyhow::Result<stablescore_mesh::Mesh> {
+        use anyhow::Context;
+        self.load(path)
+            .with_context(|| format!("cannot load {}", path.display()))
+    }
 }
 
-/// The 2D model and the backend, as `register`, `batch`, `demo` and `bench-accuracy` take
-/// them.
+/// The 2D model file, as `register`, `batch`, `demo`, `bench-accuracy` and `flow` take it.
 #[derive(clap::Args, Clone, Debug)]
-pub struct ModelArgs {
+pub struct ModelFileArgs {
     /// 2D correspondence model (default: the weights embedded in the binary).
     #[arg(long)]
     pub model: Option<std::path::PathBuf>,
@@ -101,6 +105,29 @@ pub struct ModelArgs {
     /// adapter was trained on (docs/dinov2.md).
     #[arg(long)]
     pub backbone_weights: Option<std::path::PathBuf>,
+}
+
+impl ModelFileArgs {
+    /// The 2D model these flags name: with `--backbone-weights`, `--model` is an adapter
+    /// trained on the frozen DINOv2 checkpoint in that directory (see docs/dinov2.md);
+    /// otherwise the U-Net model at `--model`, or the weights embedded in the binary.
+    pub fn load(&self, device: &Device) -> anyhow::Result<LoadedModel> {
+        match (self.model.as_deref(), self.backbone_weights.as_deref()) {
+            (Some(p), b) => stablescore_infer::load_any(p, b, device),
+            (None, Some(_)) => anyhow::bail!(
+                "--backbone-weights needs --model ADAPTER (an adapter trained on those weights)"
+            ),
+            (None, None) => load_default_model(device),
+        }
+    }
+}
+
+/// The 2D model and the backend, as `register`, `batch`, `demo` and `bench-accuracy` take
+/// them.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ModelArgs {
+    #[command(flatten)]
+    pub file: ModelFileArgs,
     /// Burn backend.
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: Backend,
@@ -126,19 +153,24 @@ impl ModelArgs {
 
     /// The 2D model.
     pub fn load(&self, device: &Device) -> anyhow::Result<LoadedModel> {
-        model_with_backbone(
-            self.model.as_deref(),
-            self.backbone_weights.as_deref(),
-            device,
-        )
+        self.file.load(device)
     }
 
     /// The model and backend as `report.json` records them.
     pub fn describe(&self) -> serde_json::Value {
         serde_json::json!({
             "backend": format!("{:?}", self.backend).to_lowercase(),
-            "model": self.model.as_ref().map(|m| m.display().to_string()),
-            "backbone_weights": self.backbone_weights.as_ref().map(|m| m.display().to_string()),
+            "model": self.file.model.as_ref().map(|m| m.display().to_string()),
+            "backbone_weights": self.file.backbone_weights.as_ref().map(|m| m.display().to_string()),
         })
+    }
+
+    /// [`ModelArgs::describe`] with one more entry `key: value` (what the command adds).
+    pub fn describe_with(&self, key: &str, value: serde_json::Value) -> serde_json::Value {
+        let mut d = self.describe();
+        if let Some(o) = d.as_object_mut() {
+            o.insert(key.into(), value);
+        }
+        d
     }
 }

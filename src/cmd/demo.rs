@@ -12,10 +12,8 @@ use anyhow::Context;
 use stablescore_data_gen::pairs::{PairConfig, PairTier, generate_pair, gt_to_string};
 use stablescore_data_gen::{TemplateModel, ensure_assets};
 use stablescore_pipeline::{PairInput, PairRunner, RunContext};
-use stablescore_register::RunControl;
 
-use super::common::{self, ModelArgs};
-use super::plan_args::PlanArgs;
+use super::plan_args::RunArgs;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -29,20 +27,14 @@ pub struct Args {
     #[arg(long)]
     pub remesh: bool,
     #[command(flatten)]
-    pub plan: PlanArgs,
-    #[command(flatten)]
-    pub model: ModelArgs,
-    /// Hide the progress bar.
-    #[arg(long)]
-    pub quiet: bool,
+    pub run: RunArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let plan = args.plan.plan()?;
-    if args.plan.print_if_asked(&plan)? {
+    let Some(plan) = args.run.plan_to_run()? else {
         return Ok(());
-    }
+    };
     let paths = ensure_assets().context("the demo needs the MakeHuman template assets")?;
     let template = TemplateModel::load_from(&paths).context("cannot load the template")?;
     let pair_cfg = PairConfig {
@@ -53,8 +45,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..Default::default()
     };
     let pair = generate_pair(&template, &pair_cfg, 0);
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    super::common::create_out_dir(&args.out)?;
     stablescore_mesh::io::save(&out_file(&args.out, "source.obj")?, &pair.source)?;
     stablescore_mesh::io::save(&out_file(&args.out, "target.obj")?, &pair.target)?;
     stablescore_mesh::io::atomic_write(
@@ -71,26 +62,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pair.target.f.len()
     );
 
-    let infer = args.model.device()?;
-    let model = args.model.load_for(&plan, &infer)?;
+    let infer = args.run.model.device()?;
+    let model = args.run.model.load_for(&plan, &infer)?;
     eprintln!("plan: {}", plan.summary());
-    let run = RunContext::new(RunControl {
-        stop: Some(common::stop_flag()),
-        progress: !args.quiet,
-        iterations: None,
-    });
+    let run = RunContext::new(args.run.control());
     let runner = PairRunner {
         plan: &plan,
         model: model.as_ref(),
         device: &infer,
     };
-    let mut extra = args.model.describe();
-    if let Some(o) = extra.as_object_mut() {
-        o.insert(
-            "demo".into(),
-            serde_json::json!({ "seed": args.seed, "remesh": args.remesh, "pair": pair.record }),
-        );
-    }
+    let extra = args.run.model.describe_with(
+        "demo",
+        serde_json::json!({ "seed": args.seed, "remesh": args.remesh, "pair": pair.record }),
+    );
     let done = runner.run(
         PairInput {
             source: &pair.source,

@@ -38,23 +38,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let target = args.inputs.load(&args.target)?;
     let pred = read_correspondence(&args.pred, target.f.len())?;
     let gt = read_ground_truth(&args.gt, target.v.len())?;
-    if pred.len() != source.v.len() {
-        bail!(
-            "{}: {} lines, but the source {} has {} vertices",
-            args.pred.display(),
-            pred.len(),
-            args.source.display(),
-            source.v.len()
-        );
-    }
-    if gt.len() != source.v.len() {
-        bail!(
-            "{}: {} lines, but the source {} has {} vertices",
-            args.gt.display(),
-            gt.len(),
-            args.source.display(),
-            source.v.len()
-        );
+    // Both files have one line per source vertex.
+    for (file, lines) in [(&args.pred, pred.len()), (&args.gt, gt.len())] {
+        if lines != source.v.len() {
+            bail!(
+                "{}: {} lines, but the source {} has {} vertices",
+                file.display(),
+                lines,
+                args.source.display(),
+                source.v.len()
+            );
+        }
     }
     let errors = geodesic_errors(&target.v, &target.f, &pred, &gt)?;
     let s = summarize(&errors);

@@ -11,7 +11,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use super::common::InputArgs;
+use super::common::{InputArgs, ModelFileArgs};
 use anyhow::Context;
 use burn::prelude::Device;
 use stablescore_infer::flow::{FlowConfig, semantic_flows};
@@ -29,13 +29,8 @@ pub struct Args {
     /// Output directory (created if missing).
     #[arg(long)]
     pub out: PathBuf,
-    /// Model file (default: the weights embedded at build time from models/corr2d.ssc).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// DINOv2 checkpoint directory (config.json + model.safetensors) that the `--model`
-    /// adapter was trained on (docs/dinov2.md).
-    #[arg(long)]
-    pub backbone_weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub model: ModelFileArgs,
     /// Views as "azimuth:elevation" in degrees, comma separated, or "default" / "paper".
     #[arg(long)]
     pub views: Option<String>,
@@ -65,24 +60,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let device = Device::flex();
     let t_load = Instant::now();
-    let model: LoadedModel = super::common::model_with_backbone(
-        args.model.as_deref(),
-        args.backbone_weights.as_deref(),
-        &device,
-    )?;
-    let src = args
-        .inputs
-        .load(&args.source)
-        .with_context(|| format!("cannot load {}", args.source.display()))?;
-    let tgt = args
-        .inputs
-        .load(&args.target)
-        .with_context(|| format!("cannot load {}", args.target.display()))?;
+    let model: LoadedModel = args.model.load(&device)?;
+    let src = args.inputs.load_or_say(&args.source)?;
+    let tgt = args.inputs.load_or_say(&args.target)?;
     let load_s = t_load.elapsed().as_secs_f64();
-    let views = match &args.views {
-        Some(s) => render::parse_views(s).with_context(|| format!("bad --views '{s}'"))?,
-        None => render::default_views(),
-    };
+    let views = super::common::views_or_default(args.views.as_deref())?;
     let rig_cfg = render::RigConfig {
         width: args.size,
         height: args.size,
@@ -90,8 +72,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let rig = render::ViewRig::for_meshes(&[&src, &tgt], &views, &rig_cfg)
         .context("cannot frame the meshes")?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    super::common::create_out_dir(&args.out)?;
 
     let t_render = Instant::now();
     let rendered: Vec<((render::Raster, ViewImage), (render::Raster, ViewImage))> =
@@ -181,7 +162,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let summary = serde_json::json!({
         "source": args.source.display().to_string(),
         "target": args.target.display().to_string(),
-        "model": args.model.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "embedded default".into()),
+        "model": args.model.model.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "embedded default".into()),
         "size": args.size,
         "match_size": args.match_size,
         "cycle_tolerance": args.cycle_tolerance,

@@ -3,7 +3,6 @@
 use std::path::PathBuf;
 
 use super::common::InputArgs;
-use anyhow::Context;
 use stablescore_mesh::clean;
 
 #[derive(clap::Args)]
@@ -18,10 +17,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mesh = args
-        .inputs
-        .load(&args.mesh)
-        .with_context(|| format!("cannot load {}", args.mesh.display()))?;
+    let mesh = args.inputs.load_or_say(&args.mesh)?;
     let report = clean::topology_report(&mesh);
     let (lo, hi) = mesh.bounding_box();
     let area = mesh.area();

@@ -66,8 +66,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     .run()?;
     let times: Vec<String> = out.times.iter().map(|t| format!("{t:.3}")).collect();
     println!("t = {}", times.join(", "));
-    for f in &out.files {
-        println!("wrote {}", f.display());
-    }
+    super::transfer::print_files(&out.files);
     Ok(())
 }

@@ -9,7 +9,9 @@ use stablescore_pipeline::plan::{
     FrameConfig, Guidance, OrientationSearch, Plan, Stage, StageKind, UpChoice,
 };
 use stablescore_pipeline::spectral::SpectralConfig;
-use stablescore_register::{DeformKind, RegisterConfig};
+use stablescore_register::{DeformKind, RegisterConfig, RunControl};
+
+use super::common::{self, ModelArgs};
 
 #[derive(clap::Args, Clone, Debug, Default)]
 pub struct PlanArgs {
@@ -178,5 +180,38 @@ impl PlanArgs {
             print!("{}", plan.to_toml()?);
         }
         Ok(self.print_plan)
+    }
+}
+
+/// The flags of the commands that run the pipeline on pairs (`register`, `batch`, `demo`):
+/// the plan, the 2D model and backend, and the progress bar.
+#[derive(clap::Args, Clone, Debug)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub plan: PlanArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl RunArgs {
+    /// The plan to run, or `None` when `--print-plan` printed it (the command then exits).
+    pub fn plan_to_run(&self) -> anyhow::Result<Option<Plan>> {
+        let plan = self.plan.plan()?;
+        if self.plan.print_if_asked(&plan)? {
+            return Ok(None);
+        }
+        Ok(Some(plan))
+    }
+
+    /// The run's control: stopped by Ctrl-C, a progress bar unless `--quiet`.
+    pub fn control(&self) -> RunControl {
+        RunControl {
+            stop: Some(common::stop_flag()),
+            progress: !self.quiet,
+            iterations: None,
+        }
     }
 }

@@ -6,10 +6,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use stablescore_pipeline::{PairInput, PairRunner, PipelineOutput, RunContext};
-use stablescore_register::RunControl;
 
-use super::common::{self, InputArgs, ModelArgs};
-use super::plan_args::PlanArgs;
+use super::common::InputArgs;
+use super::plan_args::RunArgs;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -23,22 +22,16 @@ pub struct Args {
     #[arg(long, required_unless_present = "print_plan")]
     pub out: Option<PathBuf>,
     #[command(flatten)]
-    pub plan: PlanArgs,
-    #[command(flatten)]
-    pub model: ModelArgs,
-    /// Hide the progress bar.
-    #[arg(long)]
-    pub quiet: bool,
+    pub run: RunArgs,
     #[command(flatten)]
     pub inputs: InputArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let t_start = Instant::now();
-    let plan = args.plan.plan()?;
-    if args.plan.print_if_asked(&plan)? {
+    let Some(plan) = args.run.plan_to_run()? else {
         return Ok(());
-    }
+    };
     let (Some(source_path), Some(target_path), Some(out_dir)) =
         (&args.source, &args.target, &args.out)
     else {
@@ -46,18 +39,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let source = args.inputs.load(source_path)?;
     let target = args.inputs.load(target_path)?;
-    let infer = args.model.device()?;
-    let model = args.model.load_for(&plan, &infer)?;
+    let infer = args.run.model.device()?;
+    let model = args.run.model.load_for(&plan, &infer)?;
     let names = (
         source_path.display().to_string(),
         target_path.display().to_string(),
     );
     eprintln!("plan: {}", plan.summary());
-    let run = RunContext::new(RunControl {
-        stop: Some(common::stop_flag()),
-        progress: !args.quiet,
-        iterations: None,
-    });
+    let run = RunContext::new(args.run.control());
     let runner = PairRunner {
         plan: &plan,
         model: model.as_ref(),
@@ -70,7 +59,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             names: (&names.0, &names.1),
             out: Some(out_dir),
             gt: None,
-            extra: args.model.describe(),
+            extra: args.run.model.describe(),
         },
         &run,
     )?;

@@ -3,7 +3,6 @@
 use std::path::PathBuf;
 
 use super::common::InputArgs;
-use anyhow::Context;
 use stablescore_render as render;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -35,20 +34,13 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mesh = args
-        .inputs
-        .load(&args.mesh)
-        .with_context(|| format!("cannot load {}", args.mesh.display()))?;
+    let mesh = args.inputs.load_or_say(&args.mesh)?;
     anyhow::ensure!(
         args.size >= 8 && args.size <= 8192,
         "--size must be between 8 and 8192"
     );
-    let views = match &args.views {
-        Some(s) => render::parse_views(s).with_context(|| format!("bad --views '{s}'"))?,
-        None => render::default_views(),
-    };
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let views = super::common::views_or_default(args.views.as_deref())?;
+    super::common::create_out_dir(&args.out)?;
     let config = render::RigConfig {
         width: args.size,
         height: args.size,

@@ -8,19 +8,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
-use burn::prelude::Device;
 use stablescore_train::{TrainConfig, TrainOptions, build_source, train};
 
-/// Compute backend.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Backend {
-    /// Pure-Rust CPU backend (recommended on CPU).
-    Flex,
-    /// NdArray CPU backend (deprecated upstream, much slower here).
-    Ndarray,
-    /// GPU through wgpu (needs a build with `--features wgpu`).
-    Wgpu,
-}
+use super::common::{Backend, device};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -45,19 +35,6 @@ pub struct Args {
     /// Hide the progress bar (for logs).
     #[arg(long)]
     pub no_progress: bool,
-}
-
-/// The compute device of `backend`.
-pub fn device(backend: Backend) -> anyhow::Result<Device> {
-    match backend {
-        Backend::Flex => Ok(Device::flex()),
-        #[allow(deprecated)]
-        Backend::Ndarray => Ok(Device::ndarray()),
-        #[cfg(feature = "wgpu")]
-        Backend::Wgpu => Ok(Device::wgpu(burn::prelude::DeviceKind::DefaultDevice)),
-        #[cfg(not(feature = "wgpu"))]
-        Backend::Wgpu => anyhow::bail!("this binary was built without the `wgpu` feature"),
-    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

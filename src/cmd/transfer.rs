@@ -178,7 +178,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
-fn print_files(files: &[PathBuf]) {
+/// One "wrote FILE" line per file a job wrote.
+pub fn print_files(files: &[PathBuf]) {
     for f in files {
         println!("wrote {}", f.display());
     }

@@ -113,14 +113,7 @@ fn a_bad_pair_is_recorded_and_the_batch_goes_on_then_resumes() {
     );
     assert!(pairs[2]["errors"].is_null());
     for name in ["a", "b"] {
-        for f in [
-            "registered.obj",
-            "correspondence.txt",
-            "target_to_source.txt",
-            "report.json",
-            "preview.png",
-            "done.json",
-        ] {
+        for f in common::REGISTER_OUTPUTS.iter().chain(&["done.json"]) {
             assert!(out.join(name).join(f).is_file(), "{name}/{f} missing");
         }
     }

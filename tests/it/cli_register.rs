@@ -8,8 +8,11 @@ use stablescore_register::shapes::{bend_stretch, closed_cylinder};
 use crate::common;
 use common::{ok, run};
 
-/// A closed cylinder and a bent, stretched copy (same vertex order: gt = identity).
-fn write_pair(dir: &Path) {
+/// A temporary folder with `source.obj`, a closed cylinder, `target.obj`, a bent,
+/// stretched copy (same vertex order), and `gt.txt`, the identity.
+fn pair_dir() -> tempfile::TempDir {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let (v, f) = closed_cylinder(24, 12, 2.0);
     let src = Mesh::new(v.clone(), f.clone());
     let tgt = Mesh::new(v.iter().map(|&p| bend_stretch(p, 1.2, 0.2)).collect(), f);
@@ -17,6 +20,7 @@ fn write_pair(dir: &Path) {
     stablescore_mesh::io::save(&dir.join("target.obj"), &tgt).unwrap();
     let gt: String = (0..v.len()).map(|i| format!("{i}\n")).collect();
     std::fs::write(dir.join("gt.txt"), gt).unwrap();
+    tmp
 }
 
 fn eval_mean(dir: &Path, out: &Path) -> f64 {
@@ -76,19 +80,12 @@ fn report(out: &Path) -> serde_json::Value {
 
 #[test]
 fn geometry_only_registration_writes_outputs_and_reduces_the_error() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = pair_dir();
     let dir = tmp.path();
-    write_pair(dir);
     let before = start_error(dir);
     let out = dir.join("out");
     register_none(dir, &out, "600");
-    for f in [
-        "registered.obj",
-        "correspondence.txt",
-        "target_to_source.txt",
-        "report.json",
-        "preview.png",
-    ] {
+    for f in common::REGISTER_OUTPUTS {
         assert!(out.join(f).exists(), "{f} missing");
     }
     let n = stablescore_mesh::io::load(&dir.join("source.obj"))
@@ -106,9 +103,8 @@ fn geometry_only_registration_writes_outputs_and_reduces_the_error() {
 
 #[test]
 fn flow_guided_registration_runs_with_the_embedded_model() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = pair_dir();
     let dir = tmp.path();
-    write_pair(dir);
     let out = dir.join("out");
     register_with(dir, &out, &["--iters", "50", "--views", "0:0,90:0"]);
     let report = report(&out);
@@ -138,9 +134,8 @@ fn flow_guided_registration_runs_with_the_embedded_model() {
 
 #[test]
 fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = pair_dir();
     let dir = tmp.path();
-    write_pair(dir);
     // Without the patch fit, so that the deformation alone is measured.
     let before = start_error(dir);
     // Per-vertex displacement baseline (geometry only): reduces the error too.
@@ -189,9 +184,8 @@ fn ablation_variants_vertex_deform_and_corr3d_guidance_run() {
 
 #[test]
 fn a_printed_plan_runs_as_printed_and_bad_plans_are_refused_naming_the_file() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = pair_dir();
     let dir = tmp.path();
-    write_pair(dir);
     // The same flags print the same plan in every command.
     let flags = [
         "--print-plan",
@@ -251,9 +245,8 @@ fn a_printed_plan_runs_as_printed_and_bad_plans_are_refused_naming_the_file() {
 
 #[test]
 fn register_rejects_bad_input_naming_the_file() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = pair_dir();
     let dir = tmp.path();
-    write_pair(dir);
     std::fs::write(dir.join("bad.obj"), "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n").unwrap();
     let out = run(&[
         "register",
@@ -372,9 +365,8 @@ fn bench_accuracy_prints_a_table_and_writes_json() {
 fn bench_accuracy_scores_a_scan_set_on_its_sparse_vts_truth() {
     // A scan-set layout (shapes/*.off, corres/*.vts, pairs.txt) made of the cylinder pair:
     // same vertex order, so every third vertex's .vts line is its own 1-based index.
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = pair_dir();
     let dir = tmp.path();
-    write_pair(dir);
     let set = dir.join("scans");
     std::fs::create_dir_all(set.join("shapes")).unwrap();
     std::fs::create_dir_all(set.join("corres")).unwrap();

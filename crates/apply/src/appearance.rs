@@ -41,19 +41,7 @@ pub fn sample_bilinear(tex: &RgbaImage, uv: Vec2) -> [f32; 4] {
         let p = tex.get_pixel(xi.rem_euclid(w) as u32, yi.rem_euclid(h) as u32);
         p.0.map(f32::from)
     };
-    let (a, b, c, d) = (
-        texel(x0, y0),
-        texel(x0 + 1, y0),
-        texel(x0, y0 + 1),
-        texel(x0 + 1, y0 + 1),
-    );
-    let mut out = [0.0; 4];
-    for k in 0..4 {
-        let top = a[k] + (b[k] - a[k]) * tx;
-        let bot = c[k] + (d[k] - c[k]) * tx;
-        out[k] = top + (bot - top) * ty;
-    }
-    out
+    stablescore_render::shade::bilerp_texels(texel, x0, y0, tx, ty)
 }
 
 /// Where a mesh's colour comes from.

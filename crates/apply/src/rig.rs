@@ -372,15 +372,7 @@ pub fn rig_registered(
     let skin = require_skin(source, Role::Source)?;
     check_same_topology(source, Role::Source, registered, Role::Registered)?;
     let refit = refit_skeleton(skin, &source.v, &registered.v, config)?;
-    let mesh = Mesh {
-        v: registered.v.clone(),
-        f: registered.f.clone(),
-        uv: source.uv.clone(),
-        f_uv: source.f_uv.clone(),
-        color: source.color.clone(),
-        texture: source.texture.clone(),
-        skin: Some(refit.skin.clone()),
-    };
+    let mesh = crate::texture::dress(registered, source, Some(refit.skin.clone()));
     Ok((mesh, refit))
 }
 

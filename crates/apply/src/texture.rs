@@ -11,8 +11,8 @@
 use glam::{DVec3, Vec2, Vec3};
 use image::RgbaImage;
 use rayon::prelude::*;
-use stablescore_mesh::Mesh;
 use stablescore_mesh::bvh::Bvh;
+use stablescore_mesh::{Mesh, Skin};
 
 use crate::appearance::{Appearance, srgb_to_linear};
 use crate::correspondence::Correspondence;
@@ -357,13 +357,19 @@ pub fn with_source_appearance(registered: &Mesh, source: &Mesh) -> Result<Mesh> 
             "nothing to carry onto the registered mesh",
         ));
     }
-    Ok(Mesh {
+    Ok(dress(registered, source, None))
+}
+
+/// `registered`'s geometry with `source`'s UVs, texture and vertex colours and the given
+/// skin (unchecked: the callers check that the two share a topology).
+pub(crate) fn dress(registered: &Mesh, source: &Mesh, skin: Option<Skin>) -> Mesh {
+    Mesh {
         v: registered.v.clone(),
         f: registered.f.clone(),
         uv: source.uv.clone(),
         f_uv: source.f_uv.clone(),
         color: source.color.clone(),
         texture: source.texture.clone(),
-        skin: None,
-    })
+        skin,
+    }
 }

@@ -30,6 +30,10 @@ pub trait Backbone: Module + burn::module::ModuleDisplay {
     fn size_multiple(&self) -> usize {
         self.level_strides().into_iter().max().unwrap_or(1)
     }
+    /// Stride of the finest level (the resolution of the embeddings), at least 1.
+    fn finest_stride(&self) -> usize {
+        self.level_strides().last().copied().unwrap_or(1).max(1)
+    }
     /// Feature maps of `x: [B, in_channels, H, W]`, coarse to fine.
     fn features(&self, x: Tensor<4>) -> Vec<Tensor<4>>;
 }

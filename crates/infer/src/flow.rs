@@ -58,6 +58,18 @@ impl SemanticFlow {
     pub fn n_valid(&self) -> usize {
         self.valid.iter().filter(|v| **v).count()
     }
+
+    /// A `width x height` flow with no valid pixel (all zero).
+    pub fn empty(width: usize, height: usize) -> Self {
+        let n = width * height;
+        Self {
+            width,
+            height,
+            flow: vec![[0.0; 2]; n],
+            confidence: vec![0.0; n],
+            valid: vec![false; n],
+        }
+    }
 }
 
 /// Centre of grid cell `c` (of `cells` across) in the pixel coordinates of an image `px`
@@ -95,13 +107,7 @@ pub fn flow_from_matches(
             ]
         })
         .collect();
-    let mut out = SemanticFlow {
-        width: w,
-        height: h,
-        flow: vec![[0.0; 2]; w * h],
-        confidence: vec![0.0; w * h],
-        valid: vec![false; w * h],
-    };
+    let mut out = SemanticFlow::empty(w, h);
     for y in 0..h {
         // Continuous grid coordinate of the pixel centre.
         let gy = (y as f32 + 0.5) * gh as f32 / h as f32 - 0.5;
@@ -193,13 +199,7 @@ pub fn embedding_grids_of<B: Module + Backbone>(
         v.validate().map_err(anyhow::Error::msg)?;
     }
     let net = net.valid();
-    let stride = net
-        .backbone
-        .level_strides()
-        .last()
-        .copied()
-        .unwrap_or(1)
-        .max(1);
+    let stride = net.backbone.finest_stride();
     let size = if match_size == 0 {
         input_size / stride
     } else {

@@ -14,14 +14,14 @@ use anyhow::{Context, bail, ensure};
 use burn::module::Module;
 use burn::prelude::*;
 use burn::store::ModuleRecord;
-use burn::tensor::{Bytes, DType};
+use burn::tensor::Bytes;
 use serde::{Deserialize, Serialize};
 
 use crate::adapter::AdapterConfig;
 use crate::backbone::Backbone;
 use crate::dinov2::{Dinov2Backbone, LoadedDinov2, load_dinov2};
 use crate::input::ImageKind;
-use crate::net::{CastParams, CorrespondenceModel};
+use crate::net::CorrespondenceModel;
 
 /// Magic of an adapter file.
 pub const ADAPTER_MAGIC: &[u8; 8] = b"SSC2DA01";
@@ -183,22 +183,8 @@ pub fn adapter_to_bytes(
     half: bool,
 ) -> anyhow::Result<Vec<u8>> {
     let json = serde_json::to_vec(config)?;
-    let a = net.adapter.valid();
-    let a = if half {
-        a.map(&mut CastParams(DType::F16))
-    } else {
-        a
-    };
-    let weights = a
-        .into_record()
-        .into_bytes()
-        .map_err(|e| anyhow::anyhow!("cannot serialise the adapter weights: {e}"))?;
-    let mut out = Vec::with_capacity(12 + json.len() + weights.len());
-    out.extend_from_slice(ADAPTER_MAGIC);
-    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-    out.extend_from_slice(&json);
-    out.extend_from_slice(&weights);
-    Ok(out)
+    let adapter = net.adapter.valid();
+    crate::model::pack_module(ADAPTER_MAGIC, &json, adapter, half, "the adapter weights")
 }
 
 /// Whether `bytes` start like an adapter file.

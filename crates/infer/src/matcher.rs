@@ -166,6 +166,20 @@ pub struct GridMatches {
     pub valid: Vec<bool>,
 }
 
+impl GridMatches {
+    /// A `width x height` grid with no match (every cell background).
+    pub fn empty(width: usize, height: usize) -> Self {
+        let n = width * height;
+        Self {
+            width,
+            height,
+            target: vec![u32::MAX; n],
+            similarity: vec![0.0; n],
+            valid: vec![false; n],
+        }
+    }
+}
+
 /// Matches every foreground cell of `src` to its nearest foreground cell of `tgt` and
 /// filters them with `filter` (cycle distance measured on the source grid).
 pub fn match_grids(src: &EmbeddingMap, tgt: &EmbeddingMap, filter: &MatchFilter) -> GridMatches {
@@ -205,14 +219,7 @@ fn match_grids_with(
     let (sc, sd) = gather(src);
     let (tc, td) = gather(tgt);
     let nn = search(&sd, &td, src.dim);
-    let n = src.width * src.height;
-    let mut out = GridMatches {
-        width: src.width,
-        height: src.height,
-        target: vec![u32::MAX; n],
-        similarity: vec![0.0; n],
-        valid: vec![false; n],
-    };
+    let mut out = GridMatches::empty(src.width, src.height);
     let tol2 = filter.cycle_tolerance.max(0.0).powi(2);
     for (k, &(j, sim)) in nn.forward.iter().enumerate() {
         if j == u32::MAX {
@@ -261,19 +268,26 @@ mod tests {
         }
     }
 
-    #[test]
-    fn blocked_pass_matches_brute_force_on_many_points() {
-        // More rows than one block, pseudo-random embeddings.
-        let dim = 5;
-        let mut x = 12345u64;
+    /// `n_src` then `n_tgt` pseudo-random rows of `dim` values in `[-0.5, 0.5)`, drawn in
+    /// that order from one 64-bit LCG seeded with `seed`.
+    fn random_sets(seed: u64, n_src: usize, n_tgt: usize, dim: usize) -> (Vec<f32>, Vec<f32>) {
+        let mut x = seed;
         let mut rnd = || {
             x = x
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             ((x >> 33) as f32 / (1u64 << 31) as f32) - 0.5
         };
-        let src: Vec<f32> = (0..600 * dim).map(|_| rnd()).collect();
-        let tgt: Vec<f32> = (0..300 * dim).map(|_| rnd()).collect();
+        let src: Vec<f32> = (0..n_src * dim).map(|_| rnd()).collect();
+        let tgt: Vec<f32> = (0..n_tgt * dim).map(|_| rnd()).collect();
+        (src, tgt)
+    }
+
+    #[test]
+    fn blocked_pass_matches_brute_force_on_many_points() {
+        // More rows than one block, pseudo-random embeddings.
+        let dim = 5;
+        let (src, tgt) = random_sets(12345, 600, 300, dim);
         let nn = nearest_neighbours(&src, &tgt, dim);
         let sim =
             |i: usize, j: usize| dot(&src[i * dim..(i + 1) * dim], &tgt[j * dim..(j + 1) * dim]);
@@ -294,15 +308,7 @@ mod tests {
     #[test]
     fn gemm_path_agrees_with_the_scalar_loop() {
         let dim = 7;
-        let mut x = 99u64;
-        let mut rnd = || {
-            x = x
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((x >> 33) as f32 / (1u64 << 31) as f32) - 0.5
-        };
-        let src: Vec<f32> = (0..333 * dim).map(|_| rnd()).collect();
-        let tgt: Vec<f32> = (0..211 * dim).map(|_| rnd()).collect();
+        let (src, tgt) = random_sets(99, 333, 211, dim);
         let a = nearest_neighbours(&src, &tgt, dim);
         let b = nearest_neighbours_on(&burn::prelude::Device::flex(), &src, &tgt, dim, 100);
         for (p, q) in a

@@ -71,11 +71,10 @@ impl LoadedModel {
 
     /// Stride of the embeddings (input pixels per embedding cell).
     pub fn embedding_stride(&self) -> usize {
-        let strides = match &self.foundation {
-            Some(f) => f.net.backbone.level_strides(),
-            None => self.model.backbone.level_strides(),
-        };
-        strides.last().copied().unwrap_or(1).max(1)
+        match &self.foundation {
+            Some(f) => f.net.backbone.finest_stride(),
+            None => self.model.backbone.finest_stride(),
+        }
     }
 }
 
@@ -83,20 +82,31 @@ impl LoadedModel {
 /// `MAGIC | u32 LE json length | json config | burnpack weights` (f16 when `half`).
 pub fn model_to_bytes(model: &Corr2d, config: &ModelConfig, half: bool) -> anyhow::Result<Vec<u8>> {
     let json = serde_json::to_vec(config)?;
-    let m = model.clone();
-    let m = if half {
-        m.map(&mut CastParams(DType::F16))
+    pack_module(MAGIC, &json, model.clone(), half, "weights")
+}
+
+/// One model file: `magic | u32 LE json length | json | burnpack weights of module` (the
+/// weights cast to f16 when `half`); `what` names the weights in the error.
+pub(crate) fn pack_module<M: Module>(
+    magic: &[u8; 8],
+    json: &[u8],
+    module: M,
+    half: bool,
+    what: &str,
+) -> anyhow::Result<Vec<u8>> {
+    let module = if half {
+        module.map(&mut CastParams(DType::F16))
     } else {
-        m
+        module
     };
-    let weights = m
+    let weights = module
         .into_record()
         .into_bytes()
-        .map_err(|e| anyhow::anyhow!("cannot serialise weights: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("cannot serialise {what}: {e}"))?;
     let mut out = Vec::with_capacity(12 + json.len() + weights.len());
-    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(magic);
     out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-    out.extend_from_slice(&json);
+    out.extend_from_slice(json);
     out.extend_from_slice(&weights);
     Ok(out)
 }

@@ -108,16 +108,7 @@ impl EdgeGraph {
     /// `d(i) = min_s (offset_s + d_graph(seed_s, i))`.
     pub fn dijkstra_seeded(&self, seeds: &[(usize, f64)]) -> Vec<f64> {
         let mut dist = vec![f64::INFINITY; self.n_vertices()];
-        let mut heap = BinaryHeap::new();
-        for &(s, d0) in seeds {
-            if d0 < dist[s] {
-                dist[s] = d0;
-                heap.push(Entry {
-                    dist: d0,
-                    vertex: s as u32,
-                });
-            }
-        }
+        let mut heap = seed_heap(&mut dist, seeds);
         self.run(&mut dist, &mut heap, |_, _| {}, None);
         dist
     }
@@ -220,16 +211,7 @@ impl EdgeGraph {
         flags: &mut [bool],
     ) -> Vec<f64> {
         dist.fill(f64::INFINITY);
-        let mut heap = BinaryHeap::new();
-        for &(s, d0) in seeds {
-            if d0 < dist[s] {
-                dist[s] = d0;
-                heap.push(Entry {
-                    dist: d0,
-                    vertex: s as u32,
-                });
-            }
-        }
+        let mut heap = seed_heap(dist, seeds);
         if !targets.is_empty() {
             self.run(dist, &mut heap, |_, _| {}, Some((targets, flags)));
         }
@@ -449,4 +431,20 @@ fn farthest(dist: &[f64], eligible: impl Fn(usize, f64) -> bool) -> (f64, usize)
         }
     }
     best
+}
+
+/// The start of a seeded Dijkstra: lowers `dist[s]` to each seed's offset `d0` where that
+/// is lower, and queues the seeds it lowered.
+fn seed_heap(dist: &mut [f64], seeds: &[(usize, f64)]) -> BinaryHeap<Entry> {
+    let mut heap = BinaryHeap::new();
+    for &(s, d0) in seeds {
+        if d0 < dist[s] {
+            dist[s] = d0;
+            heap.push(Entry {
+                dist: d0,
+                vertex: s as u32,
+            });
+        }
+    }
+    heap
 }

@@ -111,6 +111,19 @@ fn check_map(map: &[u32], n_from: usize, n_to: usize, what: &str) -> Result<()> 
     Ok(())
 }
 
+/// Checks that the functional map `c` is square and its size a valid spectral size
+/// of `a` and `b` ([`check_k`]).
+fn check_functional_map(c: MatRef<'_, f64>, a: &LbSpectrum, b: &LbSpectrum) -> Result<()> {
+    if c.nrows() != c.ncols() {
+        return invalid(format!(
+            "functional map is {}x{}, expected square",
+            c.nrows(),
+            c.ncols()
+        ));
+    }
+    check_k(c.nrows(), a, b)
+}
+
 fn check_k(k: usize, a: &LbSpectrum, b: &LbSpectrum) -> Result<()> {
     if k == 0 || k > a.k() || k > b.k() {
         return invalid(format!(
@@ -272,14 +285,7 @@ pub fn pointwise_map(
     c: MatRef<'_, f64>,
     adjoint: bool,
 ) -> Result<Vec<u32>> {
-    if c.nrows() != c.ncols() {
-        return invalid(format!(
-            "functional map is {}x{}, expected square",
-            c.nrows(),
-            c.ncols()
-        ));
-    }
-    check_k(c.nrows(), a, b)?;
+    check_functional_map(c, a, b)?;
     let (q, d) = embeddings(a, b, c, adjoint, None);
     Ok(nearest_rows_unchecked(d.as_ref(), q.as_ref()))
 }
@@ -514,14 +520,7 @@ pub fn surface_points(
     map: &[u32],
     adjoint: bool,
 ) -> Result<Vec<SurfacePoint>> {
-    if c.nrows() != c.ncols() {
-        return invalid(format!(
-            "functional map is {}x{}, expected square",
-            c.nrows(),
-            c.ncols()
-        ));
-    }
-    check_k(c.nrows(), a, b)?;
+    check_functional_map(c, a, b)?;
     check_map(map, a.n(), b.n(), "surface_points map")?;
     crate::ops::check_indices(b.n(), b_faces)?;
     // Vertex -> incident faces (CSR).

@@ -215,15 +215,28 @@ fn sample_texture(tex: &image::RgbaImage, lut: &[f32; 256], u: f32, v: f32) -> [
         let p = tex.get_pixel(xi.rem_euclid(w) as u32, yi.rem_euclid(h) as u32);
         [lut[p[0] as usize], lut[p[1] as usize], lut[p[2] as usize]]
     };
-    let (x0, y0) = (x0 as i64, y0 as i64);
+    bilerp_texels(texel, x0 as i64, y0 as i64, tx, ty)
+}
+
+/// Bilinear blend of the texels `c00 = texel(x0, y0)`, `c10`, `c01`, `c11` (fetched in that
+/// order) at fractions `(tx, ty)`, per channel as nested lerps `a + (b - a) t` (exact on
+/// constant regions): `top = c00 + (c10 - c00) tx`, `bot = c01 + (c11 - c01) tx`,
+/// `top + (bot - top) ty`.
+pub fn bilerp_texels<const N: usize>(
+    texel: impl Fn(i64, i64) -> [f32; N],
+    x0: i64,
+    y0: i64,
+    tx: f32,
+    ty: f32,
+) -> [f32; N] {
     let (a, b, c, d) = (
         texel(x0, y0),
         texel(x0 + 1, y0),
         texel(x0, y0 + 1),
         texel(x0 + 1, y0 + 1),
     );
-    let mut out = [0.0; 3];
-    for k in 0..3 {
+    let mut out = [0.0; N];
+    for k in 0..N {
         let top = a[k] + (b[k] - a[k]) * tx;
         let bot = c[k] + (d[k] - c[k]) * tx;
         out[k] = top + (bot - top) * ty;

@@ -21,6 +21,15 @@ pub fn ok(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// The files `register` writes into its `--out` folder (a `batch` pair's folder too).
+pub const REGISTER_OUTPUTS: [&str; 5] = [
+    "registered.obj",
+    "correspondence.txt",
+    "target_to_source.txt",
+    "report.json",
+    "preview.png",
+];
+
 /// A path as a command-line argument.
 pub fn s(p: &std::path::Path) -> &str {
     p.to_str().expect("utf-8 path")
