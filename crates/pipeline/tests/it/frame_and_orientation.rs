@@ -230,3 +230,85 @@ fn a_source_without_a_long_axis_takes_the_target_s() {
     let out = run(&tall, &lying, None, &plan);
     assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+y", false));
 }
+
+/// Mean distance (target's unit frame) of registered source vertices to their true target
+/// vertices (shared template connectivity: the identity map).
+fn mean_error(registered: &[DVec3], target: &Mesh) -> f64 {
+    let tf = Similarity::unit_frame(&target.v, &target.f);
+    registered
+        .iter()
+        .zip(&target.v)
+        .map(|(p, q)| (tf.to_unit(*p) - tf.to_unit(*q)).length())
+        .sum::<f64>()
+        / target.v.len() as f64
+}
+
+#[test]
+fn oracle_flows_follow_the_frame_turn() {
+    // The same template pair as given (+Y up) and lying along +X: the frame stage stands the
+    // second up, and the oracle map must follow that turn, so both runs register alike.
+    use stablescore_pipeline::{Diagnostics, OracleMap};
+    let template = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let mut pose = Pose::a_pose();
+    pose.arm_l.elevation = Some(0.6);
+    pose.leg_r.flexion = 0.6;
+    let source = template.mesh(&ShapeParams::default(), &Pose::rest());
+    let target = template.mesh(&ShapeParams::default(), &pose);
+    let net = load_default_model(&Device::flex()).expect("the shipped 2D model");
+    let plan = Plan {
+        stages: vec![
+            Stage::Frame(FrameConfig::default()),
+            Stage::Register(stablescore_pipeline::RegisterStage {
+                resolution: stablescore_pipeline::Resolution::Full,
+            }),
+        ],
+        register: RegisterConfig {
+            iterations: 150,
+            ..Plan::shipped().register
+        },
+        ..Plan::shipped()
+    };
+    let lying = DMat3::from_rotation_z(-std::f64::consts::FRAC_PI_2); // +Y -> +X
+    let turn = |m: &Mesh| Mesh::new(m.v.iter().map(|p| lying * *p).collect(), m.f.clone());
+    let errors: Vec<f64> = [
+        (source.clone(), target.clone()),
+        (turn(&source), turn(&target)),
+    ]
+    .iter()
+    .map(|(s, t)| {
+        let gt: Vec<u32> = (0..s.v.len() as u32).collect();
+        let oracle = std::sync::Arc::new(OracleMap::from_vertex_map(s, t, &gt).unwrap());
+        let run = RunContext {
+            diagnostics: Diagnostics {
+                oracle: Some(oracle),
+                match_truth: None,
+            },
+            ..RunContext::default()
+        };
+        let device = Device::flex();
+        let out = run_pipeline(
+            s,
+            t,
+            Some(&net),
+            &plan,
+            &run,
+            device.clone().autodiff(),
+            &device,
+        )
+        .unwrap();
+        mean_error(&out.result.vertices, t)
+    })
+    .collect();
+    let start = mean_error(&source.v, &target);
+    assert!(
+        errors[0] < 0.8 * start,
+        "as given: {} from {start}",
+        errors[0]
+    );
+    assert!(
+        (errors[1] - errors[0]).abs() < 0.15 * errors[0],
+        "lying along +X: {} vs {} as given",
+        errors[1],
+        errors[0]
+    );
+}
