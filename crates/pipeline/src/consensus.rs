@@ -15,6 +15,21 @@ use glam::DVec3;
 use stablescore_infer::flow::SemanticFlow;
 use stablescore_render::Raster;
 
+/// A mesh and its rasterization in each view (`rasters[i]`: view `i`), as the flows are
+/// read against it.
+#[derive(Clone, Copy, Debug)]
+pub struct ViewedMesh<'a> {
+    pub rasters: &'a [Raster],
+    pub v: &'a [DVec3],
+    pub f: &'a [[u32; 3]],
+}
+
+impl<'a> ViewedMesh<'a> {
+    pub fn new(rasters: &'a [Raster], v: &'a [DVec3], f: &'a [[u32; 3]]) -> Self {
+        Self { rasters, v, f }
+    }
+}
+
 /// Settings of [`multiview_consensus`].
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -36,19 +51,14 @@ impl Default for ConsensusConfig {
 
 /// Per view, per pixel: whether the flow pixel passes (see the module docs). Pixels that are
 /// not `valid` in the flow are `false`.
-#[allow(clippy::too_many_arguments)]
 pub fn multiview_consensus(
-    src_rasters: &[Raster],
-    src_v: &[DVec3],
-    src_f: &[[u32; 3]],
-    tgt_rasters: &[Raster],
-    tgt_v: &[DVec3],
-    tgt_f: &[[u32; 3]],
+    src: ViewedMesh,
+    tgt: ViewedMesh,
     flows: &[SemanticFlow],
     cfg: &ConsensusConfig,
 ) -> Vec<Vec<bool>> {
     let mut keep: Vec<Vec<bool>> = flows.iter().map(|f| vec![false; f.valid.len()]).collect();
-    let votes = flow_votes(src_rasters, src_v, src_f, tgt_rasters, tgt_v, tgt_f, flows);
+    let votes = flow_votes(src, tgt, flows);
     let key = |p: DVec3| {
         let c = (p / cfg.cell).floor();
         (c.x as i64, c.y as i64, c.z as i64)
@@ -114,18 +124,11 @@ pub(crate) fn nearest_corner(r: &Raster, i: usize, f: &[[u32; 3]]) -> u32 {
 /// Every valid flow pixel whose source pixel and matched target pixel both see a surface,
 /// as a [`FlowVote`] (pixels whose match lands outside the image or on the target's
 /// background give none).
-pub fn flow_votes(
-    src_rasters: &[Raster],
-    src_v: &[DVec3],
-    src_f: &[[u32; 3]],
-    tgt_rasters: &[Raster],
-    tgt_v: &[DVec3],
-    tgt_f: &[[u32; 3]],
-    flows: &[SemanticFlow],
-) -> Vec<FlowVote> {
+pub fn flow_votes(src: ViewedMesh, tgt: ViewedMesh, flows: &[SemanticFlow]) -> Vec<FlowVote> {
+    let (src_v, src_f, tgt_v, tgt_f) = (src.v, src.f, tgt.v, tgt.f);
     let mut votes = Vec::new();
     for (view, fl) in flows.iter().enumerate() {
-        let (sr, tr) = (&src_rasters[view], &tgt_rasters[view]);
+        let (sr, tr) = (&src.rasters[view], &tgt.rasters[view]);
         for p in 0..fl.valid.len() {
             if !fl.valid[p] {
                 continue;
@@ -213,7 +216,12 @@ mod tests {
             cell: 0.5,
             tau: 0.1,
         };
-        let keep = multiview_consensus(&rasters, &src_v, &f, &rasters, &tgt_v, &f, &flows, &cfg);
+        let keep = multiview_consensus(
+            ViewedMesh::new(&rasters, &src_v, &f),
+            ViewedMesh::new(&rasters, &tgt_v, &f),
+            &flows,
+            &cfg,
+        );
         assert!(keep[0][0] && keep[1][0], "the agreeing views stay");
         assert!(!keep[2][0], "the disagreeing view is dropped");
         assert!(keep[0][2], "a region seen in one view only keeps its vote");
@@ -238,12 +246,8 @@ mod tests {
             valid: vec![true, false],
         };
         let keep = multiview_consensus(
-            &[sr],
-            &src_v,
-            &f,
-            &[tr],
-            &src_v,
-            &f,
+            ViewedMesh::new(&[sr], &src_v, &f),
+            ViewedMesh::new(&[tr], &src_v, &f),
             &[fl],
             &ConsensusConfig::default(),
         );

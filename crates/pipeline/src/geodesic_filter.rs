@@ -30,9 +30,8 @@ use glam::DVec3;
 use rayon::prelude::*;
 use stablescore_infer::flow::SemanticFlow;
 use stablescore_mesh::geodesic::EdgeGraph;
-use stablescore_render::Raster;
 
-use crate::consensus::{FlowVote, flow_votes};
+use crate::consensus::{FlowVote, ViewedMesh, flow_votes};
 
 /// Settings of [`geodesic_consistency`].
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -174,14 +173,9 @@ impl GeodesicFilterConfig {
 /// Per view, per pixel: whether the flow pixel passes (see the module docs); pixels that are
 /// not `valid`, or whose match does not land on the target, are `false`. Errors if a face
 /// index is out of range.
-#[allow(clippy::too_many_arguments)]
 pub fn geodesic_consistency(
-    src_rasters: &[Raster],
-    src_v: &[DVec3],
-    src_f: &[[u32; 3]],
-    tgt_rasters: &[Raster],
-    tgt_v: &[DVec3],
-    tgt_f: &[[u32; 3]],
+    src: ViewedMesh,
+    tgt: ViewedMesh,
     flows: &[SemanticFlow],
     cfg: &GeodesicFilterConfig,
 ) -> anyhow::Result<(
@@ -189,9 +183,9 @@ pub fn geodesic_consistency(
     GeodesicFilterReport,
     Option<AnchorDistances>,
 )> {
-    let votes = flow_votes(src_rasters, src_v, src_f, tgt_rasters, tgt_v, tgt_f, flows);
+    let votes = flow_votes(src, tgt, flows);
     let mut keep: Vec<Vec<bool>> = flows.iter().map(|f| vec![false; f.valid.len()]).collect();
-    let (gs, gt) = (EdgeGraph::new(src_v, src_f)?, EdgeGraph::new(tgt_v, tgt_f)?);
+    let (gs, gt) = (EdgeGraph::new(src.v, src.f)?, EdgeGraph::new(tgt.v, tgt.f)?);
     let (kept_votes, report, anchors) = filter_votes(&votes, &gs, &gt, cfg);
     for (v, ok) in votes.iter().zip(kept_votes) {
         keep[v.view][v.pixel] = ok;

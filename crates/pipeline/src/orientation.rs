@@ -33,7 +33,7 @@ use stablescore_render::{BACKGROUND, Raster};
 use stablescore_infer::flow::{embedding_grids, flow_from_matches};
 use stablescore_infer::match_grids_on;
 
-use crate::consensus::{ConsensusConfig, multiview_consensus};
+use crate::consensus::{ConsensusConfig, ViewedMesh, multiview_consensus};
 pub use crate::plan::OrientationSearch;
 use crate::plan::{Plan, UpAxis};
 use crate::views::{render_rgb_views, render_views};
@@ -276,12 +276,8 @@ impl<'a> Scorer<'a> {
             .collect();
         let tgt_r: Vec<Raster> = t.into_iter().map(|x| x.0).collect();
         let keep = multiview_consensus(
-            &self.src_rasters,
-            &self.src_v,
-            &self.src_f,
-            &tgt_r,
-            &turned.v,
-            &turned.f,
+            ViewedMesh::new(&self.src_rasters, &self.src_v, &self.src_f),
+            ViewedMesh::new(&tgt_r, &turned.v, &turned.f),
             &flows,
             self.consensus,
         );

@@ -3,7 +3,7 @@
 
 use super::GuideSummary;
 use super::job::*;
-use crate::consensus::flow_votes;
+use crate::consensus::{ViewedMesh, flow_votes};
 use crate::corr3d::{Corr3dLoss, back_project, match_vertices};
 use crate::flow_loss::{FlowLoss, FlowTarget};
 use crate::geodesic_filter::{AnchorDistances, GeodesicFilterConfig, geodesic_consistency};
@@ -170,16 +170,8 @@ impl Job<'_> {
         let mut inlier_distortion = None;
         if let Some(g) = &cfg.geodesic_filter {
             let t = Instant::now();
-            let (keep, report, anchors) = geodesic_consistency(
-                &r.source_rasters,
-                sv,
-                sf,
-                &r.target_rasters,
-                reg.target_vertices(),
-                reg.target_faces(),
-                &flows,
-                g,
-            )?;
+            let (src, tgt) = viewed_meshes(reg, r);
+            let (keep, report, anchors) = geodesic_consistency(src, tgt, &flows, g)?;
             // Pixels the filter drops (valid before, not after): the re-matching's work.
             let dropped: Vec<Vec<bool>> = flows
                 .iter()
@@ -336,6 +328,15 @@ pub(crate) fn keep_only(flows: &mut [SemanticFlow], keep: &[Vec<bool>]) {
     }
 }
 
+/// The working source and target meshes with their renders, as the flows are read against
+/// them.
+fn viewed_meshes<'a>(reg: &'a Registrar, r: &'a Renders) -> (ViewedMesh<'a>, ViewedMesh<'a>) {
+    (
+        ViewedMesh::new(&r.source_rasters, reg.source_vertices(), reg.source_faces()),
+        ViewedMesh::new(&r.target_rasters, reg.target_vertices(), reg.target_faces()),
+    )
+}
+
 /// A flow match farther than this from the true point (unit frame of the target, area 1) is
 /// counted as wrong by [`super::Diagnostics::match_truth`] (about a hand's length).
 pub const WRONG_MATCH_DISTANCE: f64 = 0.15;
@@ -348,16 +349,9 @@ pub(crate) fn wrong_matches(
     r: &Renders,
     flows: &[SemanticFlow],
 ) -> (usize, usize, f64, f64) {
-    let (sv, sf) = (reg.source_vertices(), reg.source_faces());
-    let votes = flow_votes(
-        &r.source_rasters,
-        sv,
-        sf,
-        &r.target_rasters,
-        reg.target_vertices(),
-        reg.target_faces(),
-        flows,
-    );
+    let sv = reg.source_vertices();
+    let (src, tgt) = viewed_meshes(reg, r);
+    let votes = flow_votes(src, tgt, flows);
     let true_points = truth.truth_of(sv, &reg.source_frame(), &reg.target_frame());
     let d: Vec<f64> = votes
         .iter()

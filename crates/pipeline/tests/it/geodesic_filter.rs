@@ -7,7 +7,7 @@ use stablescore_data_gen::Pose;
 
 use crate::common::template_pair;
 use stablescore_mesh::knn::PointKnn;
-use stablescore_pipeline::consensus::flow_votes;
+use stablescore_pipeline::consensus::{ViewedMesh, flow_votes};
 use stablescore_pipeline::{GeodesicFilterConfig, OracleMap, geodesic_consistency, render_views};
 use stablescore_register::frame::Similarity;
 use stablescore_render::{Raster, RigConfig, ViewRig, default_views};
@@ -48,10 +48,13 @@ fn oracle_flows_pass_and_a_swapped_arm_is_dropped() {
     let filter = GeodesicFilterConfig::default();
     let kept_share = |truth: &[DVec3], arm: &dyn Fn(DVec3) -> bool| {
         let flows = oracle.flows(&src.f, truth, &cams, &sr, &tr);
+        let (vs, vt) = (
+            ViewedMesh::new(&sr, &src.v, &src.f),
+            ViewedMesh::new(&tr, &tgt.v, &tgt.f),
+        );
         let (keep, report, anchors) =
-            geodesic_consistency(&sr, &src.v, &src.f, &tr, &tgt.v, &tgt.f, &flows, &filter)
-                .expect("filter");
-        let votes = flow_votes(&sr, &src.v, &src.f, &tr, &tgt.v, &tgt.f, &flows);
+            geodesic_consistency(vs, vt, &flows, &filter).expect("filter");
+        let votes = flow_votes(vs, vt, &flows);
         assert_eq!(report.votes, votes.len());
         assert!(anchors.is_some_and(|a| a.ds.len() == report.inlier_anchors));
         let (mut on_arm, mut arm_kept, mut rest, mut rest_kept) = (0, 0, 0, 0);
