@@ -209,6 +209,27 @@ mod tests {
     use stablescore_mesh::ops::primitives::grid;
     use stablescore_render::{RigConfig, ViewRig, rasterize};
 
+    /// The oracle of `tgt` as a vertex-for-vertex image of `src` (unit frames) in the front
+    /// view of `size` pixels: the true points, the cameras, the source rasters and the flows.
+    fn identity_oracle_flows(
+        src: &Mesh,
+        tgt: &Mesh,
+        size: u32,
+    ) -> (Vec<DVec3>, Vec<Camera>, Vec<Raster>, Vec<SemanticFlow>) {
+        let gt: Vec<u32> = (0..src.v.len() as u32).collect();
+        let oracle = OracleMap::from_vertex_map(src, tgt, &gt).expect("oracle");
+        let unit = Similarity {
+            center: [0.0; 3],
+            scale: 1.0,
+        };
+        let truth = oracle.truth_of(&src.v, &unit, &unit);
+        let cams = front_camera(&[src, tgt], size);
+        let sr: Vec<Raster> = cams.iter().map(|c| rasterize(&src.v, &src.f, c)).collect();
+        let tr: Vec<Raster> = cams.iter().map(|c| rasterize(&tgt.v, &tgt.f, c)).collect();
+        let flows = oracle.flows(&src.f, &truth, &cams, &sr, &tr);
+        (truth, cams, sr, flows)
+    }
+
     /// The rig's front view (azimuth 0, elevation 0) framing `meshes`.
     fn front_camera(meshes: &[&Mesh], size: u32) -> Vec<Camera> {
         let cfg = RigConfig {
@@ -266,18 +287,8 @@ mod tests {
             v.iter().map(|p| *p + DVec3::new(d, 0.0, 0.0)).collect(),
             f.clone(),
         );
-        let gt: Vec<u32> = (0..v.len() as u32).collect();
-        let oracle = OracleMap::from_vertex_map(&src, &tgt, &gt).expect("oracle");
-        let unit = Similarity {
-            center: [0.0; 3],
-            scale: 1.0,
-        };
-        let truth = oracle.truth_of(&src.v, &unit, &unit);
+        let (truth, cams, sr, flows) = identity_oracle_flows(&src, &tgt, 64);
         assert_eq!(truth, tgt.v);
-        let cams = front_camera(&[&src, &tgt], 64);
-        let sr: Vec<Raster> = cams.iter().map(|c| rasterize(&src.v, &src.f, c)).collect();
-        let tr: Vec<Raster> = cams.iter().map(|c| rasterize(&tgt.v, &tgt.f, c)).collect();
-        let flows = oracle.flows(&src.f, &truth, &cams, &sr, &tr);
         let fl = &flows[0];
         let cam = &cams[0];
         let mut n = 0;
@@ -321,17 +332,7 @@ mod tests {
         let mut tf = f.clone();
         tf.extend(f.iter().map(|t| t.map(|i| i + n)));
         let tgt = Mesh::new(tv, tf);
-        let gt: Vec<u32> = (0..v.len() as u32).collect();
-        let oracle = OracleMap::from_vertex_map(&src, &tgt, &gt).expect("oracle");
-        let unit = Similarity {
-            center: [0.0; 3],
-            scale: 1.0,
-        };
-        let truth = oracle.truth_of(&src.v, &unit, &unit);
-        let cams = front_camera(&[&src, &tgt], 48);
-        let sr: Vec<Raster> = cams.iter().map(|c| rasterize(&src.v, &src.f, c)).collect();
-        let tr: Vec<Raster> = cams.iter().map(|c| rasterize(&tgt.v, &tgt.f, c)).collect();
-        let flows = oracle.flows(&src.f, &truth, &cams, &sr, &tr);
+        let (_, _, _, flows) = identity_oracle_flows(&src, &tgt, 48);
         assert_eq!(flows[0].n_valid(), 0);
     }
 

@@ -152,6 +152,22 @@ impl Default for Plan {
     }
 }
 
+/// Accessors `fn name(&self) -> Option<&Config>`: the settings of the plan's stage
+/// `Stage::Variant`, `None` when the plan has no such stage.
+macro_rules! stage_settings {
+    ($($(#[$doc:meta])* $name:ident: $variant:ident($config:ty),)*) => {
+        $(
+            $(#[$doc])*
+            pub fn $name(&self) -> Option<&$config> {
+                self.stages.iter().find_map(|s| match s {
+                    Stage::$variant(c) => Some(c),
+                    _ => None,
+                })
+            }
+        )*
+    };
+}
+
 impl Plan {
     /// The default job: the up axis from the source's shape, the cheap orientation check
     /// (a search only when it fails), the coarse-to-fine registration guided by the
@@ -225,40 +241,13 @@ impl Plan {
         self.guidance != Guidance::None || self.has(StageKind::Orient)
     }
 
-    /// The frame stage's settings (`None`: the meshes are taken with +Y up).
-    pub fn frame(&self) -> Option<&FrameConfig> {
-        self.stages.iter().find_map(|s| match s {
-            Stage::Frame(f) => Some(f),
-            _ => None,
-        })
-    }
-
-    pub fn orientation(&self) -> Option<&OrientationSearch> {
-        self.stages.iter().find_map(|s| match s {
-            Stage::Orient(o) => Some(o),
-            _ => None,
-        })
-    }
-
-    pub fn retry(&self) -> Option<&RetryConfig> {
-        self.stages.iter().find_map(|s| match s {
-            Stage::Retry(r) => Some(r),
-            _ => None,
-        })
-    }
-
-    pub fn patch_fit(&self) -> Option<&PatchFitConfig> {
-        self.stages.iter().find_map(|s| match s {
-            Stage::PatchFit(p) => Some(p),
-            _ => None,
-        })
-    }
-
-    pub fn spectral(&self) -> Option<&SpectralConfig> {
-        self.stages.iter().find_map(|s| match s {
-            Stage::Spectral(c) => Some(c),
-            _ => None,
-        })
+    stage_settings! {
+        /// The frame stage's settings (`None`: the meshes are taken with +Y up).
+        frame: Frame(FrameConfig),
+        orientation: Orient(OrientationSearch),
+        retry: Retry(RetryConfig),
+        patch_fit: PatchFit(PatchFitConfig),
+        spectral: Spectral(SpectralConfig),
     }
 
     /// Rejects plans whose stages cannot run in that order, and settings that cannot work.
