@@ -9,12 +9,13 @@ use anyhow::Context;
 use stablescore_data_gen::pairs::PairsIndex;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::geodesic::SurfacePoint;
+use stablescore_pipeline::batch_jobs::read_pair_ground_truth;
 use stablescore_pipeline::plan::{OrientationSearch, Plan, Stage, StageKind};
 use stablescore_pipeline::{
     Diagnostics, GeodesicFilterConfig, Guidance, OracleMap, PairInput, PairRunner, RunContext,
     SpectralConfig,
 };
-use stablescore_register::correspond::{project_onto, read_ground_truth, read_vts};
+use stablescore_register::correspond::{project_onto, read_vts};
 use stablescore_register::eval::{EvalSummary, geodesic_errors, opposed_face_fraction, summarize};
 use stablescore_register::{DeformKind, RunControl};
 
@@ -193,14 +194,20 @@ fn folder_name(dir: &Path) -> String {
         .unwrap_or_else(|| "pairs".to_string())
 }
 
+/// The text of a folder's list of pairs (at most a config file's size); `hint` ends the
+/// error message.
+fn read_list(path: &Path, hint: &str) -> anyhow::Result<String> {
+    stablescore_mesh::io::untrusted::read_text_file(
+        path,
+        stablescore_mesh::io::untrusted::MAX_CONFIG_FILE_BYTES,
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}{hint}", path.display()))
+}
+
 /// The pairs of a gen-pairs folder.
 fn gen_pairs_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
     let index_path = dir.join("pairs.json");
-    let text = stablescore_mesh::io::untrusted::read_text_file(
-        &index_path,
-        stablescore_mesh::io::untrusted::MAX_CONFIG_FILE_BYTES,
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e} (run gen-pairs first)", index_path.display()))?;
+    let text = read_list(&index_path, " (run gen-pairs first)")?;
     let index: PairsIndex = serde_json::from_str(&text)
         .with_context(|| format!("{}: not a gen-pairs index", index_path.display()))?;
     let mut out = Vec::new();
@@ -231,11 +238,7 @@ fn gen_pairs_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
 /// The pairs of a SCAPE-style real-scan folder (`pairs.txt` of mesh names).
 fn scape_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
     let list = dir.join("pairs.txt");
-    let text = stablescore_mesh::io::untrusted::read_text_file(
-        &list,
-        stablescore_mesh::io::untrusted::MAX_CONFIG_FILE_BYTES,
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e}", list.display()))?;
+    let text = read_list(&list, "")?;
     let mut out = Vec::new();
     for (ln, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -271,17 +274,7 @@ impl BenchPair {
         let source = stablescore_mesh::io::load(&self.source)?;
         let target = stablescore_mesh::io::load(&self.target)?;
         let truth = match &self.truth {
-            TruthFile::Gt(p) => {
-                let gt = read_ground_truth(p, target.v.len())?;
-                anyhow::ensure!(
-                    gt.len() == source.v.len(),
-                    "{}: {} lines but the source has {} vertices",
-                    p.display(),
-                    gt.len(),
-                    source.v.len()
-                );
-                Truth::Dense(gt)
-            }
+            TruthFile::Gt(p) => Truth::Dense(read_pair_ground_truth(p, &source, &target)?),
             TruthFile::Vts(a, b) => {
                 let (va, vb) = (read_vts(a, source.v.len())?, read_vts(b, target.v.len())?);
                 anyhow::ensure!(

@@ -323,6 +323,24 @@ impl BatchJob<'_> {
     }
 }
 
+/// Reads the ground truth of the pair `source` -> `target` (one target vertex per line,
+/// see [`read_ground_truth`]) and checks that it has a line per source vertex.
+pub fn read_pair_ground_truth(
+    path: &Path,
+    source: &Mesh,
+    target: &Mesh,
+) -> anyhow::Result<Vec<u32>> {
+    let gt = read_ground_truth(path, target.v.len())?;
+    anyhow::ensure!(
+        gt.len() == source.v.len(),
+        "{}: {} lines but the source has {} vertices",
+        path.display(),
+        gt.len(),
+        source.v.len()
+    );
+    Ok(gt)
+}
+
 /// Runs one pair; `Ok` carries the filled record (status Ok or Interrupted).
 fn run_pair(p: &Pair, sh: &Shared) -> anyhow::Result<Record> {
     let t = Instant::now();
@@ -333,17 +351,7 @@ fn run_pair(p: &Pair, sh: &Shared) -> anyhow::Result<Record> {
     };
     let target = stablescore_mesh::io::load_with(&p.target, &sh.job.inputs)?;
     let gt = match &p.gt {
-        Some(g) => {
-            let gt = read_ground_truth(g, target.v.len())?;
-            anyhow::ensure!(
-                gt.len() == source.v.len(),
-                "{}: {} lines but the source has {} vertices",
-                g.display(),
-                gt.len(),
-                source.v.len()
-            );
-            Some(gt)
-        }
+        Some(g) => Some(read_pair_ground_truth(g, source, &target)?),
         None => None,
     };
     let run = RunContext {
