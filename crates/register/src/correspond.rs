@@ -117,48 +117,50 @@ pub fn read_correspondence(path: &Path, n_faces: usize) -> Result<Vec<SurfacePoi
 /// Reads a ground-truth file: one 0-based target vertex index per line, checked against
 /// `n_vertices`.
 pub fn read_ground_truth(path: &Path, n_vertices: usize) -> Result<Vec<u32>> {
-    let text = read_text(path)?;
-    let mut out = Vec::new();
-    for (ln, l) in data_lines(&text) {
-        let first = l.split_whitespace().next().unwrap_or("");
-        let i: u32 = first.parse().map_err(|_| RegisterError::BadFile {
-            path: path.display().to_string(),
-            msg: format!("line {ln}: '{first}' is not a non-negative vertex index"),
-        })?;
+    read_vertex_lines(path, |first| {
+        let i: u32 = first
+            .parse()
+            .map_err(|_| format!("'{first}' is not a non-negative vertex index"))?;
         if i as usize >= n_vertices {
-            return Err(RegisterError::BadFile {
-                path: path.display().to_string(),
-                msg: format!(
-                    "line {ln}: vertex {i} out of range (the target has {n_vertices} vertices)"
-                ),
-            });
+            return Err(format!(
+                "vertex {i} out of range (the target has {n_vertices} vertices)"
+            ));
         }
-        out.push(i);
-    }
-    Ok(out)
+        Ok(i)
+    })
 }
 
 /// Reads a `.vts` file (the public scan sets' convention): one 1-based mesh vertex per
 /// template vertex, checked against `n_vertices`; returned 0-based. Two meshes' files give
 /// the sparse ground truth `(a[k], b[k])`.
 pub fn read_vts(path: &Path, n_vertices: usize) -> Result<Vec<u32>> {
+    read_vertex_lines(path, |first| {
+        let i: usize = first
+            .parse()
+            .map_err(|_| format!("'{first}' is not a 1-based vertex number"))?;
+        if i == 0 || i > n_vertices {
+            return Err(format!(
+                "vertex {i} is not in 1..={n_vertices} (the mesh's vertices, 1-based)"
+            ));
+        }
+        Ok((i - 1) as u32)
+    })
+}
+
+/// One vertex per data line of `path`: `vertex` reads the line's first field, or says
+/// what is wrong with it (the error names the file and line).
+fn read_vertex_lines(
+    path: &Path,
+    vertex: impl Fn(&str) -> std::result::Result<u32, String>,
+) -> Result<Vec<u32>> {
     let text = read_text(path)?;
     let mut out = Vec::new();
     for (ln, l) in data_lines(&text) {
         let first = l.split_whitespace().next().unwrap_or("");
-        let bad = |msg: String| RegisterError::BadFile {
+        out.push(vertex(first).map_err(|msg| RegisterError::BadFile {
             path: path.display().to_string(),
             msg: format!("line {ln}: {msg}"),
-        };
-        let i: usize = first
-            .parse()
-            .map_err(|_| bad(format!("'{first}' is not a 1-based vertex number")))?;
-        if i == 0 || i > n_vertices {
-            return Err(bad(format!(
-                "vertex {i} is not in 1..={n_vertices} (the mesh's vertices, 1-based)"
-            )));
-        }
-        out.push((i - 1) as u32);
+        })?);
     }
     Ok(out)
 }

@@ -200,14 +200,7 @@ mod tests {
     fn exact_prediction_has_zero_error() {
         let (v, f) = crate::shapes::icosphere(2);
         // Predict each vertex at a corner of a face containing it.
-        let mut pred = vec![(0u32, [1.0, 0.0, 0.0]); v.len()];
-        for (fi, t) in f.iter().enumerate() {
-            for (k, &c) in t.iter().enumerate() {
-                let mut b = [0.0; 3];
-                b[k] = 1.0;
-                pred[c as usize] = (fi as u32, b);
-            }
-        }
+        let pred = crate::shapes::identity_corner_map(v.len(), &f);
         let gt: Vec<u32> = (0..v.len() as u32).collect();
         let e = geodesic_errors(&v, &f, &pred, &gt).unwrap();
         assert!(e.iter().all(|&x| x < 1e-12));

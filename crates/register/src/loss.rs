@@ -38,6 +38,26 @@ fn mean_distance(diff: Tensor<2>, metric: ChamferMetric, eps: f64) -> Tensor<1> 
     per.mean()
 }
 
+/// The cached value of `slot`, rebuilt by `build` first when there is none or it is stale:
+/// built (at `built_at`) after iteration `iter`, or `refresh_every` or more iterations
+/// before it.
+fn refreshed<'a, T>(
+    slot: &'a mut Option<T>,
+    built_at: impl Fn(&T) -> usize,
+    iter: usize,
+    refresh_every: usize,
+    build: impl FnOnce() -> T,
+) -> &'a T {
+    let stale = match slot.as_ref() {
+        None => true,
+        Some(c) => iter < built_at(c) || iter - built_at(c) >= refresh_every,
+    };
+    if stale {
+        *slot = Some(build());
+    }
+    slot.as_ref().expect("just refreshed")
+}
+
 /// Two-sided Chamfer term:
 ///
 /// ```text
@@ -190,14 +210,13 @@ impl ChamferLoss {
     pub fn directions(&self, phi: &Tensor<2>, iter: usize) -> (Tensor<1>, Tensor<1>) {
         let (closest, nearest) = {
             let mut m = self.matches.lock().expect("chamfer cache poisoned");
-            let stale = match m.as_ref() {
-                None => true,
-                Some(c) => iter < c.built_at || iter - c.built_at >= self.refresh_every,
-            };
-            if stale {
-                *m = Some(self.compute_matches(phi, iter));
-            }
-            let c = m.as_ref().expect("just refreshed");
+            let c = refreshed(
+                &mut m,
+                |c| c.built_at,
+                iter,
+                self.refresh_every,
+                || self.compute_matches(phi, iter),
+            );
             (c.closest.clone(), c.nearest.clone())
         };
         let to_target = mean_distance(phi.clone() - closest, self.metric, self.eps);
@@ -367,14 +386,13 @@ impl Loss for NormalLoss {
 
     fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1> {
         let mut cache = self.cache.lock().expect("normal cache poisoned");
-        let stale = match cache.as_ref() {
-            None => true,
-            Some(c) => iter < c.built_at || iter - c.built_at >= self.refresh_every,
-        };
-        if stale {
-            *cache = Some(self.refresh(phi, iter));
-        }
-        let px = cache.as_ref().expect("just refreshed");
+        let px = refreshed(
+            &mut cache,
+            |c| c.built_at,
+            iter,
+            self.refresh_every,
+            || self.refresh(phi, iter),
+        );
         if px.n_pixels == 0 {
             return Tensor::<1>::zeros([1], &phi.device());
         }

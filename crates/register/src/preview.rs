@@ -148,14 +148,7 @@ mod tests {
         let (v, f) = crate::shapes::icosphere(2);
         let m = Mesh::new(v.clone(), f.clone());
         // Identity map: every vertex onto itself (as a corner of some face).
-        let mut map = vec![(0u32, [1.0, 0.0, 0.0]); v.len()];
-        for (fi, t) in f.iter().enumerate() {
-            for (k, &c) in t.iter().enumerate() {
-                let mut b = [0.0; 3];
-                b[k] = 1.0;
-                map[c as usize] = (fi as u32, b);
-            }
-        }
+        let map = crate::shapes::identity_corner_map(v.len(), &f);
         let img = preview(&m, &m, &map, &[(0.0, 0.0), (90.0, 10.0)], 32).unwrap();
         assert_eq!((img.width(), img.height()), (64, 64));
         // Below the labels, the rows match.

@@ -62,6 +62,21 @@ pub fn grid(nx: usize, ny: usize) -> (Vec<DVec3>, Vec<[u32; 3]>) {
     stablescore_mesh::ops::primitives::grid(nx + 1, ny + 1, 1.0 / nx as f64, 1.0 / ny as f64)
 }
 
+/// The identity map of a mesh with `n_vertices` vertices and faces `f` as points on faces:
+/// every vertex as a corner of a face containing it (the last such face).
+#[cfg(test)]
+pub(crate) fn identity_corner_map(n_vertices: usize, f: &[[u32; 3]]) -> Vec<(u32, [f64; 3])> {
+    let mut map = vec![(0u32, [1.0, 0.0, 0.0]); n_vertices];
+    for (fi, t) in f.iter().enumerate() {
+        for (k, &c) in t.iter().enumerate() {
+            let mut b = [0.0; 3];
+            b[k] = 1.0;
+            map[c as usize] = (fi as u32, b);
+        }
+    }
+    map
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
