@@ -13,8 +13,6 @@ use std::path::Path;
 use anyhow::{Context, bail, ensure};
 use burn::module::Module;
 use burn::prelude::*;
-use burn::store::ModuleRecord;
-use burn::tensor::Bytes;
 use serde::{Deserialize, Serialize};
 
 use crate::adapter::AdapterConfig;
@@ -269,12 +267,7 @@ pub fn adapter_from_bytes(
     let adapter = config
         .adapter
         .init(&frozen.backbone.level_channels(), device);
-    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes[12 + n..].to_vec()))
-        .map_err(|e| anyhow::anyhow!("{what}: bad adapter weights: {e}"))?
-        .cast_to_module_dtype();
-    let adapter = adapter
-        .try_load_record(record)
-        .map_err(|e| anyhow::anyhow!("{what}: adapter weights do not fit the config: {e}"))?;
+    let adapter = crate::model::load_weights(adapter, &bytes[12 + n..], what, "adapter weights")?;
     Ok(FoundationModel {
         config,
         net: CorrespondenceModel {

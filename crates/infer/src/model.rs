@@ -131,13 +131,24 @@ pub fn model_from_bytes(bytes: &[u8], what: &str, device: &Device) -> anyhow::Re
     let model = config
         .init(device)
         .with_context(|| format!("{what}: invalid model config"))?;
-    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes[12 + n..].to_vec()))
-        .map_err(|e| anyhow::anyhow!("{what}: bad weights: {e}"))?
-        .cast_to_module_dtype();
-    let model = model
-        .try_load_record(record)
-        .map_err(|e| anyhow::anyhow!("{what}: weights do not fit the config: {e}"))?;
+    let model = load_weights(model, &bytes[12 + n..], what, "weights")?;
     Ok(LoadedModel::new(config, model))
+}
+
+/// Loads `weights` (the record after a model or adapter file's config) into `module`;
+/// `what` names the file and `part` the weights (`weights`, `adapter weights`) in errors.
+pub(crate) fn load_weights<M: Module>(
+    module: M,
+    weights: &[u8],
+    what: &str,
+    part: &str,
+) -> anyhow::Result<M> {
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(weights.to_vec()))
+        .map_err(|e| anyhow::anyhow!("{what}: bad {part}: {e}"))?
+        .cast_to_module_dtype();
+    module
+        .try_load_record(record)
+        .map_err(|e| anyhow::anyhow!("{what}: {part} do not fit the config: {e}"))
 }
 
 /// Writes the model file atomically (temp file + rename).

@@ -228,15 +228,21 @@ impl State<'_> {
 
     fn push_edges_of(&self, a: u32, heap: &mut BinaryHeap<Candidate>) {
         for b in self.neighbours(a) {
-            for (from, to) in [(a, b), (b, a)] {
-                if !self.boundary[from as usize] {
-                    heap.push(Candidate {
-                        cost: self.cost(from, to),
-                        from,
-                        to,
-                        stamps: (self.stamp[from as usize], self.stamp[to as usize]),
-                    });
-                }
+            self.push_edge(a, b, heap);
+        }
+    }
+
+    /// Both collapses of edge `ab` (`a` onto `b`, then `b` onto `a`) that move no boundary
+    /// vertex, stamped with the vertices' current stamps.
+    fn push_edge(&self, a: u32, b: u32, heap: &mut BinaryHeap<Candidate>) {
+        for (from, to) in [(a, b), (b, a)] {
+            if !self.boundary[from as usize] {
+                heap.push(Candidate {
+                    cost: self.cost(from, to),
+                    from,
+                    to,
+                    stamps: (self.stamp[from as usize], self.stamp[to as usize]),
+                });
             }
         }
     }
@@ -326,16 +332,7 @@ pub fn decimate(v: &[DVec3], f: &[[u32; 3]], opts: &DecimateOptions) -> Result<D
     for a in 0..n as u32 {
         for b in st.neighbours(a) {
             if a < b {
-                for (from, to) in [(a, b), (b, a)] {
-                    if !st.boundary[from as usize] {
-                        heap.push(Candidate {
-                            cost: st.cost(from, to),
-                            from,
-                            to,
-                            stamps: (0, 0),
-                        });
-                    }
-                }
+                st.push_edge(a, b, &mut heap);
             }
         }
     }

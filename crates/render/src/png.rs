@@ -46,27 +46,34 @@ fn unit_to_byte(x: f32) -> u8 {
 
 /// Normal image: `round((n + 1) / 2 * 255)` per channel on covered pixels.
 pub fn normal_image(raster: &Raster, normals: &[[f32; 3]], bg: Background) -> Result<RgbImage> {
-    check_len("normal map", normals.len(), raster)?;
-    let mut img = RgbImage::new(raster.width, raster.height);
-    for (i, px) in img.pixels_mut().enumerate() {
-        px.0 = if raster.face[i] == BACKGROUND {
-            bg.rgb()
-        } else {
-            normals[i].map(|c| unit_to_byte(0.5 * (c + 1.0)))
-        };
-    }
-    Ok(img)
+    covered_image("normal map", raster, normals, bg, |n| {
+        n.map(|c| unit_to_byte(0.5 * (c + 1.0)))
+    })
 }
 
 /// Colour image: linear RGB encoded to sRGB on covered pixels.
 pub fn rgb_image(raster: &Raster, rgb: &[[f32; 3]], bg: Background) -> Result<RgbImage> {
-    check_len("colour image", rgb.len(), raster)?;
+    covered_image("colour image", raster, rgb, bg, |c| {
+        c.map(|c| unit_to_byte(linear_to_srgb(c)))
+    })
+}
+
+/// `encode(values[i])` on the pixels `raster` covers, `bg` elsewhere; `values` (named
+/// `what` in errors) has one entry per pixel.
+fn covered_image(
+    what: &str,
+    raster: &Raster,
+    values: &[[f32; 3]],
+    bg: Background,
+    encode: impl Fn([f32; 3]) -> [u8; 3],
+) -> Result<RgbImage> {
+    check_len(what, values.len(), raster)?;
     let mut img = RgbImage::new(raster.width, raster.height);
     for (i, px) in img.pixels_mut().enumerate() {
         px.0 = if raster.face[i] == BACKGROUND {
             bg.rgb()
         } else {
-            rgb[i].map(|c| unit_to_byte(linear_to_srgb(c)))
+            encode(values[i])
         };
     }
     Ok(img)
