@@ -156,14 +156,7 @@ pub fn draw_dot(img: &mut RgbImage, p: (f32, f32), r: i32, color: [u8; 3]) {
 pub fn hue_color(h: f32) -> [u8; 3] {
     let h = h.rem_euclid(1.0) * 6.0;
     let x = 1.0 - ((h % 2.0) - 1.0).abs();
-    let (r, g, b) = match h as u32 {
-        0 => (1.0, x, 0.0),
-        1 => (x, 1.0, 0.0),
-        2 => (0.0, 1.0, x),
-        3 => (0.0, x, 1.0),
-        4 => (x, 0.0, 1.0),
-        _ => (1.0, 0.0, x),
-    };
+    let (r, g, b) = stablescore_render::shade::hsv_sector(h as u32, 1.0, 0.0, x, x);
     [(r * 230.0) as u8, (g * 230.0) as u8, (b * 230.0) as u8]
 }
 

@@ -153,14 +153,7 @@ pub fn palette(n: usize) -> Vec<glam::Vec3> {
         .map(|i| {
             let h = (i as f64 * 0.618_033_988_75).fract() * 6.0;
             let x = 1.0 - ((h % 2.0) - 1.0).abs();
-            let (r, g, b) = match h as u32 {
-                0 => (1.0, x, 0.0),
-                1 => (x, 1.0, 0.0),
-                2 => (0.0, 1.0, x),
-                3 => (0.0, x, 1.0),
-                4 => (x, 0.0, 1.0),
-                _ => (1.0, 0.0, x),
-            };
+            let (r, g, b) = stablescore_render::shade::hsv_sector(h as u32, 1.0, 0.0, x, x);
             // Slightly desaturate so shading stays readable; square for linear RGB.
             let c = DVec3::new(r, g, b) * 0.8 + DVec3::splat(0.15);
             (c * c).as_vec3()

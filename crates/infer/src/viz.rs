@@ -6,6 +6,7 @@ use std::path::Path;
 
 use anyhow::{Context, bail};
 use image::{Rgb, RgbImage};
+use num_traits::Float;
 
 use crate::flow::SemanticFlow;
 
@@ -15,14 +16,7 @@ pub fn hsv_to_rgb(h: f32, s: f32, v: f32) -> [u8; 3] {
     let i = h.floor() as i32;
     let f = h - i as f32;
     let (p, q, t) = (v * (1.0 - s), v * (1.0 - s * f), v * (1.0 - s * (1.0 - f)));
-    let (r, g, b) = match i {
-        0 => (v, t, p),
-        1 => (q, v, p),
-        2 => (p, v, t),
-        3 => (p, q, v),
-        4 => (t, p, v),
-        _ => (v, p, q),
-    };
+    let (r, g, b) = stablescore_render::shade::hsv_sector(i as u32, v, p, q, t);
     [r, g, b].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)
 }
 
@@ -52,23 +46,26 @@ pub fn flow_color_image(f: &SemanticFlow, max_magnitude: Option<f32>) -> RgbImag
 }
 
 /// Sets a pixel if inside the image.
-fn put(img: &mut RgbImage, x: i64, y: i64, c: [u8; 3]) {
+pub fn put(img: &mut RgbImage, x: i64, y: i64, c: [u8; 3]) {
     if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
         img.put_pixel(x as u32, y as u32, Rgb(c));
     }
 }
 
-/// Straight 1-px line (DDA).
-pub fn draw_line(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), c: [u8; 3]) {
-    let n = (b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil().max(1.0) as usize;
+/// Straight 1-px line (DDA), in `f32` or `f64` pixel coordinates (computed in that type).
+pub fn draw_line<T: Float>(img: &mut RgbImage, a: (T, T), b: (T, T), c: [u8; 3]) {
+    let n = (b.0 - a.0)
+        .abs()
+        .max((b.1 - a.1).abs())
+        .ceil()
+        .max(T::one());
+    let n = n.to_usize().unwrap_or(0);
+    let to_t = |k: usize| T::from(k).expect("a count is a float");
+    // Off every image when out of the i64 range.
+    let px = |v: T| v.round().to_i64().unwrap_or(-1);
     for i in 0..=n {
-        let t = i as f32 / n as f32;
-        put(
-            img,
-            (a.0 + t * (b.0 - a.0)).round() as i64,
-            (a.1 + t * (b.1 - a.1)).round() as i64,
-            c,
-        );
+        let t = to_t(i) / to_t(n);
+        put(img, px(a.0 + t * (b.0 - a.0)), px(a.1 + t * (b.1 - a.1)), c);
     }
 }
 

@@ -190,6 +190,20 @@ fn srgb_to_linear(c: f32) -> f32 {
     }
 }
 
+/// The RGB of HSV sector `sector` (`floor(6 h)`, 0 red to 5 magenta; 6 and above as 5)
+/// from its levels: `v` the value, `p = v (1 - s)`, `q = v (1 - s f)`, `t = v (1 - s (1 - f))`
+/// with `f` the position in the sector.
+pub fn hsv_sector<T: Copy>(sector: u32, v: T, p: T, q: T, t: T) -> (T, T, T) {
+    match sector {
+        0 => (v, t, p),
+        1 => (q, v, p),
+        2 => (p, v, t),
+        3 => (p, q, v),
+        4 => (t, p, v),
+        _ => (v, p, q),
+    }
+}
+
 /// Linear value -> sRGB-encoded value, both in 0..1.
 pub fn linear_to_srgb(c: f32) -> f32 {
     let c = c.clamp(0.0, 1.0);

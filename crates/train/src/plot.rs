@@ -1,6 +1,8 @@
 //! Loss and validation curves drawn straight into an RGB image (no plotting crate).
 
 use image::{Rgb, RgbImage};
+pub use stablescore_infer::viz::draw_line;
+use stablescore_infer::viz::put;
 
 /// One curve: `(x, y)` points and a colour.
 pub struct Series<'a> {
@@ -48,26 +50,6 @@ pub fn draw_text(img: &mut RgbImage, x: i64, y: i64, text: &str, s: i64, color: 
                 }
             }
         }
-    }
-}
-
-fn put(img: &mut RgbImage, x: i64, y: i64, c: [u8; 3]) {
-    if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
-        img.put_pixel(x as u32, y as u32, Rgb(c));
-    }
-}
-
-/// Straight line by DDA, 1 px wide.
-pub fn draw_line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), c: [u8; 3]) {
-    let steps = (b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil().max(1.0) as usize;
-    for i in 0..=steps {
-        let t = i as f64 / steps as f64;
-        put(
-            img,
-            (a.0 + t * (b.0 - a.0)).round() as i64,
-            (a.1 + t * (b.1 - a.1)).round() as i64,
-            c,
-        );
     }
 }
 
