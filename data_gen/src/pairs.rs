@@ -157,13 +157,11 @@ pub struct Pair {
 
 /// `splitmix64` of `seed` and `index`: independent per-pair seeds.
 pub fn pair_seed(seed: u64, index: u64) -> u64 {
-    let mut z = seed
-        ^ index
+    stablescore_mesh::sample::splitmix64_mix(
+        seed ^ index
             .wrapping_mul(0x9E3779B97F4A7C15)
-            .wrapping_add(0xD1B54A32D192ED03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-    z ^ (z >> 31)
+            .wrapping_add(0xD1B54A32D192ED03),
+    )
 }
 
 /// Sample a pose whose skinning folds at most `max_flipped_fraction` of the faces and makes at

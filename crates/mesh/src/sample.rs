@@ -4,6 +4,13 @@ use glam::DVec3;
 
 use crate::ops;
 
+/// The splitmix64 output function (Steele et al.): a bijective mix of the bits of `z`.
+pub fn splitmix64_mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// splitmix64 (Steele et al.): a tiny, well-mixed PRNG, so the crate needs no `rand`.
 #[derive(Clone, Debug)]
 pub struct SplitMix64(u64);
@@ -14,10 +21,7 @@ impl SplitMix64 {
     }
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        splitmix64_mix(self.0)
     }
     /// Uniform in `[0, 1)` from the top 53 bits.
     pub fn next_f64(&mut self) -> f64 {

@@ -113,13 +113,11 @@ pub fn build_source(cfg: &TrainConfig) -> anyhow::Result<Arc<dyn PairSource>> {
 
 /// SplitMix64 finaliser: decorrelated seeds from `(base, index)`.
 pub fn mix_seed(base: u64, index: u64) -> u64 {
-    let mut z = base
-        ^ index
+    stablescore_mesh::sample::splitmix64_mix(
+        base ^ index
             .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            .wrapping_add(0x632B_E59B_D9B4_E019);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+            .wrapping_add(0x632B_E59B_D9B4_E019),
+    )
 }
 
 /// Seed of training pair `k` of step `step` (disjoint in practice from validation seeds,

@@ -2,11 +2,44 @@
 //! base-colour texture and the skin as a joint-node hierarchy (see [`glb_to_bytes`]).
 
 use super::*;
+use json::mesh::Semantic;
 
 /// Growing binary buffer with 4-byte aligned buffer views.
 struct BinBuilder {
     bytes: Vec<u8>,
     root: json::Root,
+}
+
+/// `(component type, element type)` of an accessor: three floats per vertex.
+const F32_VEC3: (ComponentType, Type) = (ComponentType::F32, Type::Vec3);
+
+/// The vertex attributes of the one primitive, `count` vertices each.
+struct VertexAttributes {
+    map: BTreeMap<Checked<Semantic>, Index<json::Accessor>>,
+    count: usize,
+}
+
+impl VertexAttributes {
+    /// Adds `data` (one element of `layout` per vertex, in a vertex buffer view) as
+    /// `semantic`, with the accessor bounds `min_max` when given.
+    fn add(
+        &mut self,
+        b: &mut BinBuilder,
+        semantic: Semantic,
+        data: &[u8],
+        (ct, ty): (ComponentType, Type),
+        min_max: Option<(Vec<f32>, Vec<f32>)>,
+    ) {
+        let a = b.accessor(
+            data,
+            self.count,
+            ct,
+            ty,
+            Some(json::buffer::Target::ArrayBuffer),
+            min_max,
+        );
+        self.map.insert(Checked::Valid(semantic), a);
+    }
 }
 
 impl BinBuilder {
@@ -268,54 +301,31 @@ pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
         lo = lo.min(*p);
         hi = hi.max(*p);
     }
-    let mut attributes = BTreeMap::new();
-    let a = b.accessor(
-        &f32_bytes(pos.iter().flat_map(|p| p.to_array())),
-        nv,
-        ComponentType::F32,
-        Type::Vec3,
-        Some(Target::ArrayBuffer),
-        Some((lo.to_array().to_vec(), hi.to_array().to_vec())),
-    );
-    attributes.insert(Checked::Valid(json::mesh::Semantic::Positions), a);
-    let a = b.accessor(
-        &f32_bytes(source.iter().flat_map(|&s| normals[s as usize].to_array())),
-        nv,
-        ComponentType::F32,
-        Type::Vec3,
-        Some(Target::ArrayBuffer),
-        None,
-    );
-    attributes.insert(Checked::Valid(json::mesh::Semantic::Normals), a);
+    let mut attributes = VertexAttributes {
+        map: BTreeMap::new(),
+        count: nv,
+    };
+    let data = f32_bytes(pos.iter().flat_map(|p| p.to_array()));
+    let bounds = (lo.to_array().to_vec(), hi.to_array().to_vec());
+    attributes.add(&mut b, Semantic::Positions, &data, F32_VEC3, Some(bounds));
+    let data = f32_bytes(source.iter().flat_map(|&s| normals[s as usize].to_array()));
+    attributes.add(&mut b, Semantic::Normals, &data, F32_VEC3, None);
     if let Some(uvs) = &uvs {
-        let a = b.accessor(
-            &f32_bytes(uvs.iter().flat_map(|t| [t.x, 1.0 - t.y])),
-            nv,
-            ComponentType::F32,
-            Type::Vec2,
-            Some(Target::ArrayBuffer),
-            None,
-        );
-        attributes.insert(Checked::Valid(json::mesh::Semantic::TexCoords(0)), a);
+        let data = f32_bytes(uvs.iter().flat_map(|t| [t.x, 1.0 - t.y]));
+        let layout = (ComponentType::F32, Type::Vec2);
+        attributes.add(&mut b, Semantic::TexCoords(0), &data, layout, None);
     }
     if let Some(color) = &mesh.color {
         if let Some(i) = color.iter().position(|c| !c.is_finite()) {
             return Err(invalid(format!("vertex colour {i} is not finite")));
         }
         // glTF float colours must lie in 0..1 (`ACCESSOR_NON_CLAMPED`).
-        let a = b.accessor(
-            &f32_bytes(
-                source
-                    .iter()
-                    .flat_map(|&s| color[s as usize].clamp(Vec3::ZERO, Vec3::ONE).to_array()),
-            ),
-            nv,
-            ComponentType::F32,
-            Type::Vec3,
-            Some(Target::ArrayBuffer),
-            None,
+        let data = f32_bytes(
+            source
+                .iter()
+                .flat_map(|&s| color[s as usize].clamp(Vec3::ZERO, Vec3::ONE).to_array()),
         );
-        attributes.insert(Checked::Valid(json::mesh::Semantic::Colors(0)), a);
+        attributes.add(&mut b, Semantic::Colors(0), &data, F32_VEC3, None);
     }
     let mut skin_index = None;
     let mut joint_nodes: Vec<json::Node> = Vec::new();
@@ -342,25 +352,11 @@ pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
             .flat_map(|r| r.0)
             .flat_map(u16::to_le_bytes)
             .collect();
-        let a = b.accessor(
-            &joints,
-            nv,
-            ComponentType::U16,
-            Type::Vec4,
-            Some(Target::ArrayBuffer),
-            None,
-        );
-        attributes.insert(Checked::Valid(json::mesh::Semantic::Joints(0)), a);
+        let layout = (ComponentType::U16, Type::Vec4);
+        attributes.add(&mut b, Semantic::Joints(0), &joints, layout, None);
         let weights = f32_bytes(rows.iter().flat_map(|r| r.1));
-        let a = b.accessor(
-            &weights,
-            nv,
-            ComponentType::F32,
-            Type::Vec4,
-            Some(Target::ArrayBuffer),
-            None,
-        );
-        attributes.insert(Checked::Valid(json::mesh::Semantic::Weights(0)), a);
+        let layout = (ComponentType::F32, Type::Vec4);
+        attributes.add(&mut b, Semantic::Weights(0), &weights, layout, None);
         let ibm = f32_bytes(
             inverse_bind
                 .iter()
@@ -433,7 +429,7 @@ pub fn glb_to_bytes(mesh: &Mesh) -> Result<Vec<u8>> {
         extras: Default::default(),
         name: None,
         primitives: vec![json::mesh::Primitive {
-            attributes,
+            attributes: attributes.map,
             extensions: None,
             extras: Default::default(),
             indices: Some(indices),
