@@ -134,16 +134,12 @@ pub fn read_ground_truth(path: &Path, n_vertices: usize) -> Result<Vec<u32>> {
 /// template vertex, checked against `n_vertices`; returned 0-based. Two meshes' files give
 /// the sparse ground truth `(a[k], b[k])`.
 pub fn read_vts(path: &Path, n_vertices: usize) -> Result<Vec<u32>> {
-    read_vertex_lines(path, |first| {
-        let i: usize = first
-            .parse()
-            .map_err(|_| format!("'{first}' is not a 1-based vertex number"))?;
-        if i == 0 || i > n_vertices {
-            return Err(format!(
-                "vertex {i} is not in 1..={n_vertices} (the mesh's vertices, 1-based)"
-            ));
-        }
-        Ok((i - 1) as u32)
+    read_vertex_lines(path, |first| match first.parse::<usize>() {
+        Err(_) => Err(format!("'{first}' is not a 1-based vertex number")),
+        Ok(i) if i == 0 || i > n_vertices => Err(format!(
+            "vertex {i} is not in 1..={n_vertices} (the mesh's vertices, 1-based)"
+        )),
+        Ok(i) => Ok((i - 1) as u32),
     })
 }
 

@@ -38,19 +38,34 @@ fn mean_distance(diff: Tensor<2>, metric: ChamferMetric, eps: f64) -> Tensor<1> 
     per.mean()
 }
 
+/// A cached value that remembers the iteration it was built at.
+trait BuiltAt {
+    fn built_at(&self) -> usize;
+}
+
+impl BuiltAt for ChamferMatches {
+    fn built_at(&self) -> usize {
+        self.built_at
+    }
+}
+
+impl BuiltAt for NormalPixels {
+    fn built_at(&self) -> usize {
+        self.built_at
+    }
+}
+
 /// The cached value of `slot`, rebuilt by `build` first when there is none or it is stale:
-/// built (at `built_at`) after iteration `iter`, or `refresh_every` or more iterations
-/// before it.
-fn refreshed<'a, T>(
-    slot: &'a mut Option<T>,
-    built_at: impl Fn(&T) -> usize,
+/// built after iteration `iter`, or `refresh_every` or more iterations before it.
+fn refreshed<T: BuiltAt>(
+    slot: &mut Option<T>,
     iter: usize,
     refresh_every: usize,
     build: impl FnOnce() -> T,
-) -> &'a T {
+) -> &T {
     let stale = match slot.as_ref() {
         None => true,
-        Some(c) => iter < built_at(c) || iter - built_at(c) >= refresh_every,
+        Some(c) => iter < c.built_at() || iter - c.built_at() >= refresh_every,
     };
     if stale {
         *slot = Some(build());
@@ -210,13 +225,9 @@ impl ChamferLoss {
     pub fn directions(&self, phi: &Tensor<2>, iter: usize) -> (Tensor<1>, Tensor<1>) {
         let (closest, nearest) = {
             let mut m = self.matches.lock().expect("chamfer cache poisoned");
-            let c = refreshed(
-                &mut m,
-                |c| c.built_at,
-                iter,
-                self.refresh_every,
-                || self.compute_matches(phi, iter),
-            );
+            let c = refreshed(&mut m, iter, self.refresh_every, || {
+                self.compute_matches(phi, iter)
+            });
             (c.closest.clone(), c.nearest.clone())
         };
         let to_target = mean_distance(phi.clone() - closest, self.metric, self.eps);
@@ -386,13 +397,9 @@ impl Loss for NormalLoss {
 
     fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1> {
         let mut cache = self.cache.lock().expect("normal cache poisoned");
-        let px = refreshed(
-            &mut cache,
-            |c| c.built_at,
-            iter,
-            self.refresh_every,
-            || self.refresh(phi, iter),
-        );
+        let px = refreshed(&mut cache, iter, self.refresh_every, || {
+            self.refresh(phi, iter)
+        });
         if px.n_pixels == 0 {
             return Tensor::<1>::zeros([1], &phi.device());
         }
