@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use crate::common;
-use common::{gen_character_pair, ok, read_json, run, s};
+use common::{fresh_tmp_dir, gen_character_pair, ok, read_json, run, s};
 
 use glam::{DMat3, DMat4, DVec3};
 use stablescore_apply::rig::{pose_with_rotations, rest_world, skin_vertices};
@@ -31,8 +31,7 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_apply");
-        let _ = std::fs::remove_dir_all(&root);
+        let root = fresh_tmp_dir("cli_apply");
         let pairs = root.join("pairs");
         let pair = gen_character_pair(&pairs, &TEXTURE.to_string());
         let reg = root.join("reg");
@@ -56,6 +55,29 @@ fn fixture() -> &'static Fixture {
 fn model() -> &'static TemplateModel {
     static M: OnceLock<TemplateModel> = OnceLock::new();
     M.get_or_init(|| TemplateModel::load_from(&ensure_assets().expect("assets")).expect("model"))
+}
+
+/// The character data_gen makes for the fixture pair's recorded source (or `target`) shape
+/// and pose, with the Mixamo rig and a `texture_size` texture.
+fn recorded_character(target: bool, texture_size: u32) -> Mesh {
+    let rec = &fixture().index.pairs[0];
+    let (shape, pose) = if target {
+        (&rec.target_shape, &rec.target_pose)
+    } else {
+        (&rec.source_shape, &rec.source_pose)
+    };
+    let m = model();
+    template_character(
+        m,
+        shape,
+        &m.mixamo,
+        &CharacterConfig {
+            pose: Some(pose.clone()),
+            texture_size,
+            ..CharacterConfig::default()
+        },
+    )
+    .unwrap()
 }
 
 fn max_dist(a: &[DVec3], b: &[DVec3]) -> f64 {
@@ -163,19 +185,7 @@ fn source_character_glb_matches_source_obj_and_round_trips() {
     let back = skin_vertices(&c.v, &skin, &rest_world(&skin));
     assert!(max_dist(&back, &c.v) < 1e-5);
     // It is the character data_gen makes for the recorded shape and pose.
-    let rec = &fx.index.pairs[0];
-    let m = model();
-    let want = template_character(
-        m,
-        &rec.source_shape,
-        &m.mixamo,
-        &CharacterConfig {
-            pose: Some(rec.source_pose.clone()),
-            texture_size: TEXTURE,
-            ..CharacterConfig::default()
-        },
-    )
-    .unwrap();
+    let want = recorded_character(false, TEXTURE);
     assert_eq!(
         c.texture.as_ref().unwrap().as_raw(),
         want.texture.as_ref().unwrap().as_raw()
@@ -388,19 +398,7 @@ fn rig_transfer_through_the_true_map_recovers_the_target_skeleton() {
     let rigged = io::load(&out.join("target_rigged.glb")).unwrap();
     let skin = skin_of(&rigged, "target_rigged.glb");
     // The true target skeleton: the same rig bound in the target's shape and pose.
-    let rec = &fx.index.pairs[0];
-    let m = model();
-    let truth = template_character(
-        m,
-        &rec.target_shape,
-        &m.mixamo,
-        &CharacterConfig {
-            pose: Some(rec.target_pose.clone()),
-            texture_size: 16,
-            ..CharacterConfig::default()
-        },
-    )
-    .unwrap();
+    let truth = recorded_character(true, 16);
     let true_skin = truth.skin.as_ref().unwrap();
     let joints = |s: &Skin| -> Vec<DVec3> {
         rest_world(s)
@@ -448,8 +446,7 @@ fn rig_transfer_from_a_source_without_skin_says_the_skin_is_missing() {
 /// registration is enough for the files; `--remesh` bakes vertex colours instead).
 #[test]
 fn demo_writes_the_character_and_the_application_outputs() {
-    let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_apply_demo");
-    let _ = std::fs::remove_dir_all(&root);
+    let root = fresh_tmp_dir("cli_apply_demo");
     for remesh in [false, true] {
         let out = root.join(if remesh { "remesh" } else { "plain" });
         let mut args = vec!["demo", "--out", s(&out), "--iters", "20", "--quiet"];

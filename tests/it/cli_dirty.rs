@@ -18,7 +18,7 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 use crate::common;
-use common::{gen_character_pair, ok, read_json, run, s};
+use common::{fresh_tmp_dir, gen_character_pair, ok, read_json, run, s};
 
 use glam::{DVec3, Vec2};
 use stablescore_mesh::bvh::Bvh;
@@ -48,8 +48,7 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_dirty");
-        let _ = std::fs::remove_dir_all(&root);
+        let root = fresh_tmp_dir("cli_dirty");
         let pairs = root.join("pairs");
         let pair = gen_character_pair(&pairs, TEXTURE);
         let source = io::load(&pair.join("source.obj")).unwrap();

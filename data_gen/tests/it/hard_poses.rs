@@ -3,25 +3,16 @@
 use stablescore_data_gen::pairs::{PairConfig, PairTier, generate_pair};
 use stablescore_data_gen::quality::self_intersecting_faces;
 
-use crate::pairs::model;
+use crate::pairs::{model, tier_config};
 
 #[test]
 fn hard_pairs_lie_far_apart_and_stay_plausible() {
     let m = model();
-    let hard = PairConfig {
-        seed: 41,
-        tier: PairTier::Noniso,
-        ..Default::default()
-    }
-    .hard_poses();
+    let standard = tier_config(41, PairTier::Noniso);
+    let hard = standard.clone().hard_poses();
     let one_draw = PairConfig {
         target_pose_candidates: 1,
         ..hard.clone()
-    };
-    let standard = PairConfig {
-        seed: 41,
-        tier: PairTier::Noniso,
-        ..Default::default()
     };
     let n = m.faces.len() as f64;
     let (mut far, mut first, mut calm) = (0.0, 0.0, 0.0);

@@ -13,6 +13,15 @@ pub fn model() -> &'static TemplateModel {
     M.get_or_init(|| TemplateModel::load_from(&ensure_assets().expect("assets")).expect("template"))
 }
 
+/// Pairs of `tier` from `seed`, every other setting the default.
+pub fn tier_config(seed: u64, tier: PairTier) -> PairConfig {
+    PairConfig {
+        seed,
+        tier,
+        ..Default::default()
+    }
+}
+
 /// Dominant default-rig bone of each template vertex, as a body-part label.
 fn part_names(m: &TemplateModel) -> Vec<String> {
     m.rig
@@ -26,11 +35,7 @@ fn part_names(m: &TemplateModel) -> Vec<String> {
 #[test]
 fn iso_pairs_share_shape_and_topology() {
     let m = model();
-    let cfg = PairConfig {
-        seed: 3,
-        tier: PairTier::Iso,
-        ..Default::default()
-    };
+    let cfg = tier_config(3, PairTier::Iso);
     let p = generate_pair(m, &cfg, 0);
     assert_eq!(p.record.source_shape, p.record.target_shape);
     assert_ne!(p.record.source_pose, p.record.target_pose);
@@ -63,10 +68,8 @@ fn iso_pairs_share_shape_and_topology() {
 fn noniso_remeshed_pairs_have_local_ground_truth() {
     let m = model();
     let cfg = PairConfig {
-        seed: 5,
-        tier: PairTier::Noniso,
         remesh: true,
-        ..Default::default()
+        ..tier_config(5, PairTier::Noniso)
     };
     let parts = part_names(m);
     for i in 0..3 {
@@ -114,10 +117,8 @@ fn written_pairs_parse_back() {
     let m = model();
     let dir = tempfile::tempdir().unwrap();
     let cfg = PairConfig {
-        seed: 1,
-        tier: PairTier::Noniso,
         remesh: true,
-        ..Default::default()
+        ..tier_config(1, PairTier::Noniso)
     };
     let index = write_pairs(m, dir.path(), 2, &cfg, |_, _| Ok(())).unwrap();
     assert_eq!(index.pairs.len(), 2);

@@ -3,27 +3,18 @@
 //! remeshing, decimated ground truth close to the true points.
 
 use std::collections::HashMap;
-use std::sync::OnceLock;
 
 use glam::DVec3;
 use stablescore_data_gen::pairs::{
     PairConfig, PairTier, PairsIndex, generate_pair, parse_gt, write_pairs,
 };
-use stablescore_data_gen::{TemplateModel, ensure_assets};
 use stablescore_mesh::clean::topology_report;
 use stablescore_mesh::ops::edges;
 
-fn model() -> &'static TemplateModel {
-    static M: OnceLock<TemplateModel> = OnceLock::new();
-    M.get_or_init(|| TemplateModel::load_from(&ensure_assets().expect("assets")).expect("template"))
-}
+use crate::pairs::{model, tier_config};
 
 fn noniso(seed: u64) -> PairConfig {
-    PairConfig {
-        seed,
-        tier: PairTier::Noniso,
-        ..Default::default()
-    }
+    tier_config(seed, PairTier::Noniso)
 }
 
 fn key(p: DVec3) -> [u64; 3] {

@@ -57,3 +57,10 @@ pub fn gen_character_pair(pairs: &std::path::Path, texture_size: &str) -> std::p
     ]));
     pairs.join("pair_000")
 }
+
+/// `CARGO_TARGET_TMPDIR/NAME`, emptied: a test's own folder, fresh on every run.
+pub fn fresh_tmp_dir(name: &str) -> std::path::PathBuf {
+    let root = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&root);
+    root
+}

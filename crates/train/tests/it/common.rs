@@ -9,12 +9,20 @@ use stablescore_train::config::SourceName;
 use stablescore_train::{TrainConfig, TrainOptions};
 
 /// A short synthetic-source run: `steps` steps of 4 pairs at learning rate 3e-3,
-/// no validation during training and no intermediate checkpoints. The callers set the
-/// model, the points per pair, the warm-up and the validation pairs.
-pub fn short_config(steps: usize) -> TrainConfig {
+/// no validation during training and no intermediate checkpoints, with `points_per_pair`,
+/// `warmup_steps` and `val_pairs` validation pairs. The callers set the model.
+pub fn short_config(
+    steps: usize,
+    points_per_pair: usize,
+    warmup_steps: usize,
+    val_pairs: usize,
+) -> TrainConfig {
     let mut c = TrainConfig::default();
     c.data.source = SourceName::Synthetic;
     c.train.steps = steps;
+    c.train.points_per_pair = points_per_pair;
+    c.train.warmup_steps = warmup_steps;
+    c.val.pairs = val_pairs;
     c.train.batch_pairs = 4;
     c.train.lr = 3e-3;
     c.train.neg_threshold = 0.3;
@@ -59,4 +67,9 @@ where
 /// The training losses logged in `out/log.csv`.
 pub fn losses(out: &Path) -> Vec<f64> {
     log_column(out, 1)
+}
+
+/// The mean of `v`.
+pub fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
 }

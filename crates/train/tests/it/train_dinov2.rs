@@ -11,27 +11,20 @@ use stablescore_infer::foundation::load_adapter;
 use stablescore_train::config::BackboneName;
 use stablescore_train::{TrainConfig, build_source, train};
 
-use crate::common::{losses, options, resume_options, short_config};
+use crate::common::{losses, mean, options, resume_options, short_config};
 
 fn weights() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../infer/tests/fixtures/dinov2-tiny")
 }
 
 fn config(steps: usize) -> TrainConfig {
-    let mut c = short_config(steps);
+    let mut c = short_config(steps, 32, 5, 4);
     c.model.backbone = BackboneName::Dinov2;
     c.model.backbone_weights = Some(weights());
     c.model.backbone_layers = vec![2, 3];
     c.model.input_size = 112; // 8 x 8 patches
     c.model.embed_dim = 16;
-    c.train.points_per_pair = 32;
-    c.train.warmup_steps = 5;
-    c.val.pairs = 4;
     c
-}
-
-fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len() as f64
 }
 
 #[test]

@@ -4,22 +4,15 @@
 use burn::prelude::*;
 use stablescore_train::{TrainConfig, build_source, train};
 
-use crate::common::{log_column, losses, options, resume_options, short_config};
+use crate::common::{log_column, losses, mean, options, resume_options, short_config};
 
 fn tiny_config(steps: usize) -> TrainConfig {
-    let mut c = short_config(steps);
+    let mut c = short_config(steps, 128, 10, 6);
     c.model.input_size = 64;
     c.model.embed_dim = 32;
     c.model.encoder_channels = vec![16, 24, 32, 48];
     c.model.decoder_channels = vec![32, 24, 16];
-    c.train.points_per_pair = 128;
-    c.train.warmup_steps = 10;
-    c.val.pairs = 6;
     c
-}
-
-fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len() as f64
 }
 
 #[test]
