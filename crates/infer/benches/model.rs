@@ -12,7 +12,7 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use stablescore_infer::ViewImage;
 use stablescore_infer::flow::{FlowConfig, semantic_flows};
-use stablescore_infer::loss::{LossConfig, gather_points, total_loss};
+use stablescore_infer::loss::{LossConfig, paired_loss};
 use stablescore_infer::model::{LoadedModel, ModelConfig};
 
 mod common;
@@ -60,18 +60,11 @@ fn main() {
             &device,
         );
         let emb = model.embed(x);
-        let src = gather_points(emb.clone().narrow(0, 0, batch), &cells);
-        let tgt = gather_points(emb.narrow(0, batch, batch), &cells);
         let valid = Tensor::<2>::ones([batch, n_points], &device);
         let far = Tensor::<3>::ones([batch, n_points, n_points], &device);
-        let (loss, _, _) = total_loss(
-            src,
-            tgt,
-            valid,
-            far,
-            model.adapter.log_temperature.val(),
-            &LossConfig::default(),
-        );
+        let temperature = model.adapter.log_temperature.val();
+        let cfg = LossConfig::default();
+        let (loss, _, _) = paired_loss(emb, &cells, &cells, valid, far, temperature, &cfg);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         optim.step(1e-3, model, grads)
     };

@@ -127,6 +127,24 @@ impl Default for LossConfig {
     }
 }
 
+/// [`total_loss`] of a batch of pairs embedded as `[sources; targets]` (`emb`: `2 b` maps):
+/// the source points at `src_cells` of the first `b` maps, the target points at `tgt_cells`
+/// of the last `b`.
+pub fn paired_loss(
+    emb: Tensor<4>,
+    src_cells: &[Vec<u32>],
+    tgt_cells: &[Vec<u32>],
+    valid: Tensor<2>,
+    far: Tensor<3>,
+    log_temperature: Tensor<1>,
+    cfg: &LossConfig,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    let b = emb.dims()[0] / 2;
+    let src = gather_points(emb.clone().narrow(0, 0, b), src_cells);
+    let tgt = gather_points(emb.narrow(0, b, b), tgt_cells);
+    total_loss(src, tgt, valid, far, log_temperature, cfg)
+}
+
 /// Total 2D loss `L = L_con + lambda_neg * L_neg`, returning `(total, l_con, l_neg)`.
 pub fn total_loss(
     src: Tensor<3>,

@@ -26,7 +26,7 @@ use stablescore_infer::foundation::{
     FoundationConfig, FoundationModel, FrozenBackbone, adapter_from_bytes, adapter_to_bytes,
     load_frozen_dinov2,
 };
-use stablescore_infer::loss::{gather_points, total_loss};
+use stablescore_infer::loss::paired_loss;
 use stablescore_infer::model::{Corr2d, CorrespondenceModel, load_model, save_model};
 
 /// Checkpoints, plots and configs go into a fresh folder: the mesh crate's atomic write,
@@ -613,7 +613,6 @@ pub fn train_with<K: NetKind>(
             .with_context(|| format!("sampling the pairs of step {step}"))?;
         // Time spent waiting for data (0 when the loader keeps ahead).
         let data_s = t_step.elapsed().as_secs_f64();
-        let b = pairs.len();
         let points = point_batch(
             &pairs,
             source.as_ref(),
@@ -624,11 +623,10 @@ pub fn train_with<K: NetKind>(
         );
         let (images, valid, far) = step_tensors(&pairs, &points, image_kind, input_size, &device);
         let emb = model.embed(images);
-        let src = gather_points(emb.clone().narrow(0, 0, b), &points.src_cells);
-        let tgt = gather_points(emb.narrow(0, b, b), &points.tgt_cells);
-        let (loss, l_con, l_neg) = total_loss(
-            src,
-            tgt,
+        let (loss, l_con, l_neg) = paired_loss(
+            emb,
+            &points.src_cells,
+            &points.tgt_cells,
             valid,
             far,
             model.adapter.log_temperature.val(),
