@@ -118,25 +118,18 @@ fn macro_target_list() -> Vec<MacroTargetSpec> {
                     );
                     let an = vec![(Gender, g), (Age, a), (Muscle, m), (Weight, w)];
                     out.push((format!("macrodetails/universal-{base}"), an.clone(), true));
-                    for h in 0..n(Height) {
-                        let mut an = an.clone();
-                        an.push((Height, h));
-                        out.push((
-                            format!("macrodetails/height/{base}-{}", name(Height, h)),
-                            an,
-                            true,
-                        ));
-                    }
-                    if a > 0 {
-                        for p in 0..n(Proportions) {
+                    // One required file per anchor of `var` on top of the base's anchors.
+                    let mut one_more = |var: MacroVar, folder: &str| {
+                        for k in 0..n(var) {
                             let mut an = an.clone();
-                            an.push((Proportions, p));
-                            out.push((
-                                format!("macrodetails/proportions/{base}-{}", name(Proportions, p)),
-                                an,
-                                true,
-                            ));
+                            an.push((var, k));
+                            let stem = format!("macrodetails/{folder}/{base}-{}", name(var, k));
+                            out.push((stem, an, true));
                         }
+                    };
+                    one_more(Height, "height");
+                    if a > 0 {
+                        one_more(Proportions, "proportions");
                     }
                     if g == 0 && a > 0 {
                         for c in 0..n(Cup) {

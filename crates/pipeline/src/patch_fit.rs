@@ -224,6 +224,21 @@ pub fn fit_patches(
     Ok(out)
 }
 
+/// Errs (naming `what`) unless `registered` has one position per vertex of `source`.
+pub(crate) fn ensure_one_per_vertex(
+    what: &str,
+    registered: &[DVec3],
+    source: &Mesh,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        registered.len() == source.v.len(),
+        "{what}: {} registered positions for {} source vertices",
+        registered.len(),
+        source.v.len()
+    );
+    Ok(())
+}
+
 /// One pass of [`fit_patches`].
 fn fit_patches_once(
     source: &Mesh,
@@ -231,12 +246,7 @@ fn fit_patches_once(
     registered: &[DVec3],
     cfg: &PatchFitConfig,
 ) -> anyhow::Result<PatchFit> {
-    anyhow::ensure!(
-        registered.len() == source.v.len(),
-        "patch fit: {} registered positions for {} source vertices",
-        registered.len(),
-        source.v.len()
-    );
+    ensure_one_per_vertex("patch fit", registered, source)?;
     anyhow::ensure!(
         registered.iter().all(|p| p.is_finite()),
         "patch fit: the registered positions are not all finite"

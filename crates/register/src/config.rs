@@ -288,10 +288,22 @@ impl RegisterConfig {
             ("lambda_arap", self.lambda_arap),
             ("lambda_laplacian", self.lambda_laplacian),
         ];
-        for (name, w) in weights {
-            if !(w >= 0.0 && w.is_finite()) {
-                return bad(format!("{name} must be a finite number >= 0, got {w}"));
+        let non_negative = |name: &str, x: f64| {
+            if x >= 0.0 && x.is_finite() {
+                Ok(())
+            } else {
+                bad(format!("{name} must be a finite number >= 0, got {x}"))
             }
+        };
+        let in_unit_interval = |name: &str, x: f64| {
+            if (0.0..=1.0).contains(&x) {
+                Ok(())
+            } else {
+                bad(format!("{name} must be in [0, 1], got {x}"))
+            }
+        };
+        for (name, w) in weights {
+            non_negative(name, w)?;
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
             return bad(format!(
@@ -299,19 +311,9 @@ impl RegisterConfig {
                 self.learning_rate
             ));
         }
-        if !(0.0..=1.0).contains(&self.geometry_warmup) {
-            return bad(format!(
-                "geometry_warmup must be in [0, 1], got {}",
-                self.geometry_warmup
-            ));
-        }
+        in_unit_interval("geometry_warmup", self.geometry_warmup)?;
         let c = &self.convergence;
-        if !(c.tolerance >= 0.0 && c.tolerance.is_finite()) {
-            return bad(format!(
-                "convergence.tolerance must be a finite number >= 0, got {}",
-                c.tolerance
-            ));
-        }
+        non_negative("convergence.tolerance", c.tolerance)?;
         if c.window == 0 || !(0.0..=1.0).contains(&c.min_fraction) {
             return bad(format!(
                 "convergence.window must be >= 1 and convergence.min_fraction in [0, 1], got {} and {}",
@@ -325,12 +327,7 @@ impl RegisterConfig {
                 m.fine_lr_scale
             ));
         }
-        if !(0.0..=1.0).contains(&self.lr_final_fraction) {
-            return bad(format!(
-                "lr_final_fraction must be in [0, 1], got {}",
-                self.lr_final_fraction
-            ));
-        }
+        in_unit_interval("lr_final_fraction", self.lr_final_fraction)?;
         if self.lambda_normal > 0.0 && !(8..=4096).contains(&self.normal.resolution) {
             return bad(format!(
                 "normal.resolution must be in 8..=4096, got {}",

@@ -209,12 +209,7 @@ pub fn registration_distortion(
     samples: usize,
 ) -> anyhow::Result<f64> {
     use stablescore_mesh::geodesic::{EdgeGraph, map_distortion};
-    anyhow::ensure!(
-        registered.len() == source.v.len(),
-        "registration_distortion: {} registered positions for {} source vertices",
-        registered.len(),
-        source.v.len()
-    );
+    crate::patch_fit::ensure_one_per_vertex("registration_distortion", registered, source)?;
     let knn = stablescore_mesh::knn::PointKnn::new(&target.v)?;
     let map: Vec<u32> = knn
         .nearest_many(registered)

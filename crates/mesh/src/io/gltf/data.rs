@@ -123,10 +123,7 @@ pub(super) fn view_bytes<'b>(
     buffers: &'b [Cow<[u8]>],
     view: usize,
 ) -> Result<(&'b [u8], Option<usize>)> {
-    let v = root
-        .buffer_views
-        .get(view)
-        .ok_or_else(|| invalid(format!("buffer view {view} does not exist")))?;
+    let v = entry(&root.buffer_views, "buffer view", view)?;
     let data = buffers.get(v.buffer.value()).ok_or_else(|| {
         invalid(format!(
             "buffer view {view} uses missing buffer {}",
@@ -204,10 +201,7 @@ pub(super) fn read_accessor(
     buffers: &[Cow<[u8]>],
     index: usize,
 ) -> Result<Decoded> {
-    let acc = root
-        .accessors
-        .get(index)
-        .ok_or_else(|| invalid(format!("accessor {index} does not exist")))?;
+    let acc = entry(&root.accessors, "accessor", index)?;
     let what = || format!("accessor {index}");
     let Checked::Valid(GenericComponentType(ct)) = acc.component_type else {
         return Err(invalid(format!("{} has an invalid componentType", what())));

@@ -45,6 +45,14 @@ fn invalid(msg: impl Into<String>) -> MeshError {
     MeshError::new(MeshErrorKind::Invalid(msg.into()))
 }
 
+/// Entry `index` of the file's list `items` of `what` (`accessor`, `skin`, ...), or an error
+/// saying it does not exist.
+fn entry<'a, T>(items: &'a [T], what: &str, index: usize) -> Result<&'a T> {
+    items
+        .get(index)
+        .ok_or_else(|| invalid(format!("{what} {index} does not exist")))
+}
+
 fn truncated(msg: impl Into<String>) -> MeshError {
     MeshError::new(MeshErrorKind::Truncated(msg.into()))
 }
@@ -247,10 +255,7 @@ fn skin_info(
     world: &[DMat4],
     skin: usize,
 ) -> Result<SkinInfo> {
-    let s = root
-        .skins
-        .get(skin)
-        .ok_or_else(|| invalid(format!("skin {skin} does not exist")))?;
+    let s = entry(&root.skins, "skin", skin)?;
     let joints: Vec<usize> = s.joints.iter().map(|j| j.value()).collect();
     if let Some(&bad) = joints.iter().find(|&&j| j >= world.len()) {
         return Err(invalid(format!("skin {skin} uses missing node {bad}")));
