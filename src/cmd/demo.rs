@@ -11,7 +11,7 @@ use std::time::Instant;
 use anyhow::Context;
 use stablescore_data_gen::pairs::{PairConfig, PairTier, generate_pair, gt_to_string};
 use stablescore_data_gen::{TemplateModel, ensure_assets};
-use stablescore_pipeline::{PairInput, PairRunner, RunContext};
+use stablescore_pipeline::PairInput;
 
 use super::plan_args::RunArgs;
 
@@ -62,20 +62,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pair.target.f.len()
     );
 
-    let infer = args.run.model.device()?;
-    let model = args.run.model.load_for(&plan, &infer)?;
-    eprintln!("plan: {}", plan.summary());
-    let run = RunContext::new(args.run.control());
-    let runner = PairRunner {
-        plan: &plan,
-        model: model.as_ref(),
-        device: &infer,
-    };
     let extra = args.run.model.describe_with(
         "demo",
         serde_json::json!({ "seed": args.seed, "remesh": args.remesh, "pair": pair.record }),
     );
-    let done = runner.run(
+    let done = args.run.run_pair(
+        &plan,
         PairInput {
             source: &pair.source,
             target: &pair.target,
@@ -84,7 +76,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             gt: Some(&pair.gt),
             extra,
         },
-        &run,
     )?;
     super::register::print_orientation(&done.out);
     let summary = done

@@ -9,6 +9,7 @@ use stablescore_pipeline::plan::{
     FrameConfig, Guidance, OrientationSearch, Plan, Stage, StageKind, UpChoice,
 };
 use stablescore_pipeline::spectral::SpectralConfig;
+use stablescore_pipeline::{PairInput, PairResult, PairRunner, RunContext};
 use stablescore_register::{DeformKind, RegisterConfig, RunControl};
 
 use super::common::{self, ModelArgs};
@@ -204,6 +205,21 @@ impl RunArgs {
             return Ok(None);
         }
         Ok(Some(plan))
+    }
+
+    /// Runs `plan` on one pair with the chosen 2D model and backend (loaded when the plan
+    /// needs it) under [`Self::control`], after saying which plan runs.
+    pub fn run_pair(&self, plan: &Plan, pair: PairInput) -> anyhow::Result<PairResult> {
+        let infer = self.model.device()?;
+        let model = self.model.load_for(plan, &infer)?;
+        eprintln!("plan: {}", plan.summary());
+        let run = RunContext::new(self.control());
+        let runner = PairRunner {
+            plan,
+            model: model.as_ref(),
+            device: &infer,
+        };
+        runner.run(pair, &run)
     }
 
     /// The run's control: stopped by Ctrl-C, a progress bar unless `--quiet`.

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use stablescore_pipeline::{PairInput, PairRunner, PipelineOutput, RunContext};
+use stablescore_pipeline::{PairInput, PipelineOutput};
 
 use super::common::InputArgs;
 use super::plan_args::RunArgs;
@@ -39,20 +39,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let source = args.inputs.load(source_path)?;
     let target = args.inputs.load(target_path)?;
-    let infer = args.run.model.device()?;
-    let model = args.run.model.load_for(&plan, &infer)?;
     let names = (
         source_path.display().to_string(),
         target_path.display().to_string(),
     );
-    eprintln!("plan: {}", plan.summary());
-    let run = RunContext::new(args.run.control());
-    let runner = PairRunner {
-        plan: &plan,
-        model: model.as_ref(),
-        device: &infer,
-    };
-    let done = runner.run(
+    let done = args.run.run_pair(
+        &plan,
         PairInput {
             source: &source,
             target: &target,
@@ -61,7 +53,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             gt: None,
             extra: args.run.model.describe(),
         },
-        &run,
     )?;
     print_orientation(&done.out);
     let r = &done.out.result;
