@@ -231,6 +231,19 @@ impl Dirt {
 }
 
 /// Applies `dirt` to `m`, whose first `nv` vertices and `nf` faces are the body.
+/// Among the first `nv` vertices of `m`, those within 2% of height fraction `frac` of the
+/// body (`(lowest y, height)`): the frontmost (largest z), or the backmost unless `front`.
+fn at_height(m: &Mesh, nv: usize, (lo_y, h): (f64, f64), frac: f64, front: bool) -> usize {
+    let band = (0..nv).filter(|&i| ((m.v[i].y - lo_y) / h - frac).abs() < 0.02);
+    let by_z = |a: &usize, b: &usize| m.v[*a].z.total_cmp(&m.v[*b].z);
+    if front {
+        band.max_by(by_z)
+    } else {
+        band.min_by(by_z)
+    }
+    .unwrap()
+}
+
 fn dirty(m: &mut Mesh, nv: usize, nf: usize, dirt: Dirt) {
     let h = height(m);
     let (lo, hi) = m.bounding_box();
@@ -239,10 +252,7 @@ fn dirty(m: &mut Mesh, nv: usize, nf: usize, dirt: Dirt) {
     // Deterministic picks spread over the body.
     let pick = |k: usize, n: usize| (k * 7919 + 13) % n;
     if dirt.flipped {
-        let belly = (0..nv)
-            .filter(|&i| ((m.v[i].y - lo.y) / h - 0.55).abs() < 0.02)
-            .max_by(|&a, &b| m.v[a].z.total_cmp(&m.v[b].z))
-            .unwrap();
+        let belly = at_height(m, nv, (lo.y, h), 0.55, true);
         let patch = faces_near(m, nf, m.v[belly], 0.06 * h);
         assert!(patch.len() > 50, "flipped patch of {}", patch.len());
         for &i in &patch {
@@ -314,10 +324,7 @@ fn dirty(m: &mut Mesh, nv: usize, nf: usize, dirt: Dirt) {
         append(m, &[centre + DVec3::new(3.0, 10.0, -4.0) * h], &[]);
     }
     if dirt.hole {
-        let back = (0..nv)
-            .filter(|&i| ((m.v[i].y - lo.y) / h - 0.62).abs() < 0.02)
-            .min_by(|&a, &b| m.v[a].z.total_cmp(&m.v[b].z))
-            .unwrap();
+        let back = at_height(m, nv, (lo.y, h), 0.62, false);
         let gone = faces_near(m, nf, m.v[back], 0.04 * h);
         assert!(gone.len() > 20, "hole of {}", gone.len());
         retain_faces(m, |i| !gone.contains(&i));
@@ -419,32 +426,27 @@ fn transfer_texture(
     run(&args)
 }
 
-#[test]
-fn multi_part_characters_on_both_sides() {
-    let fx = fixture();
-    let (e, _) = register_case(
-        "parts",
-        &with_parts(&fx.source),
-        &with_parts(&fx.target),
-        ("obj", "obj"),
-    );
-    assert!(e < BOUND, "parts: {e}");
+/// Tests that register the fixture pair as OBJ files after `source` and `target` edits
+/// (case folder named like the test) and check the error stays under [`BOUND`].
+macro_rules! registration_cases {
+    ($($(#[$doc:meta])* $name:ident: $source:ident, $target:ident;)*) => {
+        $(
+            $(#[$doc])*
+            #[test]
+            fn $name() {
+                let fx = fixture();
+                let (src, tgt) = ($source(&fx.source), $target(&fx.target));
+                let (e, _) = register_case(stringify!($name), &src, &tgt, ("obj", "obj"));
+                assert!(e < BOUND, "{}: {e}", stringify!($name));
+            }
+        )*
+    };
 }
 
-#[test]
-fn dirty_source() {
-    let fx = fixture();
-    let (src, tgt) = (all_dirt(&fx.source), with_parts(&fx.target));
-    let (e, _) = register_case("dirty_source", &src, &tgt, ("obj", "obj"));
-    assert!(e < BOUND, "dirty source: {e}");
-}
-
-#[test]
-fn dirty_target() {
-    let fx = fixture();
-    let (src, tgt) = (with_parts(&fx.source), all_dirt(&fx.target));
-    let (e, _) = register_case("dirty_target", &src, &tgt, ("obj", "obj"));
-    assert!(e < BOUND, "dirty target: {e}");
+registration_cases! {
+    multi_part_characters_on_both_sides: with_parts, with_parts;
+    dirty_source: all_dirt, with_parts;
+    dirty_target: with_parts, all_dirt;
 }
 
 /// The stderr of a run that must have failed cleanly (exit code 1, no panic).
