@@ -39,8 +39,8 @@ pub fn unique_cell_matches(pair: &TrainPair, grid: usize) -> Vec<(u32, u32, Pixe
     let mut used_t = vec![false; grid * grid];
     let mut out = Vec::new();
     for m in &pair.matches {
-        let s = pixel_to_cell(m.src, (pair.src.width, pair.src.height), grid);
-        let t = pixel_to_cell(m.tgt, (pair.tgt.width, pair.tgt.height), grid);
+        let s = pixel_to_cell(m.a, (pair.src.width, pair.src.height), grid);
+        let t = pixel_to_cell(m.b, (pair.tgt.width, pair.tgt.height), grid);
         if used_s[s as usize] || used_t[t as usize] {
             continue;
         }

@@ -5,13 +5,9 @@
 use stablescore_infer::ViewImage;
 
 /// A matched pixel pair: pixel coordinates (x right, y down, pixel centres at `+0.5`) in the
-/// source and target views, and the template vertex both show.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct PixelMatch {
-    pub src: [f32; 2],
-    pub tgt: [f32; 2],
-    pub vertex: u32,
-}
+/// source (`a`) and target (`b`) views, and the template vertex both show; the sampler's
+/// own match type.
+pub use stablescore_data_gen::sampler2d::Match as PixelMatch;
 
 /// One training / validation pair.
 #[derive(Clone, Debug)]
@@ -107,15 +103,7 @@ impl PairSource for TemplatePairs {
         Ok(TrainPair {
             src: view(&s.a),
             tgt: view(&s.b),
-            matches: s
-                .matches
-                .iter()
-                .map(|m| PixelMatch {
-                    src: m.a,
-                    tgt: m.b,
-                    vertex: m.vertex,
-                })
-                .collect(),
+            matches: s.matches.clone(),
             tgt_vertex,
             same_camera: Some(s.same_camera),
         })
@@ -377,8 +365,8 @@ impl PairSource for SyntheticPairs {
             if let Some(&j) = first_b.get(&v) {
                 let c = |k: usize| [(k % n) as f32 + 0.5, (k / n) as f32 + 0.5];
                 matches.push(PixelMatch {
-                    src: c(i),
-                    tgt: c(j),
+                    a: c(i),
+                    b: c(j),
                     vertex: v,
                 });
             }
@@ -446,9 +434,9 @@ mod tests {
         assert!(a.matches.len() > 100, "{} matches", a.matches.len());
         // Matched pixels show the same vertex in the target's vertex map.
         for m in &a.matches {
-            let j = (m.tgt[1] as usize) * 64 + m.tgt[0] as usize;
+            let j = (m.b[1] as usize) * 64 + m.b[0] as usize;
             assert_eq!(a.tgt_vertex[j], m.vertex);
-            let i = (m.src[1] as usize) * 64 + m.src[0] as usize;
+            let i = (m.a[1] as usize) * 64 + m.a[0] as usize;
             assert!(a.src.mask[i]);
         }
         assert_ne!(src.sample(4).unwrap().src.mask, a.src.mask);

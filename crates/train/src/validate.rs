@@ -103,8 +103,7 @@ pub fn evaluate_maps(
                 ((c % mt.width) as f32 + 0.5) * sx,
                 ((c / mt.width) as f32 + 0.5) * sy,
             ];
-            let e =
-                ((pred[0] - m.2.tgt[0]).powi(2) + (pred[1] - m.2.tgt[1]).powi(2)).sqrt() / height;
+            let e = ((pred[0] - m.2.b[0]).powi(2) + (pred[1] - m.2.b[1]).powi(2)).sqrt() / height;
             n += 1;
             err_sum += e as f64;
             hits05 += (e <= 0.05) as usize;
@@ -140,7 +139,7 @@ pub fn evaluate_identity(pairs: &[TrainPair], grid: usize, max_points: usize) ->
         let mut gt = unique_cell_matches(pair, grid);
         gt.truncate(max_points);
         for (_, _, m) in gt {
-            let e = ((m.src[0] - m.tgt[0]).powi(2) + (m.src[1] - m.tgt[1]).powi(2)).sqrt() / height;
+            let e = ((m.a[0] - m.b[0]).powi(2) + (m.a[1] - m.b[1]).powi(2)).sqrt() / height;
             n += 1;
             err += e as f64;
             h05 += (e <= 0.05) as usize;
@@ -220,7 +219,7 @@ mod tests {
         let grid = 64;
         let mut src_vertex = vec![u32::MAX; 64 * 64];
         for m in &pair.matches {
-            src_vertex[(m.src[1] as usize) * 64 + m.src[0] as usize] = m.vertex;
+            src_vertex[(m.a[1] as usize) * 64 + m.a[0] as usize] = m.vertex;
         }
         let maps = oracle_maps(&pair, grid, &src_vertex);
         let good = evaluate_maps(std::slice::from_ref(&pair), &maps, &src, 10_000);
