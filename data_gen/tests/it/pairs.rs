@@ -1,11 +1,13 @@
 //! Pair generation on the real template (needs the assets, fetched once by `ensure_assets`).
 
+use std::path::Path;
 use std::sync::OnceLock;
 
 use stablescore_data_gen::pairs::{
-    PairConfig, PairTier, PairsIndex, generate_pair, parse_gt, write_pairs,
+    PairConfig, PairRecord, PairTier, PairsIndex, generate_pair, parse_gt, write_pairs,
 };
 use stablescore_data_gen::{TemplateModel, ensure_assets};
+use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::topology_report;
 
 pub fn model() -> &'static TemplateModel {
@@ -19,6 +21,14 @@ pub fn tier_config(seed: u64, tier: PairTier) -> PairConfig {
         seed,
         tier,
         ..Default::default()
+    }
+}
+
+/// Non-isometric pairs from `seed` with remeshed targets.
+fn remeshed_noniso(seed: u64) -> PairConfig {
+    PairConfig {
+        remesh: true,
+        ..tier_config(seed, PairTier::Noniso)
     }
 }
 
@@ -67,10 +77,7 @@ fn iso_pairs_share_shape_and_topology() {
 #[test]
 fn noniso_remeshed_pairs_have_local_ground_truth() {
     let m = model();
-    let cfg = PairConfig {
-        remesh: true,
-        ..tier_config(5, PairTier::Noniso)
-    };
+    let cfg = remeshed_noniso(5);
     let parts = part_names(m);
     for i in 0..3 {
         let p = generate_pair(m, &cfg, i);
@@ -115,28 +122,13 @@ fn noniso_remeshed_pairs_have_local_ground_truth() {
 #[test]
 fn written_pairs_parse_back() {
     let m = model();
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = PairConfig {
-        remesh: true,
-        ..tier_config(1, PairTier::Noniso)
-    };
-    let index = write_pairs(m, dir.path(), 2, &cfg, |_, _| Ok(())).unwrap();
+    let cfg = remeshed_noniso(1);
+    let (dir, index, back) = written_pairs(2, &cfg);
     assert_eq!(index.pairs.len(), 2);
-    let json = std::fs::read_to_string(dir.path().join("pairs.json")).unwrap();
-    let back: PairsIndex = serde_json::from_str(&json).unwrap();
     assert_eq!(back.pairs, index.pairs);
     for rec in &index.pairs {
-        let pd = dir.path().join(&rec.name);
-        let src = stablescore_mesh::io::load(&pd.join("source.obj")).unwrap();
-        let tgt = stablescore_mesh::io::load(&pd.join("target.obj")).unwrap();
-        assert_eq!(src.v.len(), rec.n_source_vertices);
+        let (_, tgt, gt) = read_pair(dir.path(), rec);
         assert_eq!(tgt.v.len(), rec.n_target_vertices);
-        let gt = parse_gt(
-            &std::fs::read_to_string(pd.join("gt.txt")).unwrap(),
-            tgt.v.len(),
-        )
-        .unwrap();
-        assert_eq!(gt.len(), src.v.len());
         // Regenerating pair i alone gives the same files (pairs are independent of n).
         let again = generate_pair(m, &cfg, rec.index);
         assert_eq!(again.gt, gt);
@@ -144,4 +136,30 @@ fn written_pairs_parse_back() {
             assert!((*a - *b).length() < 1e-5);
         }
     }
+}
+
+/// `n` pairs of `cfg` written into a fresh folder: the folder, the index `write_pairs`
+/// returned and the one read back from its `pairs.json`.
+pub fn written_pairs(n: usize, cfg: &PairConfig) -> (tempfile::TempDir, PairsIndex, PairsIndex) {
+    let dir = tempfile::tempdir().unwrap();
+    let index = write_pairs(model(), dir.path(), n, cfg, |_, _| Ok(())).unwrap();
+    let json = std::fs::read_to_string(dir.path().join("pairs.json")).unwrap();
+    let back: PairsIndex = serde_json::from_str(&json).unwrap();
+    (dir, index, back)
+}
+
+/// The source, target and ground truth written for `rec` under `dir`, checked against the
+/// record's source size (one ground-truth line per source vertex).
+pub fn read_pair(dir: &Path, rec: &PairRecord) -> (Mesh, Mesh, Vec<u32>) {
+    let pd = dir.join(&rec.name);
+    let src = stablescore_mesh::io::load(&pd.join("source.obj")).unwrap();
+    let tgt = stablescore_mesh::io::load(&pd.join("target.obj")).unwrap();
+    assert_eq!(src.v.len(), rec.n_source_vertices);
+    let gt = parse_gt(
+        &std::fs::read_to_string(pd.join("gt.txt")).unwrap(),
+        tgt.v.len(),
+    )
+    .unwrap();
+    assert_eq!(gt.len(), src.v.len());
+    (src, tgt, gt)
 }

@@ -5,13 +5,11 @@
 use std::collections::HashMap;
 
 use glam::DVec3;
-use stablescore_data_gen::pairs::{
-    PairConfig, PairTier, PairsIndex, generate_pair, parse_gt, write_pairs,
-};
+use stablescore_data_gen::pairs::{PairConfig, PairTier, generate_pair};
 use stablescore_mesh::clean::topology_report;
 use stablescore_mesh::ops::edges;
 
-use crate::pairs::{model, tier_config};
+use crate::pairs::{model, read_pair, tier_config, written_pairs};
 
 fn noniso(seed: u64) -> PairConfig {
     tier_config(seed, PairTier::Noniso)
@@ -138,24 +136,17 @@ fn decimated_noniso_pair_has_close_gt() {
 
 #[test]
 fn remeshed_resampled_pairs_write_and_read_back() {
-    let m = model();
-    let dir = tempfile::tempdir().unwrap();
     let cfg = PairConfig {
         remesh: true,
         subdivide: 1,
         faces: Some(30_000),
         ..noniso(7)
     };
-    let index = write_pairs(m, dir.path(), 1, &cfg, |_, _| Ok(())).unwrap();
-    let json = std::fs::read_to_string(dir.path().join("pairs.json")).unwrap();
-    let read: PairsIndex = serde_json::from_str(&json).unwrap();
+    let (dir, index, read) = written_pairs(1, &cfg);
     assert_eq!(read.config.subdivide, 1);
     assert_eq!(read.config.faces, Some(30_000));
     let rec = &index.pairs[0];
-    let pdir = dir.path().join(&rec.name);
-    let src = stablescore_mesh::io::load(&pdir.join("source.obj")).unwrap();
-    let tgt = stablescore_mesh::io::load(&pdir.join("target.obj")).unwrap();
-    assert_eq!(src.v.len(), rec.n_source_vertices);
+    let (src, tgt, _) = read_pair(dir.path(), rec);
     assert_eq!(tgt.f.len(), rec.n_target_faces);
     assert!(
         src.f.len() <= 30_000 && src.f.len() > 28_500,
@@ -168,11 +159,5 @@ fn remeshed_resampled_pairs_write_and_read_back() {
         "{}",
         tgt.f.len()
     );
-    let gt = parse_gt(
-        &std::fs::read_to_string(pdir.join("gt.txt")).unwrap(),
-        tgt.v.len(),
-    )
-    .unwrap();
-    assert_eq!(gt.len(), src.v.len());
     assert!(rec.gt_mean_offset > 0.0 && rec.gt_mean_offset < 0.008);
 }
