@@ -387,13 +387,11 @@ mod tests {
 
     #[test]
     fn a_config_path_that_is_not_a_regular_file_is_refused() {
-        let dir = std::env::temp_dir();
-        let err = RegisterConfig::load(&dir).unwrap_err().to_string();
+        let load_error = |p: &Path| RegisterConfig::load(p).unwrap_err().to_string();
+        let err = load_error(&std::env::temp_dir());
         assert!(err.contains("not a regular file"), "{err}");
         if cfg!(unix) {
-            let err = RegisterConfig::load(Path::new("/dev/zero"))
-                .unwrap_err()
-                .to_string();
+            let err = load_error(Path::new("/dev/zero"));
             assert!(
                 err.contains("not a regular file") && err.contains("/dev/zero"),
                 "{err}"

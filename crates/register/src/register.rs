@@ -762,24 +762,11 @@ mod tests {
         };
         let src = Mesh::new(v.clone(), f.clone());
         let tgt = Mesh::new(tv.clone(), f.clone());
-        let res = register(
-            &src,
-            &tgt,
-            &cfg,
-            Device::flex().autodiff(),
-            &RunControl::default(),
-        )
-        .unwrap();
+        let dev = Device::flex().autodiff();
+        let res = register(&src, &tgt, &cfg, dev.clone(), &RunControl::default()).unwrap();
         assert!(res.final_losses.contains_key("laplacian"));
         assert!(!res.final_losses.contains_key("shear"));
-        let init = Registrar::new(
-            &src,
-            &tgt,
-            cfg.clone(),
-            Device::flex().autodiff(),
-            ("s", "t"),
-        )
-        .unwrap();
+        let init = Registrar::new(&src, &tgt, cfg.clone(), dev, ("s", "t")).unwrap();
         let before: f64 = v
             .iter()
             .zip(&tv)
