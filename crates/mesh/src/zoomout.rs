@@ -15,10 +15,13 @@
 //!
 //! `C` transports target spectral coefficients to source coefficients and is the
 //! least-squares solution of `Φ_s C ≈ Π Φ_t` (the `M_s`-orthonormal pseudo-inverse
-//! `Φ_s^+ = Φ_s^T M_s`); the pointwise step is the row-wise version of the same fit.
-//! With [`ZoomOutOptions::adjoint`] the pointwise step is the paper's
-//! `T(i) = argmin_j || Φ_t[j, :k] C^T - Φ_s[i, :k] ||` instead (equal when `C` is
-//! orthogonal, i.e. for isometries).
+//! `Φ_s^+ = Φ_s^T M_s`). The pointwise step is the paper's (and pyFM's `FM_to_p2p`)
+//! `T(i) = argmin_j || Φ_t[j, :k] C^T - Φ_s[i, :k] ||` ([`ZoomOutOptions::adjoint`], the
+//! default); the alternative is the row-wise version of the least-squares fit above,
+//! `T(i) = argmin_j || Φ_t[j, :k] - Φ_s[i, :k] C ||`. The two agree when `C` is orthogonal
+//! (isometries), but not for the maps a registration hands over: on SCAPE scan pairs the
+//! least-squares step takes a pair from 5.0 to 7.0 where the paper's step takes it to 2.9
+//! (docs/benchmarks.md).
 //!
 //! ZoomOut runs `k = k0, k0 + step, ..., k_max`, computing `C` from the current map and
 //! the map from `C` at each `k`. Both directions are refined independently (the
@@ -51,8 +54,8 @@ pub struct ZoomOutOptions {
     pub k_max: usize,
     /// Increment of `k` (>= 1); `k_max` is always the last size.
     pub step: usize,
-    /// Pointwise step `argmin_j ||Φ_t[j] C^T - Φ_s[i]||` (the paper's form) instead of
-    /// the least-squares `argmin_j ||Φ_t[j] - Φ_s[i] C||`.
+    /// Pointwise step `argmin_j ||Φ_t[j] C^T - Φ_s[i]||` (the paper's form, default)
+    /// instead of the least-squares `argmin_j ||Φ_t[j] - Φ_s[i] C||`.
     pub adjoint: bool,
     /// Fast ZoomOut (the paper's sub-sampled variant): iterate on this many vertices of
     /// the map's domain (farthest-point samples in the spectral embedding of the first
@@ -64,13 +67,13 @@ pub struct ZoomOutOptions {
 }
 
 impl Default for ZoomOutOptions {
-    /// `k = 20, 25, ..., 100`, least-squares pointwise step.
+    /// `k = 20, 25, ..., 100`, the paper's pointwise step.
     fn default() -> Self {
         Self {
             k0: 20,
             k_max: 100,
             step: 5,
-            adjoint: false,
+            adjoint: true,
             n_samples: None,
         }
     }

@@ -170,7 +170,7 @@ pub fn refine_spectral(
         &ct.mesh.f,
         refined.fmap_s2t.as_ref(),
         &refined.source_to_target,
-        false,
+        zo.adjoint,
     )?;
     let bwd = surface_points(
         &spec_t,
@@ -178,7 +178,7 @@ pub fn refine_spectral(
         &cs.mesh.f,
         refined.fmap_t2s.as_ref(),
         &refined.target_to_source,
-        false,
+        zo.adjoint,
     )?;
     timings.insert("zoomout_s".to_string(), t.elapsed().as_secs_f64());
 

@@ -294,3 +294,36 @@ fn bad_input_is_an_error_not_a_panic() {
     let e = surface_points(&ss, &st, &tgt.1[..10], c.as_ref(), &perm, false).unwrap_err();
     assert!(is_invalid(e));
 }
+
+/// A registration hands ZoomOut a many-to-one map (several source vertices on one target
+/// vertex, whole regions squeezed). The paper's pointwise step recovers from it; the
+/// least-squares step `argmin ||Φ_t[j] - Φ_s[i] C||` queries with the low-passed
+/// (shrunken) pull-back of the target's embedding and does much worse. This is the
+/// difference that made the project's ZoomOut worse than pyFM's on scan pairs.
+#[test]
+fn the_papers_pointwise_step_recovers_a_many_to_one_map() {
+    let (src, tgt, perm) = pair();
+    let (ss, st) = (spectrum(&src, 50), spectrum(&tgt, 50));
+    // Source grid vertex (x, y) takes the image of (x - x mod 3, y - y mod 3): a ninth of
+    // the target is hit, each hit vertex by up to nine source vertices.
+    let nx = 50usize;
+    let init: Vec<u32> = (0..perm.len())
+        .map(|i| {
+            let (x, y) = (i % nx, i / nx);
+            perm[(y - y % 3) * nx + (x - x % 3)]
+        })
+        .collect();
+    let e0 = mean_error(&init, &perm, &tgt.0);
+    let run = |adjoint| {
+        let o = ZoomOutOptions { adjoint, ..opts() };
+        let r = zoomout(&ss, &st, &init, None, &o).unwrap();
+        mean_error(&r.source_to_target, &perm, &tgt.0)
+    };
+    let (paper, least_squares) = (run(true), run(false));
+    assert!(paper < e0 / 3.0, "paper's step: {paper} vs initial {e0}");
+    assert!(
+        paper < least_squares / 2.0,
+        "paper's step {paper} vs least squares {least_squares} (initial {e0})"
+    );
+    assert!(ZoomOutOptions::default().adjoint);
+}
