@@ -6,6 +6,8 @@
 //! - [`consensus`]: multi-view consistency score of the flows (the orientation search);
 //! - [`geodesic_filter`]: geodesic consistency filter of the flows (limbs matched to the
 //!   wrong limb);
+//! - [`landmarks`]: user point pairs (Wrap, MeshLab, text, 3D points), their check and
+//!   their registration term;
 //! - [`layout_prior`]: geodesic trilateration of the source from the filter's anchors, a
 //!   fading 3D pull that puts poorly matched limbs on the right limb;
 //! - [`rematch`]: geodesically guided re-matching of the cells left without a match;
@@ -23,6 +25,7 @@ pub mod consensus;
 pub mod corr3d;
 pub mod flow_loss;
 pub mod geodesic_filter;
+pub mod landmarks;
 pub mod layout_prior;
 pub mod oracle;
 pub mod orientation;

@@ -6,6 +6,7 @@ mod flow_loss;
 mod frame_and_orientation;
 #[path = "../../../mesh/tests/fuzz_common/mod.rs"]
 mod fuzz_common;
+mod fuzz_landmarks;
 mod fuzz_manifest;
 mod fuzz_plan;
 mod geodesic_filter;
