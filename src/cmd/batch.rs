@@ -27,7 +27,9 @@ use super::plan_args::RunArgs;
 pub struct Args {
     /// Manifest of pairs, JSON (`[{"source": .., "target": .., "gt": .., "out": ..}]` or
     /// `{"pairs": [..]}`) or TOML (`[[pairs]]` tables). Relative paths are relative to the
-    /// manifest's folder; `out` (optional) is the pair's folder, relative to `--out`.
+    /// manifest's folder; `out` (optional) is the pair's folder, relative to `--out`; a
+    /// pair's landmarks: `landmarks` (one file of pairs) or `source_landmarks` and
+    /// `target_landmarks` (as `register`'s flags).
     #[arg(conflicts_with_all = ["source", "pairs"])]
     pub manifest: Option<PathBuf>,
     /// One source registered onto every mesh of `--targets`.

@@ -10,6 +10,7 @@ use stablescore_data_gen::pairs::PairsIndex;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::geodesic::SurfacePoint;
 use stablescore_pipeline::batch_jobs::read_pair_ground_truth;
+use stablescore_pipeline::landmarks::Landmarks;
 use stablescore_pipeline::plan::{OrientationSearch, Plan, Stage, StageKind};
 use stablescore_pipeline::{
     Diagnostics, GeodesicFilterConfig, Guidance, OracleMap, PairInput, PairRunner, RunContext,
@@ -98,6 +99,16 @@ pub struct Args {
     /// Also write the table and per-pair rows as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Landmark counts, comma separated: each variant runs once per count with that many
+    /// ground-truth landmarks (geodesic farthest points of the source and their true
+    /// targets; 0: none), its rows named `VARIANT+lmN`. Dense ground truth only.
+    #[arg(long, value_delimiter = ',')]
+    pub landmarks: Vec<usize>,
+    /// With --landmarks: one landmark of each run is deliberately wrong, its target the
+    /// truth of its left-right mirror on the source (a left hand paired with a right hand);
+    /// the rows say whether the check reported it.
+    #[arg(long)]
+    pub wrong_landmark: bool,
     /// Also write each run's `register` outputs to OUT/<variant>/<pair>/ (for diagnostics
     /// on the same registrations, e.g. `diagnose spectral`, `crates/pipeline/examples/diagnose`).
     #[arg(long)]
@@ -292,6 +303,44 @@ impl BenchPair {
     }
 }
 
+/// `n` ground-truth landmarks: the source's geodesic farthest points (after the start
+/// vertex) and their true target vertices. With `wrong`, the first landmark well off the
+/// source's left-right mid-plane (x of its centroid) gets the truth of its mirror vertex
+/// instead; its name is returned with the landmarks.
+fn truth_landmarks(
+    source: &Mesh,
+    target: &Mesh,
+    gt: &[u32],
+    n: usize,
+    wrong: bool,
+) -> anyhow::Result<(Landmarks, Option<String>)> {
+    let graph = stablescore_mesh::geodesic::EdgeGraph::new(&source.v, &source.f)?;
+    let picks: Vec<usize> = graph
+        .farthest_point_sampling(n + 1, 0)
+        .into_iter()
+        .skip(1)
+        .collect();
+    let mut pairs: Vec<(u32, u32)> = picks.iter().map(|&s| (s as u32, gt[s])).collect();
+    let mut wrong_name = None;
+    if wrong {
+        let knn = stablescore_mesh::knn::PointKnn::new(&source.v)?;
+        let cx = source.v.iter().map(|p| p.x).sum::<f64>() / source.v.len().max(1) as f64;
+        let far = 0.2 * source.area().sqrt();
+        for (k, &s) in picks.iter().enumerate() {
+            let p = source.v[s];
+            let mirror = knn.nearest(glam::DVec3::new(2.0 * cx - p.x, p.y, p.z)).0;
+            if source.v[mirror].distance(p) > far {
+                pairs[k].1 = gt[mirror];
+                wrong_name = Some((k + 1).to_string());
+                break;
+            }
+        }
+    }
+    let text: String = pairs.iter().map(|(s, t)| format!("{s} {t}\n")).collect();
+    let l = Landmarks::parse_pairs(&text, "ground-truth landmarks", false, source, target)?;
+    Ok((l, wrong_name))
+}
+
 /// The error of a forward map against the truth.
 fn score(target: &Mesh, forward: &[SurfacePoint], truth: &Truth) -> anyhow::Result<EvalSummary> {
     Ok(match truth {
@@ -366,8 +415,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .with_context(|| pair.name.clone())?,
             )),
         };
-        for &variant in &args.variants {
+        let counts: Vec<Option<usize>> = if args.landmarks.is_empty() {
+            vec![None]
+        } else {
+            args.landmarks.iter().map(|&n| Some(n)).collect()
+        };
+        for (&variant, count) in args
+            .variants
+            .iter()
+            .flat_map(|v| counts.iter().map(move |c| (v, *c)))
+        {
             let vplan = variant_plan(&plan, variant);
+            let landmarks = match (count, &truth) {
+                (Some(n), Truth::Dense(gt)) if n > 0 => Some(truth_landmarks(
+                    &source,
+                    &target,
+                    gt,
+                    n,
+                    args.wrong_landmark,
+                )?),
+                (Some(n), Truth::Sparse(_)) if n > 0 => {
+                    anyhow::bail!("{}: --landmarks needs a dense ground truth", pair.name)
+                }
+                _ => None,
+            };
+            let wrong_name = landmarks.as_ref().and_then(|(_, w)| w.clone());
             let oracle = match variant {
                 Variant::FlowOracle => oracle_map.clone(),
                 _ => None,
@@ -379,6 +451,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     iterations: None,
                 },
                 prepared: None,
+                landmarks: landmarks.map(|(l, _)| std::sync::Arc::new(l)),
                 diagnostics: Diagnostics {
                     oracle,
                     match_truth: oracle_map.clone(),
@@ -424,7 +497,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 &target.v,
                 &target.f,
             )?;
-            let name = variant_name(variant);
+            let name = match count {
+                Some(n) => format!("{}+lm{n}", variant_name(variant)),
+                None => variant_name(variant),
+            };
             let mut matches: BTreeMap<String, f64> = out
                 .timings
                 .iter()
@@ -451,6 +527,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
                 None => String::new(),
             };
+            let mut landmark_note = String::new();
+            if let Some(r) = &out.landmarks {
+                let res: Vec<f64> = r.residuals.iter().map(|x| x.distance_x100).collect();
+                let mean = res.iter().sum::<f64>() / res.len().max(1) as f64;
+                let worst = res.iter().copied().fold(0.0, f64::max);
+                let reported: Vec<&str> = r.check.wrong.iter().map(|w| w.name.as_str()).collect();
+                matches.insert("landmarks_residual_mean".to_string(), mean);
+                matches.insert("landmarks_residual_max".to_string(), worst);
+                matches.insert("landmarks_check_s".to_string(), r.check_s);
+                matches.insert("landmarks_reported".to_string(), reported.len() as f64);
+                landmark_note = format!(
+                    ", landmark residual mean {mean:.2} max {worst:.2}, reported wrong: [{}]",
+                    reported.join(", ")
+                );
+                if let Some(w) = &wrong_name {
+                    let hit = reported.contains(&w.as_str());
+                    matches.insert(
+                        "landmarks_wrong_found".to_string(),
+                        f64::from(u8::from(hit)),
+                    );
+                    landmark_note.push_str(&format!(" (the swapped one: {w:?})"));
+                }
+            }
             let share = |w: &str, n: &str| {
                 let key = |s: &str| {
                     matches
@@ -467,7 +566,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             };
             let line = format!(
                 "{} {name} [{tier}]: mean {:.2}{before}, PCK@5 {:.1}%, opposed faces {:.2}%, {seconds:.1} s, \
-                     wrong matches {} (unfiltered {})",
+                     wrong matches {} (unfiltered {}){landmark_note}",
                 pair.name,
                 s.mean,
                 100.0 * s.pck5,

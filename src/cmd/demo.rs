@@ -76,6 +76,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             gt: Some(&pair.gt),
             extra,
         },
+        None,
     )?;
     super::register::print_orientation(&done.out);
     let summary = done

@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 
 use anyhow::bail;
+use stablescore_pipeline::landmarks::Landmarks;
 use stablescore_pipeline::plan::{
     FrameConfig, Guidance, OrientationSearch, Plan, Stage, StageKind, UpChoice,
 };
@@ -89,6 +90,15 @@ pub struct PlanArgs {
     /// Views of the semantic flow, "azimuth:elevation,..." in degrees, or "default" / "paper".
     #[arg(long)]
     pub views: Option<String>,
+    /// A landmark found wrong (its geodesic distances to the other landmarks disagree
+    /// between the meshes, e.g. a left hand paired with a right hand) is an error instead of
+    /// a warning and a lower weight.
+    #[arg(long)]
+    pub strict_landmarks: bool,
+    /// Weight of the landmark term (the plan's `landmarks.weight`; 0: landmarks are only
+    /// checked and measured).
+    #[arg(long)]
+    pub landmark_weight: Option<f64>,
 }
 
 impl PlanArgs {
@@ -152,6 +162,12 @@ impl PlanArgs {
         if let Some(v) = &self.views {
             plan.views = stablescore_render::parse_views(v)?;
         }
+        if self.strict_landmarks {
+            plan.landmarks.strict = true;
+        }
+        if let Some(w) = self.landmark_weight {
+            plan.landmarks.weight = w;
+        }
         plan.check("the command line's plan")?;
         Ok(plan)
     }
@@ -207,13 +223,22 @@ impl RunArgs {
         Ok(Some(plan))
     }
 
-    /// Runs `plan` on one pair with the chosen 2D model and backend (loaded when the plan
-    /// needs it) under [`Self::control`], after saying which plan runs.
-    pub fn run_pair(&self, plan: &Plan, pair: PairInput) -> anyhow::Result<PairResult> {
+    /// Runs `plan` on one pair (with its landmarks, if any) with the chosen 2D model and
+    /// backend (loaded when the plan needs it) under [`Self::control`], after saying which
+    /// plan runs.
+    pub fn run_pair(
+        &self,
+        plan: &Plan,
+        pair: PairInput,
+        landmarks: Option<Landmarks>,
+    ) -> anyhow::Result<PairResult> {
         let infer = self.model.device()?;
         let model = self.model.load_for(plan, &infer)?;
         eprintln!("plan: {}", plan.summary());
-        let run = RunContext::new(self.control());
+        let run = RunContext {
+            landmarks: landmarks.map(std::sync::Arc::new),
+            ..RunContext::new(self.control())
+        };
         let runner = PairRunner {
             plan,
             model: model.as_ref(),

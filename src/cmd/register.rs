@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use stablescore_pipeline::landmarks::LandmarkFiles;
 use stablescore_pipeline::{PairInput, PipelineOutput};
 
 use super::common::InputArgs;
@@ -21,6 +22,20 @@ pub struct Args {
     /// Output directory (created if missing).
     #[arg(long, required_unless_present = "print_plan")]
     pub out: Option<PathBuf>,
+    /// Landmarks, one file of pairs: `source_vertex target_vertex` lines (0-based), or JSON
+    /// `{"source": POINTS, "target": POINTS}` (POINTS: Wrap's `[[face, u, v], ...]` or
+    /// `{"name": [face, u, v]}`, or `{"points": [[x, y, z], ...]}`). Each source landmark is
+    /// pulled onto its target point from the first iteration (docs/cli.md#landmarks).
+    #[arg(long, conflicts_with_all = ["source_landmarks", "target_landmarks"])]
+    pub landmarks: Option<PathBuf>,
+    /// Landmarks on the source, one file per mesh: Wrap point JSON (`.json`), MeshLab
+    /// picked points (`.pp`) or 3D points (`.csv`, or JSON `{"points": ...}`); paired with
+    /// --target-landmarks by name when both name their points, otherwise by order.
+    #[arg(long, requires = "target_landmarks")]
+    pub source_landmarks: Option<PathBuf>,
+    /// Landmarks on the target (see --source-landmarks).
+    #[arg(long, requires = "source_landmarks")]
+    pub target_landmarks: Option<PathBuf>,
     #[command(flatten)]
     pub run: RunArgs,
     #[command(flatten)]
@@ -39,6 +54,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let source = args.inputs.load(source_path)?;
     let target = args.inputs.load(target_path)?;
+    let landmarks = LandmarkFiles::from_paths(
+        args.landmarks.clone(),
+        args.source_landmarks.clone(),
+        args.target_landmarks.clone(),
+        "register",
+    )?
+    .load(&source, &target)?;
+    if let Some(l) = &landmarks {
+        eprintln!("landmarks: {} pairs", l.len());
+    }
     let names = (
         source_path.display().to_string(),
         target_path.display().to_string(),
@@ -53,8 +78,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             gt: None,
             extra: args.run.model.describe(),
         },
+        landmarks,
     )?;
     print_orientation(&done.out);
+    print_landmarks(&done.out);
     let r = &done.out.result;
     eprintln!(
         "registered {} onto {} in {:.1} s ({} iterations{}); wrote {}",
@@ -70,6 +97,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         out_dir.display()
     );
     Ok(())
+}
+
+/// Each landmark's residual, on stderr (the wrong ones were said before the run).
+pub fn print_landmarks(out: &PipelineOutput) {
+    let Some(r) = &out.landmarks else {
+        return;
+    };
+    let worst = r
+        .residuals
+        .iter()
+        .max_by(|a, b| a.distance_x100.total_cmp(&b.distance_x100));
+    let mean =
+        r.residuals.iter().map(|x| x.distance_x100).sum::<f64>() / r.residuals.len().max(1) as f64;
+    if let Some(w) = worst {
+        eprintln!(
+            "landmarks: mean residual {mean:.2} (x100 of sqrt(target area)), largest {:.2} ({:?}); {} found wrong",
+            w.distance_x100,
+            w.name,
+            r.check.wrong.len()
+        );
+    }
 }
 
 /// What the frame and orientation stages decided, on stderr.

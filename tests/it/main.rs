@@ -6,5 +6,6 @@ mod cli_basic;
 mod cli_batch;
 mod cli_dinov2;
 mod cli_dirty;
+mod cli_landmarks;
 mod cli_register;
 mod common;

@@ -63,6 +63,9 @@ pub struct Record {
     pub target: String,
     #[serde(default)]
     pub gt: Option<String>,
+    /// The landmark files, when the pair has some.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub landmarks: Option<String>,
     pub out: String,
     /// Wall-clock seconds of the pair (load, pipeline, outputs).
     pub seconds: f64,
@@ -87,6 +90,7 @@ impl Record {
             source: p.source.display().to_string(),
             target: p.target.display().to_string(),
             gt: p.gt.as_ref().map(|g| g.display().to_string()),
+            landmarks: p.landmarks.describe(),
             out: p.dir.display().to_string(),
             seconds: 0.0,
             iterations: None,
@@ -106,6 +110,7 @@ pub fn completed(p: &Pair, settings: &serde_json::Value) -> Option<Record> {
         && r.source == p.source.display().to_string()
         && r.target == p.target.display().to_string()
         && r.gt == p.gt.as_ref().map(|g| g.display().to_string())
+        && r.landmarks == p.landmarks.describe()
         && &r.settings == settings;
     let files_there = [
         "registered.obj",
@@ -354,9 +359,11 @@ fn run_pair(p: &Pair, sh: &Shared) -> anyhow::Result<Record> {
         Some(g) => Some(read_pair_ground_truth(g, source, &target)?),
         None => None,
     };
+    let landmarks = p.landmarks.load(source, &target)?.map(Arc::new);
     let run = RunContext {
         control: sh.control.clone(),
         prepared: sh.prepared.get(&p.source).cloned(),
+        landmarks,
         ..RunContext::default()
     };
     let runner = PairRunner {

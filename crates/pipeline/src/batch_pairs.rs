@@ -1,4 +1,5 @@
-//! The pairs a batch runs: from a manifest (JSON or TOML: `[{source, target, gt?, out?}]`),
+//! The pairs a batch runs: from a manifest (JSON or TOML: `[{source, target, gt?, out?,
+//! landmarks? | source_landmarks? + target_landmarks?}]`),
 //! from one source and a folder of targets, or from a `gen-pairs` folder. Each pair gets
 //! a folder inside OUT, checked by the one output-path check
 //! ([`stablescore_mesh::io::output_path`]): a manifest from elsewhere cannot write
@@ -9,6 +10,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use serde::Deserialize;
+
+use crate::landmarks::LandmarkFiles;
 
 /// The names of a `gen-pairs` index (`pairs.json`); other fields are not read here.
 #[derive(Deserialize)]
@@ -32,6 +35,13 @@ struct Entry {
     /// The pair's output folder (relative to OUT); also its name.
     #[serde(default, alias = "name")]
     out: Option<PathBuf>,
+    /// Landmarks: one file of pairs, or one file per mesh (as `register`'s flags).
+    #[serde(default)]
+    landmarks: Option<PathBuf>,
+    #[serde(default)]
+    source_landmarks: Option<PathBuf>,
+    #[serde(default)]
+    target_landmarks: Option<PathBuf>,
 }
 
 #[derive(Deserialize)]
@@ -52,6 +62,8 @@ pub struct Pair {
     pub gt: Option<PathBuf>,
     /// Its output folder, inside OUT.
     pub dir: PathBuf,
+    /// Its landmark files, when the manifest names some.
+    pub landmarks: LandmarkFiles,
 }
 
 /// Mesh file extensions that `--targets DIR` picks up (lower case).
@@ -177,12 +189,20 @@ pub fn read_manifest(path: &Path, out: &Path) -> anyhow::Result<Vec<Pair>> {
                 (names[k].clone(), dir)
             }
         };
+        let landmarks = LandmarkFiles::from_paths(
+            e.landmarks.clone(),
+            e.source_landmarks.clone(),
+            e.target_landmarks.clone(),
+            &format!("{}: pair {k}", path.display()),
+        )?
+        .map(resolve);
         pairs.push(Pair {
             name,
             source: st[k].0.clone(),
             target: st[k].1.clone(),
             gt: e.gt.as_deref().map(resolve),
             dir,
+            landmarks,
         });
     }
     Ok(pairs)
@@ -252,6 +272,7 @@ pub fn folder_pairs(source: &Path, dir: &Path, out: &Path) -> anyhow::Result<Vec
                 source: source.to_path_buf(),
                 target: t,
                 gt: None,
+                landmarks: LandmarkFiles::None,
             })
         })
         .collect()
@@ -286,6 +307,7 @@ pub fn gen_pairs(dir: &Path, out: &Path) -> anyhow::Result<Vec<Pair>> {
                 gt: Some(pdir.join("gt.txt")),
                 dir: stablescore_mesh::io::output_path(out, Path::new(&sanitize(&r.name)))
                     .map_err(anyhow::Error::msg)?,
+                landmarks: LandmarkFiles::None,
             })
         })
         .collect()

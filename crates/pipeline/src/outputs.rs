@@ -6,9 +6,11 @@
 //! - `target_to_source.txt`: per target vertex, the nearest face of the registered mesh
 //!   (a source face) and barycentrics;
 //! - `report.json`: the plan that ran, one report per stage (seconds, figures), the frame and
-//!   orientation chosen, final and sampled losses;
+//!   orientation chosen, final and sampled losses; with landmarks, their check (the ones
+//!   found wrong, with the numbers) and each one's residual after the registration;
 //! - `preview.png`: source coloured by position (top) and target coloured through the map
-//!   (bottom), both drawn upright (turned by the frame stage's up axis);
+//!   (bottom), both drawn upright (turned by the frame stage's up axis); landmarks as
+//!   numbered dots on both rows (blue; red where the residual is large);
 //! - with flow guidance, `flow/view_NN_matches.png` (source and target renders side by side
 //!   with a few hundred semantic matches drawn as lines) and `flow/view_NN_flow.png`.
 
@@ -21,7 +23,7 @@ use stablescore_infer::ViewImage;
 use stablescore_infer::viz::{flow_color_image, matches_image};
 use stablescore_mesh::Mesh;
 use stablescore_register::correspond::{SurfacePoint, project_onto, write_correspondence};
-use stablescore_register::preview::{preview, save_png};
+use stablescore_register::preview::{Mark, preview_marked, save_png};
 
 use crate::pipeline::PipelineOutput;
 
@@ -129,12 +131,33 @@ pub fn write_outputs(
         v: m.v.iter().map(|p| up * *p).collect(),
         ..m.clone()
     };
-    let img = preview(
+    // The landmarks, numbered from 1 in their file's order; a large residual in red.
+    let marks = |on_target: bool| -> Vec<Mark> {
+        let Some(r) = &out.landmarks else {
+            return Vec::new();
+        };
+        r.residuals
+            .iter()
+            .enumerate()
+            .map(|(i, x)| Mark {
+                point: up
+                    * glam::DVec3::from_array(if on_target {
+                        x.target_position
+                    } else {
+                        x.source_position
+                    }),
+                label: (i + 1).to_string(),
+                highlight: x.large,
+            })
+            .collect()
+    };
+    let img = preview_marked(
         &upright(source),
         &upright(target),
         &maps.backward,
         &views,
         256,
+        (&marks(false), &marks(true)),
     )?;
     save_png(&file("preview.png")?, &img)?;
     if !out.flows.is_empty() {
@@ -171,6 +194,7 @@ pub fn write_outputs(
         "frame": out.frame,
         "orientation": out.orientation,
         "corr3d_matches": out.corr3d_matches,
+        "landmarks": out.landmarks,
         "stages": out.stages,
         "timings": {
             "pipeline_s": out.timings,

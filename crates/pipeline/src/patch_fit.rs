@@ -25,7 +25,7 @@ use glam::{DMat3, DQuat, DVec3};
 use rayon::prelude::*;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::clean::{CleanOptions, clean};
-use stablescore_mesh::geodesic::EdgeGraph;
+use stablescore_mesh::geodesic::{EdgeGraph, SurfacePoint};
 use stablescore_mesh::knn::PointKnn;
 use stablescore_mesh::linalg::{SimilarityFit, fit_similarity};
 use stablescore_mesh::ops::{face_areas, vertex_normals};
@@ -99,7 +99,18 @@ pub struct PatchFitReport {
     pub mean_score: f64,
     /// Mean displacement of the vertices, as a fraction of `sqrt(area)` of the target.
     pub mean_shift: f64,
+    /// Patches not fitted because they would move a landmark away from its target
+    /// (summed over the passes).
+    pub landmark_vetoes: usize,
     pub seconds: f64,
+}
+
+/// A landmark the patch fit respects: a point of the source (input topology) and where it
+/// should be (the target's frame).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PatchAnchor {
+    pub point: SurfacePoint,
+    pub goal: DVec3,
 }
 
 /// The refined registered positions (per input source vertex, target frame).
@@ -200,11 +211,33 @@ pub fn fit_patches(
     registered: &[DVec3],
     cfg: &PatchFitConfig,
 ) -> anyhow::Result<PatchFit> {
+    fit_patches_with(source, target, registered, cfg, &[], 0.0)
+}
+
+/// [`fit_patches`] that respects `anchors`: a patch is not fitted when it would move an
+/// anchor whose face touches it more than `slack` (share of `sqrt(area)` of the target)
+/// farther from its goal than `registered` has it.
+pub fn fit_patches_with(
+    source: &Mesh,
+    target: &Mesh,
+    registered: &[DVec3],
+    cfg: &PatchFitConfig,
+    anchors: &[PatchAnchor],
+    slack: f64,
+) -> anyhow::Result<PatchFit> {
     let t0 = Instant::now();
-    let mut out = fit_patches_once(source, target, registered, cfg)?;
+    for a in anchors {
+        anyhow::ensure!(
+            (a.point.0 as usize) < source.f.len(),
+            "patch fit: a landmark's face {} is not a source face",
+            a.point.0
+        );
+    }
+    let mut out = fit_patches_once(source, target, registered, cfg, anchors, slack)?;
     for _ in 1..cfg.rounds {
-        let next = fit_patches_once(source, target, &out.vertices, cfg)?;
+        let next = fit_patches_once(source, target, &out.vertices, cfg, anchors, slack)?;
         out.report.turned += next.report.turned;
+        out.report.landmark_vetoes += next.report.landmark_vetoes;
         out.report.mean_score = next.report.mean_score;
         out.vertices = next.vertices;
     }
@@ -245,6 +278,8 @@ fn fit_patches_once(
     target: &Mesh,
     registered: &[DVec3],
     cfg: &PatchFitConfig,
+    anchors: &[PatchAnchor],
+    slack: f64,
 ) -> anyhow::Result<PatchFit> {
     ensure_one_per_vertex("patch fit", registered, source)?;
     anyhow::ensure!(
@@ -276,6 +311,16 @@ fn fit_patches_once(
         return Ok(unchanged());
     }
     let graph = EdgeGraph::new(&sm.v, &sm.f)?;
+    // The anchors on the welded source: corners and barycentrics.
+    let welded_anchors: Vec<([usize; 3], [f64; 3], DVec3)> = anchors
+        .iter()
+        .filter_map(|a| {
+            let f = source.f[a.point.0 as usize];
+            let c = f.map(|i| cs.vertex_map[i as usize] as usize);
+            c.iter().all(|&k| k < n).then_some((c, a.point.1, a.goal))
+        })
+        .collect();
+    let vetoes = std::sync::atomic::AtomicUsize::new(0);
     let sn = vertex_normals(&sm.v, &sm.f);
     let tn = vertex_normals(&target.v, &target.f);
     // Target vertices (those faces use) grouped by their nearest registered vertex: the
@@ -379,6 +424,23 @@ fn fit_patches_once(
                 (score, fit, turned) = (best.0, best.1, true);
             }
         }
+        if !welded_anchors.is_empty() {
+            let inside: std::collections::HashSet<usize> = ball.iter().map(|&(i, _)| i).collect();
+            let moves_away = welded_anchors.iter().any(|(c, b, goal)| {
+                if !c.iter().any(|k| inside.contains(k)) {
+                    return false;
+                }
+                let at =
+                    |p: &dyn Fn(usize) -> DVec3| p(c[0]) * b[0] + p(c[1]) * b[1] + p(c[2]) * b[2];
+                let before = at(&|k| x[k]).distance(*goal);
+                let after = at(&|k| fit.apply(sm.v[k])).distance(*goal);
+                after > before + slack * ta
+            });
+            if moves_away {
+                vetoes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                return Ok(None);
+            }
+        }
         Ok(Some(FittedPatch {
             vertices: ball.iter().map(|&(i, d)| (i, d / radius)).collect(),
             fit,
@@ -405,7 +467,10 @@ fn fit_patches_once(
 
     let mut acc = vec![DVec3::ZERO; n];
     let mut wsum = vec![0.0f64; n];
-    let mut report = PatchFitReport::default();
+    let mut report = PatchFitReport {
+        landmark_vetoes: vetoes.into_inner(),
+        ..PatchFitReport::default()
+    };
     for p in fitted.iter().flatten() {
         report.patches += 1;
         report.turned += usize::from(p.turned);
@@ -417,7 +482,9 @@ fn fit_patches_once(
         }
     }
     if report.patches == 0 {
-        return Ok(unchanged());
+        let mut out = unchanged();
+        out.report.landmark_vetoes = report.landmark_vetoes;
+        return Ok(out);
     }
     report.mean_score /= report.patches as f64;
     // (`mean_shift` and `seconds` are filled in by `fit_patches`, over all passes.)

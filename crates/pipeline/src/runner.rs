@@ -57,7 +57,7 @@ impl PairRunner<'_> {
         let source_parked = parked(pair.source, pair.names.0);
         let (target_parked, parked_target) = park_unreferenced(pair.target);
         note_parked(pair.names.1, parked_target.len());
-        let out = run_pipeline(
+        let mut out = run_pipeline(
             pair.source,
             &target_parked,
             self.model,
@@ -79,6 +79,10 @@ impl PairRunner<'_> {
             for (&i, p) in parked_target.iter().zip(back) {
                 maps.backward[i as usize] = p;
             }
+        }
+        if let (Some(report), Some(l)) = (&mut out.landmarks, &run.landmarks) {
+            let meshes = (pair.source, &maps.registered, &target_parked);
+            report.measure(l, meshes, &self.plan.landmarks);
         }
         let errors = match pair.gt {
             Some(gt) => Some(summarize(&geodesic_errors(

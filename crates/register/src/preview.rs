@@ -48,6 +48,32 @@ pub fn render_colored(
     views: &[(f64, f64)],
     size: u32,
 ) -> Result<RgbImage> {
+    render_marked(mesh, colors, views, size, &[])
+}
+
+/// A point drawn on a preview: a dot with its label, where the surface does not hide it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mark {
+    /// On the mesh's surface, in its frame.
+    pub point: DVec3,
+    /// Drawn next to the dot (e.g. the landmark's number).
+    pub label: String,
+    /// Drawn in [`MARK_HIGHLIGHT`] instead of [`MARK_COLOR`] (e.g. a large residual).
+    pub highlight: bool,
+}
+
+/// Colours of a mark's dot: usual, and highlighted.
+pub const MARK_COLOR: [u8; 3] = [0, 60, 255];
+pub const MARK_HIGHLIGHT: [u8; 3] = [255, 0, 0];
+
+/// [`render_colored`] with `marks` drawn as numbered dots on every view that sees them.
+pub fn render_marked(
+    mesh: &Mesh,
+    colors: &[Vec3],
+    views: &[(f64, f64)],
+    size: u32,
+    marks: &[Mark],
+) -> Result<RgbImage> {
     let cfg = RigConfig {
         width: size,
         height: size,
@@ -85,8 +111,71 @@ pub fn render_colored(
                 );
             }
         }
+        for m in marks {
+            draw_mark(&mut img, cam, &r, m, k as u32 * size, size);
+        }
     }
     Ok(img)
+}
+
+/// Draws `m` on the tile at column `x0` when the raster `r` of `cam` sees it (its depth
+/// within 2% of the surface's at its pixel): a dot with a white rim, its label beside it.
+fn draw_mark(
+    img: &mut RgbImage,
+    cam: &stablescore_render::Camera,
+    r: &stablescore_render::Raster,
+    m: &Mark,
+    x0: u32,
+    size: u32,
+) {
+    let p = cam.project(m.point);
+    if !(p.x.is_finite() && p.y.is_finite()) || p.x < 0.0 || p.y < 0.0 {
+        return;
+    }
+    let (px, py) = (p.x as u32, p.y as u32);
+    if px >= size || py >= size {
+        return;
+    }
+    let seen = r.depth[(py * size + px) as usize] as f64;
+    if !(seen.is_finite() && p.depth <= seen * 1.02) {
+        return;
+    }
+    let radius = (size / 64).max(3) as i64;
+    let color = if m.highlight {
+        MARK_HIGHLIGHT
+    } else {
+        MARK_COLOR
+    };
+    for dy in -radius - 1..=radius + 1 {
+        for dx in -radius - 1..=radius + 1 {
+            let d2 = dx * dx + dy * dy;
+            let (x, y) = (px as i64 + dx, py as i64 + dy);
+            if d2 > (radius + 1) * (radius + 1) || x < 0 || y < 0 || x >= size as i64 {
+                continue;
+            }
+            if y >= img.height() as i64 {
+                continue;
+            }
+            let c = if d2 <= radius * radius {
+                color
+            } else {
+                [255, 255, 255]
+            };
+            img.put_pixel(x0 + x as u32, y as u32, image::Rgb(c));
+        }
+    }
+    let scale = stablescore_render::label_scale(size);
+    let lx = px + radius as u32 + 2;
+    if lx < size {
+        stablescore_render::draw_label(
+            img,
+            x0 + lx,
+            py.saturating_sub(radius as u32),
+            &m.label,
+            scale,
+            size - lx,
+        );
+    }
 }
 
 /// The preview: top row the source coloured by position, bottom row the target coloured
@@ -99,10 +188,23 @@ pub fn preview(
     views: &[(f64, f64)],
     size: u32,
 ) -> Result<RgbImage> {
+    preview_marked(source, target, target_to_source, views, size, (&[], &[]))
+}
+
+/// [`preview`] with `marks.0` drawn on the source row and `marks.1` on the target row
+/// (e.g. landmarks, numbered).
+pub fn preview_marked(
+    source: &Mesh,
+    target: &Mesh,
+    target_to_source: &[SurfacePoint],
+    views: &[(f64, f64)],
+    size: u32,
+    marks: (&[Mark], &[Mark]),
+) -> Result<RgbImage> {
     let colors = position_colors(&source.v);
-    let top = render_colored(source, &colors, views, size)?;
+    let top = render_marked(source, &colors, views, size, marks.0)?;
     let tcol = transfer_colors(&source.f, &colors, target_to_source);
-    let bottom = render_colored(target, &tcol, views, size)?;
+    let bottom = render_marked(target, &tcol, views, size, marks.1)?;
     let mut img = RgbImage::new(top.width(), 2 * size);
     image::imageops::replace(&mut img, &top, 0, 0);
     image::imageops::replace(&mut img, &bottom, 0, size as i64);
@@ -184,5 +286,51 @@ mod tests {
             row_band(32),
             "source and target labels are the same"
         );
+    }
+
+    #[test]
+    fn marks_are_drawn_where_seen_and_highlighted_in_their_colour() {
+        let (v, f) = crate::shapes::icosphere(3);
+        let m = Mesh::new(v.clone(), f.clone());
+        let map = crate::shapes::identity_corner_map(v.len(), &f);
+        // The vertex nearest the viewer of the front view (+Z) and the one opposite.
+        let front = (0..v.len())
+            .max_by(|&a, &b| v[a].z.total_cmp(&v[b].z))
+            .unwrap();
+        let back = (0..v.len())
+            .min_by(|&a, &b| v[a].z.total_cmp(&v[b].z))
+            .unwrap();
+        let mark = |i: usize, highlight: bool| Mark {
+            point: v[i],
+            label: "1".to_string(),
+            highlight,
+        };
+        let count = |img: &RgbImage, c: [u8; 3], y0: u32| {
+            (y0..y0 + 64)
+                .flat_map(|y| (0..64).map(move |x| (x, y)))
+                .filter(|&(x, y)| img.get_pixel(x, y).0 == c)
+                .count()
+        };
+        let img = preview_marked(
+            &m,
+            &m,
+            &map,
+            &[(0.0, 0.0)],
+            64,
+            (&[mark(front, false)], &[mark(front, true)]),
+        )
+        .unwrap();
+        // A dot of radius 3: about 29 pixels, in each row's own colour.
+        assert!(
+            count(&img, MARK_COLOR, 0) > 20,
+            "{}",
+            count(&img, MARK_COLOR, 0)
+        );
+        assert_eq!(count(&img, MARK_HIGHLIGHT, 0), 0);
+        assert!(count(&img, MARK_HIGHLIGHT, 64) > 20);
+        // The far side's point is hidden by the sphere.
+        let hidden =
+            preview_marked(&m, &m, &map, &[(0.0, 0.0)], 64, (&[mark(back, false)], &[])).unwrap();
+        assert_eq!(count(&hidden, MARK_COLOR, 0), 0);
     }
 }

@@ -172,3 +172,112 @@ pub fn check_landmarks(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::landmarks::LandmarkPair;
+
+    /// An `n` x `n` grid of the unit square times `scale`, two triangles per cell.
+    fn grid(n: usize, scale: f64) -> Mesh {
+        let mut v = Vec::new();
+        for y in 0..=n {
+            for x in 0..=n {
+                v.push(DVec3::new(x as f64, y as f64, 0.0) * scale / n as f64);
+            }
+        }
+        let at = |x: usize, y: usize| (y * (n + 1) + x) as u32;
+        let mut f = Vec::new();
+        for y in 0..n {
+            for x in 0..n {
+                f.push([at(x, y), at(x + 1, y), at(x + 1, y + 1)]);
+                f.push([at(x, y), at(x + 1, y + 1), at(x, y + 1)]);
+            }
+        }
+        Mesh::new(v, f)
+    }
+
+    /// The landmark at grid vertex `(x, y)` of `grid(20, _)`, as a corner of a face.
+    fn at(m: &Mesh, x: usize, y: usize) -> SurfacePoint {
+        let v = (y * 21 + x) as u32;
+        let (face, corner) =
+            m.f.iter()
+                .enumerate()
+                .find_map(|(i, f)| f.iter().position(|&c| c == v).map(|c| (i as u32, c)))
+                .unwrap();
+        let mut b = [0.0; 3];
+        b[corner] = 1.0;
+        (face, b)
+    }
+
+    #[test]
+    fn a_mirrored_landmark_is_found_and_the_others_kept() {
+        // The target is the source 1.5 times larger: distances ÷ sqrt(area) agree exactly.
+        let (s, t) = (grid(20, 1.0), grid(20, 1.5));
+        let spots = [
+            (2, 2),
+            (18, 2),
+            (18, 18),
+            (2, 18),
+            (10, 10),
+            (10, 2),
+            (2, 10),
+        ];
+        let mut pairs: Vec<LandmarkPair> = spots
+            .iter()
+            .enumerate()
+            .map(|(k, &(x, y))| LandmarkPair {
+                name: format!("p{k}"),
+                source: at(&s, x, y),
+                target: at(&t, x, y),
+            })
+            .collect();
+        let cfg = LandmarkConfig::default();
+        let right = check_landmarks(
+            &s,
+            &t,
+            &Landmarks {
+                pairs: pairs.clone(),
+            },
+            &cfg,
+        )
+        .unwrap();
+        assert!(right.wrong.is_empty(), "{:?}", right.wrong);
+        let worst = right.scores.iter().flatten().copied().fold(0.0, f64::max);
+        assert!(worst < 0.05, "consistent landmarks score {worst}");
+        // p0 mirrored left-right: (2, 2) on the source paired with (18, 2) on the target.
+        pairs[0].target = at(&t, 18, 2);
+        let c = check_landmarks(&s, &t, &Landmarks { pairs }, &cfg).unwrap();
+        assert_eq!(c.wrong.len(), 1, "{:?}", c.wrong);
+        let w = &c.wrong[0];
+        assert_eq!(w.name, "p0");
+        assert!(w.disagreement > cfg.max_disagreement, "{}", w.disagreement);
+        assert_eq!(c.weights[0], cfg.wrong_weight);
+        assert!(c.weights[1..].iter().all(|&x| x == 1.0), "{:?}", c.weights);
+        // Its worst partner is p1, 16 cells away on the source, next to it on the target.
+        assert_eq!(w.worst_partner, "p1");
+        assert!(
+            (w.source_distance - 0.8).abs() < 0.01,
+            "{}",
+            w.source_distance
+        );
+        assert!(w.target_distance < 0.01, "{}", w.target_distance);
+        assert!(w.describe().contains("\"p0\""));
+    }
+
+    #[test]
+    fn fewer_than_four_landmarks_are_not_checked() {
+        let (s, t) = (grid(20, 1.0), grid(20, 1.0));
+        let pairs = vec![
+            LandmarkPair {
+                name: "a".into(),
+                source: at(&s, 1, 1),
+                target: at(&t, 19, 19),
+            };
+            3
+        ];
+        let c = check_landmarks(&s, &t, &Landmarks { pairs }, &LandmarkConfig::default()).unwrap();
+        assert!(c.wrong.is_empty() && c.note.is_some(), "{c:?}");
+        assert_eq!(c.weights, vec![1.0; 3]);
+    }
+}

@@ -296,16 +296,20 @@ pub struct LandmarkResidual {
     pub weight: f64,
     /// Above the plan's `large_residual`.
     pub large: bool,
+    /// The landmark on the source, its registered position and its target point (the
+    /// input meshes' frames).
+    pub source_position: [f64; 3],
+    pub registered_position: [f64; 3],
+    pub target_position: [f64; 3],
 }
 
 impl LandmarkReport {
     /// Fills the residuals: `registered` is the source topology on the target's shape,
-    /// `target` the target (both in the target's frame).
+    /// `target` the target (both in the target's frame), `source` the input source.
     pub fn measure(
         &mut self,
         landmarks: &Landmarks,
-        registered: &Mesh,
-        target: &Mesh,
+        (source, registered, target): (&Mesh, &Mesh, &Mesh),
         cfg: &LandmarkConfig,
     ) {
         let scale = target.area().sqrt().max(1e-300);
@@ -314,7 +318,8 @@ impl LandmarkReport {
             .iter()
             .enumerate()
             .map(|(i, p)| {
-                let d = eval(registered, p.source).distance(eval(target, p.target));
+                let (x, y) = (eval(registered, p.source), eval(target, p.target));
+                let d = x.distance(y);
                 let x100 = 100.0 * d / scale;
                 LandmarkResidual {
                     name: p.name.clone(),
@@ -322,6 +327,9 @@ impl LandmarkReport {
                     distance_x100: x100,
                     weight: self.check.weights.get(i).copied().unwrap_or(1.0),
                     large: x100 > cfg.large_residual,
+                    source_position: eval(source, p.source).to_array(),
+                    registered_position: x.to_array(),
+                    target_position: y.to_array(),
                 }
             })
             .collect();

@@ -5,7 +5,7 @@ use super::guidance::RawFlows;
 use super::state::State;
 use super::*;
 use crate::orientation::{long_axis_up, search_orientation};
-use crate::patch_fit::fit_patches;
+use crate::patch_fit::{PatchAnchor, fit_patches_with};
 use crate::plan::*;
 use crate::spectral::refine_spectral;
 use crate::views::*;
@@ -31,6 +31,35 @@ pub(super) struct Job<'a> {
     pub(super) run: &'a RunContext,
     /// The run's diagnostics in the working frame of the stage that runs.
     pub(super) diagnostics: Diagnostics,
+    /// The landmarks on the working meshes of the stage that runs.
+    pub(super) landmarks: Option<Arc<LandmarkPoints>>,
+}
+
+/// The landmarks as the stages see them: their source points (input topology) and
+/// positions on the working source, their target positions on the working target, and
+/// their weights from the check.
+pub(super) struct LandmarkPoints {
+    pub(super) source_points: Vec<stablescore_mesh::geodesic::SurfacePoint>,
+    pub(super) source: Vec<glam::DVec3>,
+    pub(super) target: Vec<glam::DVec3>,
+    pub(super) weights: Vec<f64>,
+}
+
+impl LandmarkPoints {
+    pub(super) fn new(
+        l: &crate::landmarks::Landmarks,
+        source: &Mesh,
+        target: &Mesh,
+        check: &crate::landmarks::LandmarkCheck,
+    ) -> Self {
+        let (s, t) = l.positions(source, target);
+        Self {
+            source_points: l.pairs.iter().map(|p| p.source).collect(),
+            source: s,
+            target: t,
+            weights: check.weights.clone(),
+        }
+    }
 }
 
 /// The semantic guidance of one stage: the loss term and what it was made from.
@@ -85,6 +114,7 @@ impl Job<'_> {
             control,
             run: self.run,
             diagnostics: self.diagnostics.clone(),
+            landmarks: self.landmarks.clone(),
         }
     }
 
@@ -110,7 +140,25 @@ impl Job<'_> {
                     report.note = Some("skipped: the registration was stopped".to_string());
                     return Ok(());
                 }
-                let fit = fit_patches(&state.source, &state.target, &out.result.vertices, pc)?;
+                // Landmarks: a patch that would move one away from its target is not fitted.
+                let anchors: Vec<PatchAnchor> = match &self.landmarks {
+                    Some(l) => l
+                        .source_points
+                        .iter()
+                        .zip(&l.target)
+                        .map(|(&point, &goal)| PatchAnchor { point, goal })
+                        .collect(),
+                    None => Vec::new(),
+                };
+                let slack = self.cfg.landmarks.patch_fit_slack;
+                let fit = fit_patches_with(
+                    &state.source,
+                    &state.target,
+                    &out.result.vertices,
+                    pc,
+                    &anchors,
+                    slack,
+                )?;
                 out.before_patch_fit =
                     Some(std::mem::replace(&mut out.result.vertices, fit.vertices));
                 // The registration's Jacobian field no longer describes the vertices.
@@ -122,6 +170,7 @@ impl Job<'_> {
                     ("patch_fit_turned", r.turned as f64),
                     ("patch_fit_score", r.mean_score),
                     ("patch_fit_shift", r.mean_shift),
+                    ("patch_fit_landmark_vetoes", r.landmark_vetoes as f64),
                 ] {
                     report.metrics.insert(k.to_string(), v);
                 }
@@ -263,6 +312,22 @@ impl Job<'_> {
             }
             None => GuideRecord::default(),
         };
+        // The landmarks pull at full weight from the first iteration of every stage that
+        // runs iterations (proxy, retry, fine, full).
+        let runs = !(control.iterations == Some(0) && carry.is_some());
+        if let (Some(l), true) = (&self.landmarks, runs && self.cfg.landmarks.weight > 0.0) {
+            let t = Instant::now();
+            let loss = crate::landmarks::LandmarkLoss::for_registrar(
+                &reg,
+                &l.source,
+                &l.target,
+                &l.weights,
+                self.cfg.register.chamfer.eps,
+                &self.device,
+            )?;
+            reg.add_loss(self.cfg.landmarks.weight, Box::new(loss));
+            timings.insert("landmarks_s".to_string(), t.elapsed().as_secs_f64());
+        }
         let t = Instant::now();
         let result = reg.run(control)?;
         timings.insert("register_s".to_string(), t.elapsed().as_secs_f64());
@@ -284,6 +349,7 @@ impl Job<'_> {
             guide: record.summary,
             refined_maps: None,
             before_patch_fit: None,
+            landmarks: None,
         })
     }
 

@@ -7,6 +7,7 @@
 //! - `guidance`: flows (computed once per proxy stage and reused by the retry), filters,
 //!   the layout prior.
 
+use crate::landmarks::{LandmarkReport, Landmarks, check_landmarks};
 use crate::oracle::OracleMap;
 use crate::orientation::OrientationChoice;
 use crate::plan::{Plan, StageKind};
@@ -75,6 +76,9 @@ pub struct RunContext {
     /// batch of targets); used when they were made from this source with these settings,
     /// otherwise they are made again.
     pub prepared: Option<Arc<SourcePreparation>>,
+    /// The user's landmarks on the input meshes (run-time data, like the meshes; the
+    /// plan's `landmarks` settings say how they are weighed).
+    pub landmarks: Option<Arc<Landmarks>>,
     pub diagnostics: Diagnostics,
 }
 
@@ -146,6 +150,9 @@ pub struct PipelineOutput {
     pub refined_maps: Option<(Vec<SurfacePoint>, Vec<SurfacePoint>)>,
     /// The registered vertices before the patch fit, when it ran (benchmarks compare both).
     pub before_patch_fit: Option<Vec<DVec3>>,
+    /// The landmarks' check, and their residuals once the maps are made
+    /// ([`crate::runner::PairRunner`]); `None` without landmarks.
+    pub landmarks: Option<LandmarkReport>,
 }
 
 /// What a registration stage's guidance found, for the stages after it.
@@ -178,6 +185,27 @@ pub fn run_pipeline(
             "the oracle flow needs the flow guidance"
         );
     }
+    let t = std::time::Instant::now();
+    let landmarks = match &run.landmarks {
+        Some(l) if !l.is_empty() => {
+            l.check_meshes(source, target)?;
+            let check = check_landmarks(source, target, l, &plan.landmarks)?;
+            for w in &check.wrong {
+                anyhow::ensure!(
+                    !plan.landmarks.strict,
+                    "{} (strict landmarks: fix or drop it)",
+                    w.describe()
+                );
+                eprintln!(
+                    "warning: {}; its weight is multiplied by {} (--strict-landmarks makes this an error)",
+                    w.describe(),
+                    plan.landmarks.wrong_weight
+                );
+            }
+            Some((l.clone(), check, t.elapsed().as_secs_f64()))
+        }
+        _ => None,
+    };
     let mut job = Job {
         model,
         cfg: plan,
@@ -186,17 +214,27 @@ pub fn run_pipeline(
         control: &run.control,
         run,
         diagnostics: run.diagnostics.clone(),
+        landmarks: None,
     };
     let mut state = State::new(source, target, &run.diagnostics);
     for stage in &plan.stages {
         job.diagnostics = state.diagnostics.clone();
+        job.landmarks = landmarks
+            .as_ref()
+            .map(|(l, c, _)| Arc::new(LandmarkPoints::new(l, &state.source, &state.target, c)));
         let t = std::time::Instant::now();
         let mut report = StageReport::new(stage.kind());
         job.run_stage(stage, &mut state, &mut report)?;
         report.seconds = t.elapsed().as_secs_f64();
         state.reports.push(report);
     }
-    state.finish(plan, source, target)
+    let mut out = state.finish(plan, source, target)?;
+    out.landmarks = landmarks.map(|(_, check, seconds)| LandmarkReport {
+        check,
+        check_s: seconds,
+        residuals: Vec::new(),
+    });
+    Ok(out)
 }
 
 /// Metric distortion (unit frames) of the map `source -> target` that sends each source

@@ -14,6 +14,7 @@ mod toggle;
 pub use settings::*;
 
 use crate::geodesic_filter::GeodesicFilterConfig;
+use crate::landmarks::LandmarkConfig;
 use crate::layout_prior::LayoutPriorConfig;
 use crate::patch_fit::PatchFitConfig;
 use crate::spectral::SpectralConfig;
@@ -53,6 +54,9 @@ pub struct Plan {
     pub corr3d_cycle_tolerance: Option<f64>,
     /// The registration's own settings (losses, optimiser, the coarse-to-fine schedule).
     pub register: RegisterConfig,
+    /// How the user's landmarks (`register --landmarks`) are weighed and checked; without
+    /// landmarks nothing reads it.
+    pub landmarks: LandmarkConfig,
     /// What runs, in order (see [`Stage`]).
     pub stages: Vec<Stage>,
 }
@@ -184,6 +188,7 @@ impl Plan {
             layout_prior: Some(LayoutPriorConfig::default()),
             corr3d_cycle_tolerance: Some(0.1),
             register: RegisterConfig::default(),
+            landmarks: LandmarkConfig::default(),
             stages: vec![
                 Stage::Frame(FrameConfig::default()),
                 Stage::Orient(OrientationSearch::auto()),
@@ -295,6 +300,7 @@ impl Plan {
         self.register
             .validate(what)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+        self.landmarks.check(what)?;
         Ok(())
     }
 

@@ -162,3 +162,58 @@ fn an_exact_registration_stays_and_bad_input_is_an_error() {
         .unwrap_or_default();
     assert!(err.contains("target"), "{err}");
 }
+
+#[test]
+fn patches_with_landmarks_keep_them_at_their_targets() {
+    use stablescore_pipeline::patch_fit::{PatchAnchor, fit_patches_with};
+    let (_, source, target) = bodies(&ShapeParams::default());
+    let scale = sqrt_area(&target);
+    let slid: Vec<DVec3> = target
+        .v
+        .iter()
+        .map(|p| *p + DVec3::new(0.025 * scale * (p.y * 2.0).sin(), 0.0, 0.0))
+        .collect();
+    let registered = on_surface(&target, &slid);
+    // Landmarks that say "stay where the registration put you" (not the truth): at
+    // corners of a few faces spread over the body.
+    let anchors: Vec<PatchAnchor> = (0..6)
+        .map(|k| {
+            let face = k * (source.f.len() - 1) / 5;
+            let c = source.f[face];
+            let goal = registered[c[0] as usize];
+            PatchAnchor {
+                point: (face as u32, [1.0, 0.0, 0.0]),
+                goal,
+            }
+        })
+        .collect();
+    let at = |v: &[DVec3], a: &PatchAnchor| v[source.f[a.point.0 as usize][0] as usize];
+    let cfg = PatchFitConfig::default();
+    let free = fit_patches(&source, &target, &registered, &cfg).unwrap();
+    let moved = anchors
+        .iter()
+        .map(|a| at(&free.vertices, a).distance(a.goal))
+        .fold(0.0, f64::max);
+    assert!(
+        moved > 0.005 * scale,
+        "the free fit keeps the landmarks: {moved}"
+    );
+    let held = fit_patches_with(&source, &target, &registered, &cfg, &anchors, 0.0).unwrap();
+    assert!(held.report.landmark_vetoes > 0, "{:?}", held.report);
+    for a in &anchors {
+        let d = at(&held.vertices, a).distance(a.goal);
+        assert!(d < 1e-6 * scale, "a landmark moved {d} from its target");
+    }
+    // The rest of the body is still fitted: most vertices move.
+    let shifted = held
+        .vertices
+        .iter()
+        .zip(&registered)
+        .filter(|(a, b)| a.distance(**b) > 1e-4 * scale)
+        .count();
+    assert!(
+        shifted > source.v.len() / 2,
+        "{shifted} of {}",
+        source.v.len()
+    );
+}

@@ -1,0 +1,199 @@
+//! `register` with landmarks, end to end: the files are read, the landmarks are reported
+//! with their residuals, a wrong one is found (and refused with `--strict-landmarks`), and
+//! a bad file is an error naming it.
+
+use std::path::Path;
+
+use stablescore_mesh::Mesh;
+use stablescore_register::shapes::{bend_stretch, closed_cylinder};
+
+use crate::common;
+use common::{ok, run};
+
+/// A closed cylinder and a bent, stretched copy (same vertex order: the identity is the
+/// truth), in `dir`; returns the source.
+fn write_pair(dir: &Path) -> Mesh {
+    let (v, f) = closed_cylinder(24, 12, 2.0);
+    let src = Mesh::new(v.clone(), f.clone());
+    let tgt = Mesh::new(v.iter().map(|&p| bend_stretch(p, 1.2, 0.2)).collect(), f);
+    stablescore_mesh::io::save(&dir.join("source.obj"), &src).unwrap();
+    stablescore_mesh::io::save(&dir.join("target.obj"), &tgt).unwrap();
+    src
+}
+
+/// Six landmarks spread over the source (indices), each paired with itself.
+fn spread(src: &Mesh) -> Vec<(usize, usize)> {
+    let n = src.v.len();
+    (0..6).map(|k| k * (n - 1) / 5).map(|i| (i, i)).collect()
+}
+
+fn register(dir: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let (s, t) = (dir.join("source.obj"), dir.join("target.obj"));
+    let mut args = vec![
+        "register",
+        common::s(&s),
+        common::s(&t),
+        "--out",
+        common::s(out),
+        "--quiet",
+        "--orientation",
+        "off",
+        "--guidance",
+        "none",
+        "--iters",
+        "150",
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
+fn write_pairs(path: &Path, pairs: &[(usize, usize)]) {
+    let text: String = pairs.iter().map(|(a, b)| format!("{a} {b}\n")).collect();
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn landmarks_are_pulled_reported_and_a_wrong_one_found() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let src = write_pair(dir);
+    let good = spread(&src);
+    let file = dir.join("pairs.txt");
+    write_pairs(&file, &good);
+    let out = dir.join("good");
+    ok(&register(dir, &out, &["--landmarks", common::s(&file)]));
+    let r: serde_json::Value = common::read_json(&out.join("report.json"));
+    let res = r["landmarks"]["residuals"].as_array().expect("residuals");
+    assert_eq!(res.len(), 6);
+    assert_eq!(res[0]["name"], "1");
+    for x in res {
+        let d = x["distance_x100"].as_f64().unwrap();
+        assert!(d < 5.0, "residual {d} x100 of a right landmark: {x}");
+    }
+    assert_eq!(
+        r["landmarks"]["check"]["wrong"].as_array().unwrap().len(),
+        0
+    );
+    assert_eq!(r["plan"]["landmarks"]["weight"], 100.0);
+    assert!(out.join("preview.png").is_file());
+
+    // Landmark 3 (a third of the way along the cylinder) sent to landmark 1's place at
+    // one end: its distances along the cylinder to the others no longer agree.
+    let far = good[0].0;
+    let mut bad = good.clone();
+    bad[2].1 = far;
+    write_pairs(&file, &bad);
+    let out = dir.join("bad");
+    let o = register(dir, &out, &["--landmarks", common::s(&file)]);
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("landmark \"3\" disagrees"), "{stderr}");
+    let r: serde_json::Value = common::read_json(&out.join("report.json"));
+    let wrong = r["landmarks"]["check"]["wrong"].as_array().unwrap();
+    assert_eq!(wrong.len(), 1, "{wrong:?}");
+    assert_eq!(wrong[0]["name"], "3");
+    assert!(r["landmarks"]["residuals"][2]["weight"].as_f64().unwrap() < 1.0);
+
+    let o = register(
+        dir,
+        &dir.join("strict"),
+        &["--landmarks", common::s(&file), "--strict-landmarks"],
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!o.status.success(), "strict landmarks accepted a wrong one");
+    assert!(
+        stderr.contains("landmark \"3\"") && stderr.contains("strict"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_bad_landmark_file_is_an_error_naming_it_and_the_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let src = write_pair(dir);
+    let file = dir.join("lm.txt");
+    std::fs::write(&file, format!("0 0\n{} 1\n", src.v.len() + 5)).unwrap();
+    let o = register(dir, &dir.join("out"), &["--landmarks", common::s(&file)]);
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("lm.txt: line 2") && stderr.contains("out of range"),
+        "{stderr}"
+    );
+    // Two files, one per mesh: a Wrap JSON on the source and CSV points on the target.
+    let (s, t) = (dir.join("s.json"), dir.join("t.csv"));
+    std::fs::write(&s, "[[0, 0.2, 0.3]]").unwrap();
+    std::fs::write(&t, "99,99,99\n").unwrap();
+    let o = register(
+        dir,
+        &dir.join("out2"),
+        &[
+            "--source-landmarks",
+            common::s(&s),
+            "--target-landmarks",
+            common::s(&t),
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!o.status.success());
+    assert!(
+        stderr.contains("t.csv: line 1") && stderr.contains("from the mesh"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn batch_reads_each_pairs_landmarks_from_its_manifest() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let src = write_pair(dir);
+    write_pairs(&dir.join("lm.txt"), &spread(&src));
+    let manifest = dir.join("m.json");
+    std::fs::write(
+        &manifest,
+        r#"[{"source": "source.obj", "target": "target.obj", "out": "with", "landmarks": "lm.txt"},
+            {"source": "source.obj", "target": "target.obj", "out": "without"}]"#,
+    )
+    .unwrap();
+    let out = dir.join("out");
+    ok(&run(&[
+        "batch",
+        common::s(&manifest),
+        "--out",
+        common::s(&out),
+        "--guidance",
+        "none",
+        "--iters",
+        "40",
+        "--quiet",
+    ]));
+    let with: serde_json::Value = common::read_json(&out.join("with/report.json"));
+    assert_eq!(with["landmarks"]["residuals"].as_array().unwrap().len(), 6);
+    let done: serde_json::Value = common::read_json(&out.join("with/done.json"));
+    assert!(
+        done["landmarks"].as_str().unwrap().ends_with("lm.txt"),
+        "{done}"
+    );
+    let without: serde_json::Value = common::read_json(&out.join("without/report.json"));
+    assert!(without["landmarks"].is_null(), "{}", without["landmarks"]);
+    // Both forms at once are refused, naming the manifest and the pair.
+    std::fs::write(
+        &manifest,
+        r#"[{"source": "source.obj", "target": "target.obj", "landmarks": "lm.txt", "source_landmarks": "a.json", "target_landmarks": "b.json"}]"#,
+    )
+    .unwrap();
+    let o = run(&[
+        "batch",
+        common::s(&manifest),
+        "--out",
+        common::s(&out),
+        "--quiet",
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!o.status.success());
+    assert!(
+        stderr.contains("m.json: pair 0") && stderr.contains("not both"),
+        "{stderr}"
+    );
+}
