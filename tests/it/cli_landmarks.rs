@@ -74,7 +74,7 @@ fn landmarks_are_pulled_reported_and_a_wrong_one_found() {
         r["landmarks"]["check"]["wrong"].as_array().unwrap().len(),
         0
     );
-    assert_eq!(r["plan"]["landmarks"]["weight"], 100.0);
+    assert_eq!(r["plan"]["landmarks"]["weight"], 20.0);
     assert!(out.join("preview.png").is_file());
 
     // Landmark 3 (a third of the way along the cylinder) sent to landmark 1's place at

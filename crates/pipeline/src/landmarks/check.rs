@@ -3,15 +3,21 @@
 //! reported by name, with the numbers, and down-weighted (or refused with `strict`).
 //!
 //! ```text
-//! e_ij   = |d_S(i, j) / sqrt(A_S) - d_T(i, j) / sqrt(A_T)| / max(both)
-//! s_i    = median_{j kept, j != i} e_ij
+//! e_ij   = |a - b| / max(a, b, D0),   a = d_S(i, j) / sqrt(A_S),  b = d_T(i, j) / sqrt(A_T)
+//! s_i    = median_{j in N_i} e_ij
 //! ```
 //!
-//! The landmark of largest `s_i` above `max_disagreement` is set aside and the scores of the
-//! others recomputed without it, until none is above (or fewer than 4 remain): each other
-//! landmark shares one bad distance with a wrong one, which the median ignores, while the
-//! wrong one disagrees with most. Geodesics are on the edge graphs (seeded at the corners
-//! of each landmark's face), so a turn or a new pose of the target changes nothing.
+//! `N_i` are the [`NEAR`] kept landmarks nearest to `i` on the source and the [`NEAR`]
+//! nearest on the target (together): a left foot paired with the right foot agrees with
+//! the far landmarks (head, hands: both feet are as far from them) but not with its
+//! neighbours, which differ on the two meshes (left knee on the source, right shin on the
+//! target). `D0` keeps the ratio of two short distances from counting as a disagreement.
+//! The landmark of largest `s_i` above `max_disagreement` is set aside and the scores of
+//! the others recomputed without it, until none is above (or fewer than 4 remain): a right
+//! landmark next to a wrong one shares one bad distance with it, which the median ignores,
+//! while the wrong one disagrees with most of its neighbours on both meshes. Geodesics are
+//! on the edge graphs (seeded at the corners of each landmark's face), so a turn or a new
+//! pose of the target changes nothing.
 
 use super::{LandmarkConfig, Landmarks, eval};
 use glam::DVec3;
@@ -22,6 +28,11 @@ use stablescore_mesh::geodesic::{EdgeGraph, SurfacePoint};
 
 /// Fewer landmarks than this cannot out-vote a wrong one.
 pub const MIN_LANDMARKS_TO_CHECK: usize = 4;
+/// Neighbours per mesh that a landmark is compared with.
+pub const NEAR: usize = 3;
+/// Distances below this (÷ sqrt(area), about a hand's width on a body) count as this
+/// long in the relative disagreement.
+const D0: f64 = 0.1;
 
 /// The consistency check's result.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -42,7 +53,7 @@ pub struct LandmarkCheck {
 pub struct WrongLandmark {
     pub index: usize,
     pub name: String,
-    /// Its score `s_i` (median relative disagreement).
+    /// Its score `s_i` (median relative disagreement with its neighbours).
     pub disagreement: f64,
     /// The other landmark it disagrees with most, and the two distances (÷ sqrt(area)).
     pub worst_partner: String,
@@ -54,9 +65,9 @@ impl WrongLandmark {
     /// One line for stderr and errors.
     pub fn describe(&self) -> String {
         format!(
-            "landmark {:?} disagrees with the others (median relative disagreement of the \
-             geodesic distances {:.2}; to {:?}: {:.3} on the source, {:.3} on the target, \
-             ÷ sqrt(area))",
+            "landmark {:?} disagrees with the landmarks near it (median relative disagreement \
+             of the geodesic distances {:.2}; to {:?}: {:.3} on the source, {:.3} on the \
+             target, ÷ sqrt(area))",
             self.name,
             self.disagreement,
             self.worst_partner,
@@ -128,17 +139,24 @@ pub fn check_landmarks(
     let (ds, dt) = (ds?, dt?);
     let disagreement = |i: usize, j: usize| -> Option<f64> {
         let (a, b) = (ds[i][j], dt[i][j]);
-        (a.is_finite() && b.is_finite() && a.max(b) > 0.0).then(|| (a - b).abs() / a.max(b))
+        (a.is_finite() && b.is_finite()).then(|| (a - b).abs() / a.max(b).max(D0))
+    };
+    // The `NEAR` kept landmarks nearest `i` on one mesh (`d` its distances).
+    let nearest = |i: usize, kept: &[usize], d: &[Vec<f64>]| -> Vec<usize> {
+        let mut others: Vec<usize> = kept.iter().copied().filter(|&j| j != i).collect();
+        others.sort_by(|&a, &b| d[i][a].total_cmp(&d[i][b]).then(a.cmp(&b)));
+        others.truncate(NEAR);
+        others
     };
     let mut kept: Vec<usize> = (0..n).collect();
     while kept.len() >= MIN_LANDMARKS_TO_CHECK {
         let mut worst: Option<(usize, f64)> = None;
         for &i in &kept {
-            let mut e: Vec<f64> = kept
-                .iter()
-                .filter(|&&j| j != i)
-                .filter_map(|&j| disagreement(i, j))
-                .collect();
+            let mut near = nearest(i, &kept, &ds);
+            near.extend(nearest(i, &kept, &dt));
+            near.sort_unstable();
+            near.dedup();
+            let mut e: Vec<f64> = near.iter().filter_map(|&j| disagreement(i, j)).collect();
             if e.is_empty() {
                 continue;
             }

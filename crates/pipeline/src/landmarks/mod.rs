@@ -35,7 +35,9 @@ pub const MAX_LANDMARKS: usize = 1000;
 pub struct LandmarkConfig {
     /// Weight of the landmark term (mean distance of the deformed source landmarks to their
     /// targets, unit frame), constant from the first iteration in every registration stage.
-    /// The flow term's is `register.lambda_flow`, the layout prior's starting weight 100.
+    /// The flow term's is `register.lambda_flow` (10), the layout prior's starting weight
+    /// 100. On dev pairs (gen-pairs seed 77, 5 landmarks) 20 gave a lower error and
+    /// residual than 100, whose pull overshoots (docs/benchmarks.md).
     pub weight: f64,
     /// A landmark whose geodesic distances to the others disagree between the meshes by
     /// more than this share (median over the others of `|d_s - d_t| / max(d_s, d_t)`) is
@@ -56,7 +58,7 @@ pub struct LandmarkConfig {
 impl Default for LandmarkConfig {
     fn default() -> Self {
         Self {
-            weight: 100.0,
+            weight: 20.0,
             max_disagreement: 0.3,
             wrong_weight: 0.05,
             strict: false,
