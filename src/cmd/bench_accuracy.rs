@@ -505,9 +505,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .timings
                 .iter()
                 .filter(|(k, _)| {
-                    ["match_", "geo_", "check_", "retry_", "patch_fit_", "prior_"]
-                        .iter()
-                        .any(|p| k.contains(p))
+                    [
+                        "match_",
+                        "geo_",
+                        "check_",
+                        "retry_",
+                        "patch_fit_",
+                        "prior_",
+                        "landmarks_",
+                    ]
+                    .iter()
+                    .any(|p| k.contains(p))
                 })
                 .map(|(k, v)| (k.clone(), *v))
                 .collect();

@@ -25,7 +25,7 @@ pub struct Args {
     /// Landmarks, one file of pairs: `source_vertex target_vertex` lines (0-based), or JSON
     /// `{"source": POINTS, "target": POINTS}` (POINTS: Wrap's `[[face, u, v], ...]` or
     /// `{"name": [face, u, v]}`, or `{"points": [[x, y, z], ...]}`). Each source landmark is
-    /// pulled onto its target point from the first iteration (docs/cli.md#landmarks).
+    /// pulled onto its target point from the first iteration (docs/inputs.md#landmarks).
     #[arg(long, conflicts_with_all = ["source_landmarks", "target_landmarks"])]
     pub landmarks: Option<PathBuf>,
     /// Landmarks on the source, one file per mesh: Wrap point JSON (`.json`), MeshLab

@@ -47,6 +47,16 @@ fn register(dir: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
     run(&args)
 }
 
+/// Asserts that the run failed and that its stderr says all of `wants`.
+fn refused(o: &std::process::Output, wants: &[&str]) {
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "accepted: {stderr}");
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    for w in wants {
+        assert!(stderr.contains(w), "no {w:?} in: {stderr}");
+    }
+}
+
 fn write_pairs(path: &Path, pairs: &[(usize, usize)]) {
     let text: String = pairs.iter().map(|(a, b)| format!("{a} {b}\n")).collect();
     std::fs::write(path, text).unwrap();
@@ -99,12 +109,7 @@ fn landmarks_are_pulled_reported_and_a_wrong_one_found() {
         &dir.join("strict"),
         &["--landmarks", common::s(&file), "--strict-landmarks"],
     );
-    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
-    assert!(!o.status.success(), "strict landmarks accepted a wrong one");
-    assert!(
-        stderr.contains("landmark \"3\"") && stderr.contains("strict"),
-        "{stderr}"
-    );
+    refused(&o, &["landmark \"3\"", "strict"]);
 }
 
 #[test]
@@ -115,12 +120,7 @@ fn a_bad_landmark_file_is_an_error_naming_it_and_the_line() {
     let file = dir.join("lm.txt");
     std::fs::write(&file, format!("0 0\n{} 1\n", src.v.len() + 5)).unwrap();
     let o = register(dir, &dir.join("out"), &["--landmarks", common::s(&file)]);
-    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
-    assert_eq!(o.status.code(), Some(1), "{stderr}");
-    assert!(
-        stderr.contains("lm.txt: line 2") && stderr.contains("out of range"),
-        "{stderr}"
-    );
+    refused(&o, &["lm.txt: line 2", "out of range"]);
     // Two files, one per mesh: a Wrap JSON on the source and CSV points on the target.
     let (s, t) = (dir.join("s.json"), dir.join("t.csv"));
     std::fs::write(&s, "[[0, 0.2, 0.3]]").unwrap();
@@ -135,12 +135,7 @@ fn a_bad_landmark_file_is_an_error_naming_it_and_the_line() {
             common::s(&t),
         ],
     );
-    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
-    assert!(!o.status.success());
-    assert!(
-        stderr.contains("t.csv: line 1") && stderr.contains("from the mesh"),
-        "{stderr}"
-    );
+    refused(&o, &["t.csv: line 1", "from the mesh"]);
 }
 
 #[test]
@@ -190,10 +185,5 @@ fn batch_reads_each_pairs_landmarks_from_its_manifest() {
         common::s(&out),
         "--quiet",
     ]);
-    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
-    assert!(!o.status.success());
-    assert!(
-        stderr.contains("m.json: pair 0") && stderr.contains("not both"),
-        "{stderr}"
-    );
+    refused(&o, &["m.json: pair 0", "not both"]);
 }

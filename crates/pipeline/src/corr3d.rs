@@ -213,17 +213,18 @@ impl Loss for Corr3dLoss {
     }
 
     fn loss(&self, phi: &Tensor<2>, _iter: usize) -> Tensor<1> {
-        let m = self.weight.dims()[0];
-        let d2 = (phi.clone().select(0, self.idx.clone()) - self.goal.clone())
-            .powi_scalar(2)
-            .sum_dim(1)
-            .reshape([m]);
-        let rho = d2
-            .add_scalar(self.eps * self.eps)
-            .sqrt()
-            .sub_scalar(self.eps);
-        (rho * self.weight.clone()).sum()
+        let diff = phi.clone().select(0, self.idx.clone()) - self.goal.clone();
+        weighted_rho(diff, &self.weight, self.eps)
     }
+}
+
+/// `sum_m w_m rho(|diff_m|)`, `rho(d) = sqrt(d^2 + eps^2) - eps`, of `[M, 3]` differences
+/// and `[M]` weights: the robust point-to-goal distance of the 3D terms.
+pub(crate) fn weighted_rho(diff: Tensor<2>, weight: &Tensor<1>, eps: f64) -> Tensor<1> {
+    let m = weight.dims()[0];
+    let d2 = diff.powi_scalar(2).sum_dim(1).reshape([m]);
+    let rho = d2.add_scalar(eps * eps).sqrt().sub_scalar(eps);
+    (rho * weight.clone()).sum()
 }
 
 #[cfg(test)]

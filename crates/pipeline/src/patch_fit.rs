@@ -137,6 +137,9 @@ struct PatchData<'a> {
     tp: Vec<DVec3>,
     tpn: Vec<DVec3>,
     tknn: PointKnn,
+    /// Landmarks of the patch: a source point (the source's own shape) and its target,
+    /// pairs of the fit that every iteration keeps ([`PIN_SHARE`] of the weight together).
+    pins: Vec<(DVec3, DVec3)>,
     cfg: &'a PatchFitConfig,
     /// `sqrt(area)` of the target (the score's unit).
     scale: f64,
@@ -177,6 +180,12 @@ impl PatchData<'_> {
                 pair(i, j, d);
             }
             let score = dist / m / self.scale + 0.05 * bad as f64 / m;
+            let pin_weight = PIN_SHARE * m / self.pins.len().max(1) as f64;
+            for &(a, b) in &self.pins {
+                p.push(a);
+                q.push(b);
+                w.push(pin_weight);
+            }
             if it == self.cfg.iterations || converged {
                 return Ok((fit, score));
             }
@@ -196,6 +205,11 @@ impl PatchData<'_> {
         unreachable!("the last iteration returns")
     }
 }
+
+/// The share of a patch's fit that its landmarks carry together (the closest-point pairs
+/// weigh about 1 each): enough that a hand fitted rigidly keeps its landmark where the user
+/// put it, while its shape still comes from the ICP.
+const PIN_SHARE: f64 = 0.5;
 
 /// Every `stride`-th element, so that at most `max` remain.
 fn strided<T: Copy>(v: &[T], max: usize) -> Vec<T> {
@@ -233,9 +247,16 @@ pub fn fit_patches_with(
             a.point.0
         );
     }
-    let mut out = fit_patches_once(source, target, registered, cfg, anchors, slack)?;
+    let job = PatchJob {
+        source,
+        target,
+        cfg,
+        anchors,
+        slack,
+    };
+    let mut out = fit_patches_once(&job, registered)?;
     for _ in 1..cfg.rounds {
-        let next = fit_patches_once(source, target, &out.vertices, cfg, anchors, slack)?;
+        let next = fit_patches_once(&job, &out.vertices)?;
         out.report.turned += next.report.turned;
         out.report.landmark_vetoes += next.report.landmark_vetoes;
         out.report.mean_score = next.report.mean_score;
@@ -272,15 +293,25 @@ pub(crate) fn ensure_one_per_vertex(
     Ok(())
 }
 
-/// One pass of [`fit_patches`].
-fn fit_patches_once(
-    source: &Mesh,
-    target: &Mesh,
-    registered: &[DVec3],
-    cfg: &PatchFitConfig,
-    anchors: &[PatchAnchor],
+/// What every pass of [`fit_patches_with`] shares.
+#[derive(Clone, Copy)]
+struct PatchJob<'a> {
+    source: &'a Mesh,
+    target: &'a Mesh,
+    cfg: &'a PatchFitConfig,
+    anchors: &'a [PatchAnchor],
     slack: f64,
-) -> anyhow::Result<PatchFit> {
+}
+
+/// One pass of [`fit_patches_with`] from `registered`.
+fn fit_patches_once(job: &PatchJob<'_>, registered: &[DVec3]) -> anyhow::Result<PatchFit> {
+    let PatchJob {
+        source,
+        target,
+        cfg,
+        anchors,
+        slack,
+    } = *job;
     ensure_one_per_vertex("patch fit", registered, source)?;
     anyhow::ensure!(
         registered.iter().all(|p| p.is_finite()),
@@ -388,12 +419,25 @@ fn fit_patches_once(
             .collect();
         let t_idx = strided(&t_idx, cfg.max_points);
         let tp: Vec<DVec3> = t_idx.iter().map(|&j| target.v[j]).collect();
+        // The landmarks whose face touches the patch: pinned to their targets in its fit.
+        let inside: std::collections::HashSet<usize> = ball.iter().map(|&(i, _)| i).collect();
+        let mine: Vec<&([usize; 3], [f64; 3], DVec3)> = welded_anchors
+            .iter()
+            .filter(|(c, _, _)| c.iter().any(|k| inside.contains(k)))
+            .collect();
+        let at = |c: &[usize; 3], b: &[f64; 3], p: &dyn Fn(usize) -> DVec3| {
+            p(c[0]) * b[0] + p(c[1]) * b[1] + p(c[2]) * b[2]
+        };
         let data = PatchData {
             sp: s_idx.iter().map(|&i| sm.v[i]).collect(),
             spn: s_idx.iter().map(|&i| sn[i]).collect(),
             tpn: t_idx.iter().map(|&j| tn[j]).collect(),
             tknn: PointKnn::new(&tp)?,
             tp,
+            pins: mine
+                .iter()
+                .map(|(c, b, goal)| (at(c, b, &|k| sm.v[k]), *goal))
+                .collect(),
             cfg,
             scale: ta,
         };
@@ -424,18 +468,13 @@ fn fit_patches_once(
                 (score, fit, turned) = (best.0, best.1, true);
             }
         }
-        if !welded_anchors.is_empty() {
-            let inside: std::collections::HashSet<usize> = ball.iter().map(|&(i, _)| i).collect();
-            let moves_away = welded_anchors.iter().any(|(c, b, goal)| {
-                if !c.iter().any(|k| inside.contains(k)) {
-                    return false;
-                }
-                let at =
-                    |p: &dyn Fn(usize) -> DVec3| p(c[0]) * b[0] + p(c[1]) * b[1] + p(c[2]) * b[2];
-                let before = at(&|k| x[k]).distance(*goal);
-                let after = at(&|k| fit.apply(sm.v[k])).distance(*goal);
-                after > before + slack * ta
-            });
+        // Pinned, a fit can still move a landmark (a patch that cannot hold it): vetoed.
+        let moves_away = mine.iter().any(|(c, b, goal)| {
+            let before = at(c, b, &|k| x[k]).distance(*goal);
+            let after = at(c, b, &|k| fit.apply(sm.v[k])).distance(*goal);
+            after > before + slack * ta
+        });
+        {
             if moves_away {
                 vetoes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 return Ok(None);

@@ -196,22 +196,11 @@ mod tests {
     use super::*;
     use crate::landmarks::LandmarkPair;
 
-    /// An `n` x `n` grid of the unit square times `scale`, two triangles per cell.
+    /// An `n` x `n` grid of the unit square times `scale`, two triangles per cell (vertex
+    /// `(x, y)` at index `y (n + 1) + x`).
     fn grid(n: usize, scale: f64) -> Mesh {
-        let mut v = Vec::new();
-        for y in 0..=n {
-            for x in 0..=n {
-                v.push(DVec3::new(x as f64, y as f64, 0.0) * scale / n as f64);
-            }
-        }
-        let at = |x: usize, y: usize| (y * (n + 1) + x) as u32;
-        let mut f = Vec::new();
-        for y in 0..n {
-            for x in 0..n {
-                f.push([at(x, y), at(x + 1, y), at(x + 1, y + 1)]);
-                f.push([at(x, y), at(x + 1, y + 1), at(x, y + 1)]);
-            }
-        }
+        let step = scale / n as f64;
+        let (v, f) = stablescore_mesh::ops::primitives::grid(n + 1, n + 1, step, step);
         Mesh::new(v, f)
     }
 

@@ -116,18 +116,12 @@ impl Loss for LandmarkLoss {
     }
 
     fn loss(&self, phi: &Tensor<2>, _iter: usize) -> Tensor<1> {
-        let m = self.weight.dims()[0];
         let at = |k: usize| phi.clone().select(0, self.corners[k].clone()) * self.bary[k].clone();
-        let x = at(0) + at(1) + at(2);
-        let d2 = (x - self.goal.clone())
-            .powi_scalar(2)
-            .sum_dim(1)
-            .reshape([m]);
-        let rho = d2
-            .add_scalar(self.eps * self.eps)
-            .sqrt()
-            .sub_scalar(self.eps);
-        (rho * self.weight.clone()).sum()
+        crate::corr3d::weighted_rho(
+            at(0) + at(1) + at(2) - self.goal.clone(),
+            &self.weight,
+            self.eps,
+        )
     }
 }
 

@@ -28,6 +28,11 @@ fn err(r: anyhow::Result<Landmarks>) -> String {
     format!("{:#}", r.expect_err("the file is refused"))
 }
 
+/// The error of a file of pairs (`json` or vertex lines) on `(source, target)`.
+fn pairs_err(text: &str, what: &str, json: bool, (s, t): (&Mesh, &Mesh)) -> String {
+    err(Landmarks::parse_pairs(text, what, json, s, t))
+}
+
 #[test]
 fn wrap_point_is_a_u_plus_b_v_plus_c_rest_on_the_face_corners() {
     // Face 0 = (A, B, C) = ((0,0,0), (1,0,0), (1,1,0)); u = 0.2, v = 0.5:
@@ -233,34 +238,22 @@ fn vertex_pair_lines_and_their_errors() {
     assert_eq!(l.len(), 2);
     assert!(eval(&s, l.pairs[1].source).distance(s.v[3]) < 1e-12);
     assert!(eval(&t, l.pairs[0].target).distance(t.v[2]) < 1e-12);
-    let e = format!(
-        "{:#}",
-        Landmarks::parse_pairs("0 2\n4 1\n", "p.txt", false, &s, &t).unwrap_err()
-    );
+    let e = pairs_err("0 2\n4 1\n", "p.txt", false, (&s, &t));
     assert!(
         e.contains("p.txt: line 2") && e.contains("source vertex 4 is out of range"),
         "{e}"
     );
-    let e = format!(
-        "{:#}",
-        Landmarks::parse_pairs("0 -1\n", "p.txt", false, &s, &t).unwrap_err()
-    );
+    let e = pairs_err("0 -1\n", "p.txt", false, (&s, &t));
     assert!(
         e.contains("line 1") && e.contains("not a whole number"),
         "{e}"
     );
-    let e = format!(
-        "{:#}",
-        Landmarks::parse_pairs("0 1 2\n", "p.txt", false, &s, &t).unwrap_err()
-    );
+    let e = pairs_err("0 1 2\n", "p.txt", false, (&s, &t));
     assert!(e.contains("expected `source_vertex target_vertex`"), "{e}");
     // A vertex no face uses has no surface point.
     let mut stray = s.clone();
     stray.v.push(DVec3::splat(9.0));
-    let e = format!(
-        "{:#}",
-        Landmarks::parse_pairs("4 0\n", "p.txt", false, &stray, &t).unwrap_err()
-    );
+    let e = pairs_err("4 0\n", "p.txt", false, (&stray, &t));
     assert!(e.contains("used by no face"), "{e}");
 }
 
@@ -271,25 +264,17 @@ fn one_json_file_holds_both_sides() {
     let l = Landmarks::parse_pairs(text, "both.json", true, &s, &t).unwrap();
     assert_eq!(l.pairs[0].name, "a");
     assert!(eval(&t, l.pairs[0].target).distance(DVec3::new(1.0, 0.5, 0.0)) < 1e-9);
-    let e = format!(
-        "{:#}",
-        Landmarks::parse_pairs(
-            r#"{"source": [[5, 0, 0]], "target": [[0, 0, 0]]}"#,
-            "both.json",
-            true,
-            &s,
-            &t
-        )
-        .unwrap_err()
+    let e = pairs_err(
+        r#"{"source": [[5, 0, 0]], "target": [[0, 0, 0]]}"#,
+        "both.json",
+        true,
+        (&s, &t),
     );
     assert!(
         e.contains("both.json (source): point 1") && e.contains("out of range"),
         "{e}"
     );
-    let e = format!(
-        "{:#}",
-        Landmarks::parse_pairs(r#"{"source": []}"#, "both.json", true, &s, &t).unwrap_err()
-    );
+    let e = pairs_err(r#"{"source": []}"#, "both.json", true, (&s, &t));
     assert!(e.contains("both.json") && e.contains("target"), "{e}");
 }
 

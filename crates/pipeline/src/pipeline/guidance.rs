@@ -171,7 +171,17 @@ impl Job<'_> {
         if let Some(g) = &cfg.geodesic_filter {
             let t = Instant::now();
             let (src, tgt) = viewed_meshes(reg, r);
-            let (keep, report, anchors) = geodesic_consistency(src, tgt, &flows, g)?;
+            let (keep, report, mut anchors) = geodesic_consistency(src, tgt, &flows, g)?;
+            // The landmarks join the inlier anchors (the re-matching's and the layout
+            // prior's), as rows the layout prior's check never drops.
+            let landmark_rows = match (&mut anchors, &self.landmarks) {
+                (Some(a), Some(l)) => landmark_anchors(reg, l, a)?,
+                _ => 0..0,
+            };
+            timings.insert(
+                "geo_landmark_anchors".to_string(),
+                landmark_rows.len() as f64,
+            );
             // Pixels the filter drops (valid before, not after): the re-matching's work.
             let dropped: Vec<Vec<bool>> = flows
                 .iter()
@@ -216,7 +226,7 @@ impl Job<'_> {
                 timings.insert("geo_rematch_s".to_string(), t.elapsed().as_secs_f64());
             }
             if let (Some(lp), Some(anchors)) = (&cfg.layout_prior, &anchors) {
-                prior = self.layout_prior(reg, anchors, g, lp, timings)?;
+                prior = self.layout_prior(reg, anchors, landmark_rows, g, lp, timings)?;
             }
         }
         if let Some(truth) = match_truth {
@@ -262,19 +272,25 @@ impl Job<'_> {
     }
 
     /// The layout prior's pull ([`crate::layout_prior`]) from the filter's inlier anchors:
-    /// the anchors checked on both meshes, every source vertex trilaterated, the placements
+    /// the anchors checked on both meshes (the rows `kept_rows`, the landmarks, always kept), every source vertex trilaterated, the placements
     /// as a 3D correspondence term (`None` when nothing could be placed). With
     /// `match_truth`, the anchors' and placements' errors go into `timings` (`prior_*`).
     pub(super) fn layout_prior(
         &self,
         reg: &Registrar,
         anchors: &AnchorDistances,
+        kept_rows: std::ops::Range<usize>,
         filter: &GeodesicFilterConfig,
         lp: &LayoutPriorConfig,
         timings: &mut BTreeMap<String, f64>,
     ) -> anyhow::Result<Option<Prior>> {
         let t = Instant::now();
-        let keep = consistent_anchors(anchors, filter, lp.check_near, lp.check_share);
+        let mut keep = consistent_anchors(anchors, filter, lp.check_near, lp.check_share);
+        for i in kept_rows {
+            if !keep.contains(&i) {
+                keep.push(i);
+            }
+        }
         let clean = select_anchors(anchors, &keep);
         let placements = trilaterate(&clean, filter, lp.near, lp.max_candidates);
         let matches = prior_matches(&placements, lp.max_residual);
@@ -317,6 +333,43 @@ impl Job<'_> {
         timings.insert("prior_s".to_string(), t.elapsed().as_secs_f64());
         Ok(prior)
     }
+}
+
+/// Appends the landmarks the check did not find wrong to `anchors` (each at the nearest
+/// vertex of the registration's source and target, with its geodesic distances) and
+/// returns their rows.
+fn landmark_anchors(
+    reg: &Registrar,
+    l: &LandmarkPoints,
+    anchors: &mut AnchorDistances,
+) -> anyhow::Result<std::ops::Range<usize>> {
+    use stablescore_mesh::geodesic::EdgeGraph;
+    use stablescore_mesh::knn::PointKnn;
+    let (sv, tv) = (reg.source_vertices(), reg.target_vertices());
+    let (sf, tf) = (reg.source_faces(), reg.target_faces());
+    let (sk, tk) = (PointKnn::new(sv)?, PointKnn::new(tv)?);
+    let (gs, gt) = rayon::join(|| EdgeGraph::new(sv, sf), || EdgeGraph::new(tv, tf));
+    let (gs, gt) = (gs?, gt?);
+    let (sfr, tfr) = (reg.source_frame(), reg.target_frame());
+    let start = anchors.pairs.len();
+    let pairs: Vec<(usize, usize)> = l
+        .source
+        .iter()
+        .zip(&l.target)
+        .zip(&l.weights)
+        .filter(|(_, w)| **w >= 1.0)
+        .map(|((p, q), _)| (sk.nearest(sfr.to_unit(*p)).0, tk.nearest(tfr.to_unit(*q)).0))
+        .collect();
+    let rows: Vec<(Vec<f64>, Vec<f64>)> = pairs
+        .par_iter()
+        .map(|&(s, t)| (gs.dijkstra(s), gt.dijkstra(t)))
+        .collect();
+    for ((s, t), (ds, dt)) in pairs.into_iter().zip(rows) {
+        anchors.pairs.push((s as u32, t as u32));
+        anchors.ds.push(ds);
+        anchors.dt.push(dt);
+    }
+    Ok(start..anchors.pairs.len())
 }
 
 /// Invalidates the flow pixels that `keep` (per view, per pixel) does not keep.

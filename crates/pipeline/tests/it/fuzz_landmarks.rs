@@ -9,26 +9,13 @@
 use crate::fuzz_common;
 
 use fuzz_common::{Rng, Tally, cases_and_seed, mutate};
-use glam::DVec3;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::landmarks::{Landmarks, SideFormat};
 
-/// An `n` x `n` grid of squares in z = 0, two triangles each.
+/// An `n` x `n` grid of squares of side `scale / n` in z = 0, two triangles each.
 fn grid(n: usize, scale: f64) -> Mesh {
-    let mut v = Vec::new();
-    for y in 0..=n {
-        for x in 0..=n {
-            v.push(DVec3::new(x as f64, y as f64, 0.0) * scale / n as f64);
-        }
-    }
-    let mut f = Vec::new();
-    let at = |x: usize, y: usize| (y * (n + 1) + x) as u32;
-    for y in 0..n {
-        for x in 0..n {
-            f.push([at(x, y), at(x + 1, y), at(x + 1, y + 1)]);
-            f.push([at(x, y), at(x + 1, y + 1), at(x, y + 1)]);
-        }
-    }
+    let (v, f) =
+        stablescore_mesh::ops::primitives::grid(n + 1, n + 1, scale / n as f64, scale / n as f64);
     Mesh::new(v, f)
 }
 

@@ -198,6 +198,15 @@ fn patches_with_landmarks_keep_them_at_their_targets() {
         moved > 0.005 * scale,
         "the free fit keeps the landmarks: {moved}"
     );
+    // Pinned but never vetoed (slack 1): the fits hold the landmarks near their targets.
+    let pinned = fit_patches_with(&source, &target, &registered, &cfg, &anchors, 1.0).unwrap();
+    assert_eq!(pinned.report.landmark_vetoes, 0);
+    let off = anchors
+        .iter()
+        .map(|a| at(&pinned.vertices, a).distance(a.goal))
+        .fold(0.0, f64::max);
+    assert!(off < 0.5 * moved, "pinned {off}, free {moved}");
+    // Vetoed with no slack: not moved at all.
     let held = fit_patches_with(&source, &target, &registered, &cfg, &anchors, 0.0).unwrap();
     assert!(held.report.landmark_vetoes > 0, "{:?}", held.report);
     for a in &anchors {
