@@ -86,6 +86,18 @@ fn landmarks_are_pulled_reported_and_a_wrong_one_found() {
     );
     assert_eq!(r["plan"]["landmarks"]["weight"], 20.0);
     assert!(out.join("preview.png").is_file());
+    // The landmarks used, written back as Wrap JSON and MeshLab .pp, read back the same.
+    let again = |a: &str, b: &str| {
+        let (a, b) = (out.join(a), out.join(b));
+        let s = stablescore_mesh::io::load(&dir.join("source.obj")).unwrap();
+        let t = stablescore_mesh::io::load(&dir.join("target.obj")).unwrap();
+        stablescore_pipeline::landmarks::Landmarks::load_sides(&a, &b, &s, &t).unwrap()
+    };
+    let wrap = again("landmarks_source.json", "landmarks_target.json");
+    let pp = again("landmarks_source.pp", "landmarks_target.pp");
+    assert_eq!(wrap.len(), 6);
+    assert_eq!(pp.len(), 6);
+    assert_eq!(wrap.pairs[0].name, "1");
 
     // Landmark 3 (a third of the way along the cylinder) sent to landmark 1's place at
     // one end: its distances along the cylinder to the others no longer agree.

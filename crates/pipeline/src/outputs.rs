@@ -11,6 +11,9 @@
 //! - `preview.png`: source coloured by position (top) and target coloured through the map
 //!   (bottom), both drawn upright (turned by the frame stage's up axis); landmarks as
 //!   numbered dots on both rows (blue; red where the residual is large);
+//! - with landmarks, the ones used: `landmarks_source.json`, `landmarks_target.json`
+//!   (Wrap's named points on triangles) and `landmarks_source.pp`, `landmarks_target.pp`
+//!   (MeshLab's picked points), to open and correct in those tools;
 //! - with flow guidance, `flow/view_NN_matches.png` (source and target renders side by side
 //!   with a few hundred semantic matches drawn as lines) and `flow/view_NN_flow.png`.
 
@@ -25,6 +28,7 @@ use stablescore_mesh::Mesh;
 use stablescore_register::correspond::{SurfacePoint, project_onto, write_correspondence};
 use stablescore_register::preview::{Mark, preview_marked, save_png};
 
+use crate::landmarks::{meshlab_pp, wrap_json};
 use crate::pipeline::PipelineOutput;
 
 /// The dense maps of a finished registration.
@@ -173,6 +177,31 @@ pub fn write_outputs(
                 &file(&format!("flow/view_{i:02}_flow.png"))?,
                 &flow_color_image(fl, None),
             )?;
+        }
+    }
+    if let Some(r) = &out.landmarks {
+        // The landmarks used, for the user to open and correct in Wrap or MeshLab.
+        let rs = &r.residuals;
+        let files = [
+            (
+                "landmarks_source.json",
+                wrap_json(rs.iter().map(|x| (x.name.as_str(), x.source_point))),
+            ),
+            (
+                "landmarks_target.json",
+                wrap_json(rs.iter().map(|x| (x.name.as_str(), x.target_point))),
+            ),
+            (
+                "landmarks_source.pp",
+                meshlab_pp(rs.iter().map(|x| (x.name.as_str(), x.source_position))),
+            ),
+            (
+                "landmarks_target.pp",
+                meshlab_pp(rs.iter().map(|x| (x.name.as_str(), x.target_position))),
+            ),
+        ];
+        for (rel, text) in files {
+            stablescore_mesh::io::atomic_write(&file(rel)?, text.as_bytes())?;
         }
     }
     let mut report = serde_json::json!({

@@ -221,6 +221,8 @@ mod tests {
     fn a_mirrored_landmark_is_found_and_the_others_kept() {
         // The target is the source 1.5 times larger: distances ÷ sqrt(area) agree exactly.
         let (s, t) = (grid(20, 1.0), grid(20, 1.5));
+        // Corners, centre, edge midpoints, and one landmark beside each end of the bottom
+        // edge (the mirrored landmark's neighbours on either mesh).
         let spots = [
             (2, 2),
             (18, 2),
@@ -229,6 +231,8 @@ mod tests {
             (10, 10),
             (10, 2),
             (2, 10),
+            (4, 2),
+            (16, 2),
         ];
         let mut pairs: Vec<LandmarkPair> = spots
             .iter()
@@ -255,7 +259,7 @@ mod tests {
         // p0 mirrored left-right: (2, 2) on the source paired with (18, 2) on the target.
         pairs[0].target = at(&t, 18, 2);
         let c = check_landmarks(&s, &t, &Landmarks { pairs }, &cfg).unwrap();
-        assert_eq!(c.wrong.len(), 1, "{:?}", c.wrong);
+        assert_eq!(c.wrong.len(), 1, "{:?} {:?}", c.wrong, c.scores);
         let w = &c.wrong[0];
         assert_eq!(w.name, "p0");
         assert!(w.disagreement > cfg.max_disagreement, "{}", w.disagreement);

@@ -298,6 +298,9 @@ pub struct LandmarkResidual {
     pub weight: f64,
     /// Above the plan's `large_residual`.
     pub large: bool,
+    /// The landmark as a point of each mesh (face, barycentrics on its corners).
+    pub source_point: SurfacePoint,
+    pub target_point: SurfacePoint,
     /// The landmark on the source, its registered position and its target point (the
     /// input meshes' frames).
     pub source_position: [f64; 3],
@@ -329,6 +332,8 @@ impl LandmarkReport {
                     distance_x100: x100,
                     weight: self.check.weights.get(i).copied().unwrap_or(1.0),
                     large: x100 > cfg.large_residual,
+                    source_point: p.source,
+                    target_point: p.target,
                     source_position: eval(source, p.source).to_array(),
                     registered_position: x.to_array(),
                     target_position: y.to_array(),
@@ -336,6 +341,40 @@ impl LandmarkReport {
             })
             .collect();
     }
+}
+
+/// Named points on triangles as Wrap's *Named Point On Triangle* JSON (`{"name": [face, u,
+/// v]}`, `u`, `v` the barycentrics of the face's first two corners), which Wrap's
+/// LoadPoints and [`Landmarks::load_sides`] read back.
+pub fn wrap_json<'a>(points: impl IntoIterator<Item = (&'a str, SurfacePoint)>) -> String {
+    let entries: Vec<String> = points
+        .into_iter()
+        .map(|(name, (face, b))| {
+            let key = serde_json::to_string(name).unwrap_or_else(|_| "\"?\"".to_string());
+            format!("  {key}: [{face}, {}, {}]", b[0], b[1])
+        })
+        .collect();
+    format!("{{\n{}\n}}\n", entries.join(",\n"))
+}
+
+/// Named 3D points as MeshLab's picked points (`.pp`), which MeshLab's PickPoints and
+/// [`Landmarks::load_sides`] read back.
+pub fn meshlab_pp<'a>(points: impl IntoIterator<Item = (&'a str, [f64; 3])>) -> String {
+    let escape = |s: &str| {
+        s.replace('&', "&amp;")
+            .replace('"', "&quot;")
+            .replace('<', "&lt;")
+            .replace('>', "&gt;")
+    };
+    let mut out = String::from("<!DOCTYPE PickedPoints>\n<PickedPoints>\n");
+    for (name, [x, y, z]) in points {
+        out.push_str(&format!(
+            " <point x=\"{x}\" y=\"{y}\" z=\"{z}\" active=\"1\" name=\"{}\"/>\n",
+            escape(name)
+        ));
+    }
+    out.push_str("</PickedPoints>\n");
+    out
 }
 
 /// The point `p` of `mesh`.

@@ -296,3 +296,48 @@ fn files_are_read_bounded_and_formats_come_from_the_ending() {
     let e = format!("{:#}", Landmarks::load(dir.path(), &s, &t).unwrap_err());
     assert!(e.contains("cannot read landmarks"), "{e}");
 }
+
+#[test]
+fn written_wrap_json_and_pp_read_back_as_the_same_landmarks() {
+    let (s, t) = (square(1.0), square(2.0));
+    let l = sides(
+        (
+            r#"{"a \"quoted\" <name>": [0, 0.2, 0.5], "b": [1, 0.0, 1.0]}"#,
+            SideFormat::Json,
+        ),
+        (
+            r#"{"b": [0, 1.0, 0.0], "a \"quoted\" <name>": [1, 0.1, 0.1]}"#,
+            SideFormat::Json,
+        ),
+    )
+    .unwrap();
+    let wrap = |target: bool| {
+        wrap_json(
+            l.pairs
+                .iter()
+                .map(|p| (p.name.as_str(), if target { p.target } else { p.source })),
+        )
+    };
+    let pp = |target: bool, m: &Mesh| {
+        meshlab_pp(l.pairs.iter().map(|p| {
+            let x = eval(m, if target { p.target } else { p.source });
+            (p.name.as_str(), x.to_array())
+        }))
+    };
+    let again = sides(
+        (&wrap(false), SideFormat::Json),
+        (&wrap(true), SideFormat::Json),
+    )
+    .unwrap();
+    assert_eq!(again, l);
+    let from_pp = sides(
+        (&pp(false, &s), SideFormat::MeshLab),
+        (&pp(true, &t), SideFormat::MeshLab),
+    )
+    .unwrap();
+    for (a, b) in from_pp.pairs.iter().zip(&l.pairs) {
+        assert_eq!(a.name, b.name);
+        assert!(eval(&s, a.source).distance(eval(&s, b.source)) < 1e-12);
+        assert!(eval(&t, a.target).distance(eval(&t, b.target)) < 1e-12);
+    }
+}

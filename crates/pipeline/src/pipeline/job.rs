@@ -140,13 +140,16 @@ impl Job<'_> {
                     report.note = Some("skipped: the registration was stopped".to_string());
                     return Ok(());
                 }
-                // Landmarks: a patch that would move one away from its target is not fitted.
+                // Landmarks hold their patches (pinned in the fit, vetoed if moved away);
+                // not the ones the check found wrong.
                 let anchors: Vec<PatchAnchor> = match &self.landmarks {
                     Some(l) => l
                         .source_points
                         .iter()
                         .zip(&l.target)
-                        .map(|(&point, &goal)| PatchAnchor { point, goal })
+                        .zip(&l.weights)
+                        .filter(|(_, w)| **w >= 1.0)
+                        .map(|((&point, &goal), _)| PatchAnchor { point, goal })
                         .collect(),
                     None => Vec::new(),
                 };
