@@ -95,8 +95,8 @@ pub struct PlanArgs {
     /// a warning and a lower weight.
     #[arg(long)]
     pub strict_landmarks: bool,
-    /// Weight of the landmark term (the plan's `landmarks.weight`; 0: landmarks are only
-    /// checked and measured).
+    /// Weight of the landmark term (the plan's `landmarks.weight`; 0: no term, the landmarks
+    /// are still checked, measured, kept by the patch fit and anchors of the layout prior).
     #[arg(long)]
     pub landmark_weight: Option<f64>,
 }

@@ -21,6 +21,13 @@ fn write_pair(dir: &Path) -> Mesh {
     src
 }
 
+/// A temporary folder holding the pair of [`write_pair`], and the source.
+fn pair_in_tmp() -> (tempfile::TempDir, Mesh) {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = write_pair(tmp.path());
+    (tmp, src)
+}
+
 /// Six landmarks spread over the source (indices), each paired with itself.
 fn spread(src: &Mesh) -> Vec<(usize, usize)> {
     let n = src.v.len();
@@ -64,9 +71,8 @@ fn write_pairs(path: &Path, pairs: &[(usize, usize)]) {
 
 #[test]
 fn landmarks_are_pulled_reported_and_a_wrong_one_found() {
-    let tmp = tempfile::tempdir().unwrap();
+    let (tmp, src) = pair_in_tmp();
     let dir = tmp.path();
-    let src = write_pair(dir);
     let good = spread(&src);
     let file = dir.join("pairs.txt");
     write_pairs(&file, &good);
@@ -126,9 +132,8 @@ fn landmarks_are_pulled_reported_and_a_wrong_one_found() {
 
 #[test]
 fn a_bad_landmark_file_is_an_error_naming_it_and_the_line() {
-    let tmp = tempfile::tempdir().unwrap();
+    let (tmp, src) = pair_in_tmp();
     let dir = tmp.path();
-    let src = write_pair(dir);
     let file = dir.join("lm.txt");
     std::fs::write(&file, format!("0 0\n{} 1\n", src.v.len() + 5)).unwrap();
     let o = register(dir, &dir.join("out"), &["--landmarks", common::s(&file)]);
@@ -152,9 +157,8 @@ fn a_bad_landmark_file_is_an_error_naming_it_and_the_line() {
 
 #[test]
 fn batch_reads_each_pairs_landmarks_from_its_manifest() {
-    let tmp = tempfile::tempdir().unwrap();
+    let (tmp, src) = pair_in_tmp();
     let dir = tmp.path();
-    let src = write_pair(dir);
     write_pairs(&dir.join("lm.txt"), &spread(&src));
     let manifest = dir.join("m.json");
     std::fs::write(
