@@ -21,6 +21,13 @@ fn write_pair(dir: &Path) -> Mesh {
     src
 }
 
+/// A temporary folder holding the pair of [`write_pair`], and the source.
+fn pair_in_tmp() -> (tempfile::TempDir, Mesh) {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = write_pair(tmp.path());
+    (tmp, src)
+}
+
 /// Six landmarks spread over the source (indices), each paired with itself.
 fn spread(src: &Mesh) -> Vec<(usize, usize)> {
     let n = src.v.len();
@@ -64,9 +71,8 @@ fn write_pairs(path: &Path, pairs: &[(usize, usize)]) {
 
 #[test]
 fn landmarks_are_pulled_reported_and_a_wrong_one_found() {
-    let tmp = tempfile::tempdir().unwrap();
+    let (tmp, src) = pair_in_tmp();
     let dir = tmp.path();
-    let src = write_pair(dir);
     let good = spread(&src);
     let file = dir.join("pairs.txt");
     write_pairs(&file, &good);
@@ -86,6 +92,18 @@ fn landmarks_are_pulled_reported_and_a_wrong_one_found() {
     );
     assert_eq!(r["plan"]["landmarks"]["weight"], 20.0);
     assert!(out.join("preview.png").is_file());
+    // The landmarks used, written back as Wrap JSON and MeshLab .pp, read back the same.
+    let again = |a: &str, b: &str| {
+        let (a, b) = (out.join(a), out.join(b));
+        let s = stablescore_mesh::io::load(&dir.join("source.obj")).unwrap();
+        let t = stablescore_mesh::io::load(&dir.join("target.obj")).unwrap();
+        stablescore_pipeline::landmarks::Landmarks::load_sides(&a, &b, &s, &t).unwrap()
+    };
+    let wrap = again("landmarks_source.json", "landmarks_target.json");
+    let pp = again("landmarks_source.pp", "landmarks_target.pp");
+    assert_eq!(wrap.len(), 6);
+    assert_eq!(pp.len(), 6);
+    assert_eq!(wrap.pairs[0].name, "1");
 
     // Landmark 3 (a third of the way along the cylinder) sent to landmark 1's place at
     // one end: its distances along the cylinder to the others no longer agree.
@@ -114,9 +132,8 @@ fn landmarks_are_pulled_reported_and_a_wrong_one_found() {
 
 #[test]
 fn a_bad_landmark_file_is_an_error_naming_it_and_the_line() {
-    let tmp = tempfile::tempdir().unwrap();
+    let (tmp, src) = pair_in_tmp();
     let dir = tmp.path();
-    let src = write_pair(dir);
     let file = dir.join("lm.txt");
     std::fs::write(&file, format!("0 0\n{} 1\n", src.v.len() + 5)).unwrap();
     let o = register(dir, &dir.join("out"), &["--landmarks", common::s(&file)]);
@@ -140,9 +157,8 @@ fn a_bad_landmark_file_is_an_error_naming_it_and_the_line() {
 
 #[test]
 fn batch_reads_each_pairs_landmarks_from_its_manifest() {
-    let tmp = tempfile::tempdir().unwrap();
+    let (tmp, src) = pair_in_tmp();
     let dir = tmp.path();
-    let src = write_pair(dir);
     write_pairs(&dir.join("lm.txt"), &spread(&src));
     let manifest = dir.join("m.json");
     std::fs::write(
