@@ -20,7 +20,7 @@
 //! default); the alternative is the row-wise version of the least-squares fit above,
 //! `T(i) = argmin_j || Φ_t[j, :k] - Φ_s[i, :k] C ||`. The two agree when `C` is orthogonal
 //! (isometries), but not for the maps a registration hands over: on SCAPE scan pairs the
-//! least-squares step takes a pair from 5.0 to 7.0 where the paper's step takes it to 2.9
+//! least-squares step takes a pair from 5.1 to 7.1 where the paper's step takes it to 3.0
 //! (docs/benchmarks.md).
 //!
 //! ZoomOut runs `k = k0, k0 + step, ..., k_max`, computing `C` from the current map and
