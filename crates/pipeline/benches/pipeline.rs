@@ -6,7 +6,12 @@
 //! `cargo bench -p stablescore-pipeline --bench pipeline`
 //! (`PIPELINE_BENCH_ITERS=N` overrides the iteration count, `PIPELINE_BENCH_COLLAPSE=f` the
 //! fraction of template vertices collapsed away, `PIPELINE_BENCH_PLAN=FILE` the plan,
-//! `PIPELINE_BENCH_CONFIG=FILE` the registration settings (TOML), `PIPELINE_BENCH_MAX_PIXELS=N` the flow pixels per view.)
+//! `PIPELINE_BENCH_CONFIG=FILE` the registration settings (TOML), `PIPELINE_BENCH_MAX_PIXELS=N` the flow pixels per view,
+//! `PIPELINE_BENCH_PAIR=SOURCE,TARGET` two mesh files instead of the template pair.)
+//!
+//! On the template pair it ends with the ratio of this build's times to the ones recorded in
+//! `benches/pipeline_baseline.json` (measured on the 2-core machine, nothing else running), so
+//! that a slowdown shows; re-record the file when a change is meant to move them.
 
 use std::time::Instant;
 
@@ -50,8 +55,20 @@ fn main() -> anyhow::Result<()> {
         let pos = r.positions(posed);
         Mesh::new(pos.iter().map(|p| p.as_dvec3()).collect(), r.faces)
     };
-    let source = coarse(&pair.source_instance.posed, 1);
-    let target = coarse(&pair.target_instance.posed, 2);
+    let (source, target, recorded) = match std::env::var("PIPELINE_BENCH_PAIR") {
+        Ok(files) => {
+            let (a, b) = files
+                .split_once(',')
+                .ok_or_else(|| anyhow::anyhow!("PIPELINE_BENCH_PAIR is SOURCE,TARGET"))?;
+            let read = |p: &str| stablescore_mesh::io::load(std::path::Path::new(p));
+            (read(a)?, read(b)?, false)
+        }
+        Err(_) => (
+            coarse(&pair.source_instance.posed, 1),
+            coarse(&pair.target_instance.posed, 2),
+            true,
+        ),
+    };
 
     let infer = Device::flex();
     let t = Instant::now();
@@ -160,5 +177,25 @@ fn main() -> anyhow::Result<()> {
         "\nper iteration (ms): solve {:.2}, losses {:?}, regularizers {:.2}, backward {:.2}, optimizer {:.2}",
         r.solve_ms, r.losses_ms, r.regularizers_ms, r.backward_ms, r.optimizer_ms
     );
+    let stages: Vec<String> = out
+        .stages
+        .iter()
+        .map(|s| format!("{} {:.2}", s.stage, s.seconds))
+        .collect();
+    println!("stages (s): {}", stages.join(", "));
+    let proxy_ms = out.timings.get("proxy_iteration_ms").copied();
+    if recorded && iters.is_none() && std::env::var("PIPELINE_BENCH_PLAN").is_err() {
+        let baseline: serde_json::Value =
+            serde_json::from_str(include_str!("pipeline_baseline.json"))?;
+        let ratio = |now: f64, key: &str| match baseline[key].as_f64() {
+            Some(was) if was > 0.0 => format!("{key} {now:.2} / {was:.2} = {:.2}", now / was),
+            _ => format!("{key}: no recorded figure"),
+        };
+        println!(
+            "ratio to the recorded baseline: {}; {}",
+            ratio(total, "total_s"),
+            ratio(proxy_ms.unwrap_or(r.iteration_ms), "proxy_iteration_ms")
+        );
+    }
     Ok(())
 }

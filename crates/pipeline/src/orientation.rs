@@ -24,6 +24,7 @@
 
 use burn::prelude::Device;
 use glam::{DMat3, DVec3};
+use rayon::prelude::*;
 use stablescore_infer::ViewImage;
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
@@ -407,11 +408,15 @@ pub fn search_orientation(
         });
         Some(cands.len() - 1)
     };
+    // Candidates are scored in parallel (each renders, embeds and matches on its own).
     let score_coarse = |cands: &mut Vec<OrientationCandidate>| -> anyhow::Result<()> {
-        for c in cands.iter_mut().filter(|c| c.coarse_score.is_none()) {
-            c.coarse_score = Some(coarse.score(from_rows(c.rotation))?);
-        }
-        Ok(())
+        cands
+            .par_iter_mut()
+            .filter(|c| c.coarse_score.is_none())
+            .try_for_each(|c| -> anyhow::Result<()> {
+                c.coarse_score = Some(coarse.score(from_rows(c.rotation))?);
+                Ok(())
+            })
     };
     // Best score among candidates more than 30 degrees from `r` (`key` picks the score).
     let rival = |cands: &[OrientationCandidate],
@@ -439,17 +444,26 @@ pub fn search_orientation(
                 candidates: cands,
             }
         };
-    let full = Scorer::new(
-        src,
-        tgt,
-        model,
-        cfg,
-        &cfg.views,
-        cfg.render_size,
-        cfg.flow.match_size,
-        &search.consensus,
-        device,
-    )?;
+    // The full rig's source renders and embeddings are made on first use: the fast path
+    // mostly decides on the coarse rig alone.
+    let full_rig = std::sync::OnceLock::new();
+    let full = || -> anyhow::Result<&Scorer> {
+        if let Some(s) = full_rig.get() {
+            return Ok(s);
+        }
+        let s = Scorer::new(
+            src,
+            tgt,
+            model,
+            cfg,
+            &cfg.views,
+            cfg.render_size,
+            cfg.flow.match_size,
+            &search.consensus,
+            device,
+        )?;
+        Ok(full_rig.get_or_init(|| s))
+    };
     add("axis", DMat3::IDENTITY, &mut cands);
 
     // 1. The aligned fast path.
@@ -484,13 +498,21 @@ pub fn search_orientation(
             let mut full_id = None;
             let mut lead = id - far;
             if !close.is_empty() {
-                let f0 = full.score(DMat3::IDENTITY)?;
-                cands[0].full_score = Some(f0);
+                let rotations: Vec<(usize, DMat3)> = std::iter::once((0, DMat3::IDENTITY))
+                    .chain(close.iter().map(|&i| (i, from_rows(cands[i].rotation))))
+                    .collect();
+                let full = full()?;
+                let scores: Vec<f64> = rotations
+                    .par_iter()
+                    .map(|(_, r)| full.score(*r))
+                    .collect::<anyhow::Result<_>>()?;
+                let f0 = scores[0];
                 full_id = Some(f0);
-                for &i in &close {
-                    let f = full.score(from_rows(cands[i].rotation))?;
+                for (&(i, _), &f) in rotations.iter().zip(&scores) {
                     cands[i].full_score = Some(f);
-                    lead = lead.min(f0 - f);
+                    if i != 0 {
+                        lead = lead.min(f0 - f);
+                    }
                 }
             }
             let score = full_id.unwrap_or(id);
@@ -564,16 +586,28 @@ pub fn search_orientation(
             })
             .expect("scored candidates")
     };
-    // Refinement turns about the turned source's up axis, each around the best so far.
+    // Refinement turns about the turned source's up axis, two at a time (in parallel: the
+    // listed order pairs -d with +d) around the best so far.
     let refine = |cands: &mut Vec<OrientationCandidate>, on_full: bool| -> anyhow::Result<()> {
-        for &yaw in &search.refine_yaw_deg {
+        for yaws in search.refine_yaw_deg.chunks(2) {
             let base = from_rows(cands[best_by(cands, on_full)].rotation);
-            let r = DMat3::from_axis_angle(base * up_s, yaw.to_radians()) * base;
-            if let Some(i) = add("refined", r, cands) {
+            let added: Vec<(usize, DMat3)> = yaws
+                .iter()
+                .filter_map(|yaw| {
+                    let r = DMat3::from_axis_angle(base * up_s, yaw.to_radians()) * base;
+                    add("refined", r, cands).map(|i| (i, r))
+                })
+                .collect();
+            let scorer = if on_full { full()? } else { &coarse };
+            let scores: Vec<f64> = added
+                .par_iter()
+                .map(|(_, r)| scorer.score(*r))
+                .collect::<anyhow::Result<_>>()?;
+            for (&(i, _), s) in added.iter().zip(scores) {
                 if on_full {
-                    cands[i].full_score = Some(full.score(r)?);
+                    cands[i].full_score = Some(s);
                 } else {
-                    cands[i].coarse_score = Some(coarse.score(r)?);
+                    cands[i].coarse_score = Some(s);
                 }
             }
         }
@@ -604,10 +638,14 @@ pub fn search_orientation(
             picked.push(i);
         }
     }
-    for &i in &picked {
-        if cands[i].full_score.is_none() {
-            cands[i].full_score = Some(full.score(from_rows(cands[i].rotation))?);
-        }
+    let full_scorer = full()?;
+    let scores: Vec<(usize, f64)> = picked
+        .par_iter()
+        .filter(|&&i| cands[i].full_score.is_none())
+        .map(|&i| Ok((i, full_scorer.score(from_rows(cands[i].rotation))?)))
+        .collect::<anyhow::Result<_>>()?;
+    for (i, s) in scores {
+        cands[i].full_score = Some(s);
     }
     if !search.refine_coarse {
         refine(&mut cands, true)?;
@@ -627,7 +665,7 @@ pub fn search_orientation(
         let id = match cands[0].full_score {
             Some(s) => s,
             None => {
-                let s = full.score(DMat3::IDENTITY)?;
+                let s = full()?.score(DMat3::IDENTITY)?;
                 cands[0].full_score = Some(s);
                 s
             }

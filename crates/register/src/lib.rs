@@ -20,6 +20,9 @@
 //!   area 1; [`frame::Similarity`]); results are mapped back to the target's frame.
 //! - Regularizers are area-weighted means over faces, so the paper's weights do not depend
 //!   on the face count ([`config::RegisterConfig`]).
+//! - The geometry terms and the Jacobian regularizers compute their value and hand-derived
+//!   gradient on the host and enter the graph as one node each ([`host_term`]); Burn's
+//!   autodiff chains them with the Poisson op's backward.
 //!
 //! Typical use:
 //! ```no_run
@@ -37,6 +40,7 @@ pub mod correspond;
 pub mod error;
 pub mod eval;
 pub mod frame;
+pub mod host_term;
 pub mod loss;
 pub mod monitor;
 pub mod multires;
@@ -50,6 +54,7 @@ pub mod tensor;
 
 pub use config::{DeformKind, RegisterConfig};
 pub use error::{RegisterError, Result};
+pub use host_term::{HostTermBackend, HostValue, host_term};
 pub use loss::Loss;
 pub use op::{PoissonBackend, poisson_solve};
 pub use poisson::PoissonSolver;

@@ -3,13 +3,13 @@
 //!
 //! Every term is computed in the *unit frame* (see [`crate::frame::Similarity`]): both
 //! meshes are centred and scaled to total area 1, so weights do not depend on the input
-//! units. Non-differentiable parts (nearest neighbours, closest points, rasterization) are
-//! evaluated on the host and enter the graph as constants; distances and normals are Burn
-//! expressions of the vertex positions, so gradients flow into them.
+//! units. Matches (nearest neighbours, closest points, rasterization) are constants between
+//! refreshes; each term's value and its gradient in the vertex positions are computed on the
+//! host in one pass and enter the graph as one node ([`crate::host_term`]).
 
 use std::sync::Mutex;
 
-use burn::tensor::{Int, Tensor, TensorData};
+use burn::tensor::Tensor;
 use glam::DVec3;
 use rayon::prelude::*;
 use stablescore_mesh::bvh::{Bvh, closest_point_triangle};
@@ -17,6 +17,7 @@ use stablescore_mesh::knn::PointKnn;
 use stablescore_render::{BACKGROUND, Camera, rasterize};
 
 use crate::config::ChamferMetric;
+use crate::host_term::{HostValue, host_term};
 use crate::tensor;
 
 /// A loss term on the current deformed source vertices `phi` (`[n, 3]`, unit frame of the
@@ -28,14 +29,23 @@ pub trait Loss: Send {
     fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1>;
 }
 
-/// Per-row Euclidean length of `[m, 3]` differences under `metric`, averaged: `[1]`.
-fn mean_distance(diff: Tensor<2>, metric: ChamferMetric, eps: f64) -> Tensor<1> {
-    let d2 = diff.powi_scalar(2).sum_dim(1); // [m, 1]
-    let per = match metric {
-        ChamferMetric::Squared => d2,
-        ChamferMetric::L2 => d2.add_scalar(eps * eps).sqrt().sub_scalar(eps),
-    };
-    per.mean()
+/// `rho(|d|)` of one difference under `metric`, and its gradient in `d`.
+fn rho(d: DVec3, metric: ChamferMetric, eps: f64) -> (f64, DVec3) {
+    match metric {
+        ChamferMetric::Squared => (d.length_squared(), 2.0 * d),
+        ChamferMetric::L2 => {
+            let r = (d.length_squared() + eps * eps).sqrt();
+            (r - eps, if r > 0.0 { d / r } else { DVec3::ZERO })
+        }
+    }
+}
+
+/// `1/m sum_j rho(|d_j|)` of `m` differences and its gradient in each `d_j`.
+fn mean_rho(diffs: &[DVec3], metric: ChamferMetric, eps: f64) -> (f64, Vec<DVec3>) {
+    let inv = 1.0 / diffs.len().max(1) as f64;
+    let per: Vec<(f64, DVec3)> = diffs.par_iter().map(|&d| rho(d, metric, eps)).collect();
+    let value = per.iter().map(|p| p.0).sum::<f64>() * inv;
+    (value, per.into_iter().map(|p| p.1 * inv).collect())
 }
 
 /// A cached value that remembers the iteration it was built at.
@@ -94,8 +104,6 @@ pub struct ChamferLoss {
     /// For the surface variant of the target -> source direction: the faces of the source
     /// and the faces around each source vertex.
     source_faces: Option<FacesAround>,
-    /// Cached constant tensor of the target points (device-specific, built lazily).
-    target_tensor: Mutex<Option<Tensor<2>>>,
     /// Closest target points and nearest source vertices of the last refresh.
     matches: Mutex<Option<ChamferMatches>>,
 }
@@ -103,23 +111,14 @@ pub struct ChamferLoss {
 /// Source faces and the faces around each source vertex.
 type FacesAround = (Vec<[u32; 3]>, Vec<Vec<u32>>);
 
-/// Host-side matches of one refresh (constants of the graph).
+/// Host-side matches of one refresh (constants of the term).
 struct ChamferMatches {
     built_at: usize,
-    /// Closest target surface point of each deformed source vertex, `[n, 3]`.
-    closest: Tensor<2>,
-    /// Nearest deformed source vertex of each target point, `[m]` (vertex variant), or the
-    /// corners `[m]` x 3 and barycentrics `[m, 3]` of its closest point on the deformed
-    /// source surface (surface variant).
-    nearest: SourceMatch,
-}
-
-// Burn tensor handles are large (~256 bytes); one value exists per refresh, so size is moot.
-#[allow(clippy::large_enum_variant)]
-#[derive(Clone)]
-enum SourceMatch {
-    Vertex(Tensor<1, Int>),
-    Surface(Box<([Tensor<1, Int>; 3], [Tensor<2>; 3])>),
+    /// Closest target surface point of each deformed source vertex.
+    closest: Vec<DVec3>,
+    /// Per target point: the corners and barycentrics of its closest point on the deformed
+    /// source (the nearest vertex `[i, i, i]`, `[1, 0, 0]` in the vertex variant).
+    nearest: Vec<([u32; 3], [f64; 3])>,
 }
 
 impl ChamferLoss {
@@ -141,7 +140,6 @@ impl ChamferLoss {
             eps,
             refresh_every: refresh_every.max(1),
             source_faces: None,
-            target_tensor: Mutex::new(None),
             matches: Mutex::new(None),
         })
     }
@@ -162,92 +160,85 @@ impl ChamferLoss {
         self
     }
 
-    fn compute_matches(&self, phi: &Tensor<2>, iter: usize) -> ChamferMatches {
-        let host = tensor::to_points(phi);
+    fn compute_matches(&self, host: &[DVec3], iter: usize) -> ChamferMatches {
         let closest: Vec<DVec3> = self
             .target_bvh
-            .closest_points(&host)
+            .closest_points(host)
             .iter()
             .map(|h| h.point)
             .collect();
-        let knn = PointKnn::new(&host).expect("deformed vertices are finite and non-empty");
+        let knn = PointKnn::new(host).expect("deformed vertices are finite and non-empty");
         let nn: Vec<u32> = knn
             .nearest_many(&self.target_points)
             .iter()
             .map(|&(i, _)| i as u32)
             .collect();
         let nearest = match &self.source_faces {
-            None => SourceMatch::Vertex(tensor::indices(&nn, &phi.device())),
-            Some((faces, around)) => {
-                let hits: Vec<([u32; 3], [f64; 3])> = nn
-                    .par_iter()
-                    .zip(self.target_points.par_iter())
-                    .map(|(&i, &q)| {
-                        let mut best = ([i, i, i], [1.0, 0.0, 0.0]);
-                        let mut best_d = (host[i as usize] - q).length_squared();
-                        for &fi in &around[i as usize] {
-                            let t = faces[fi as usize];
-                            let [a, b, c] = t.map(|k| host[k as usize]);
-                            let (p, bary) = closest_point_triangle(q, a, b, c);
-                            let d = (p - q).length_squared();
-                            if d < best_d {
-                                best_d = d;
-                                best = (t, bary);
-                            }
+            None => nn.iter().map(|&i| ([i, i, i], [1.0, 0.0, 0.0])).collect(),
+            Some((faces, around)) => nn
+                .par_iter()
+                .zip(self.target_points.par_iter())
+                .map(|(&i, &q)| {
+                    let mut best = ([i, i, i], [1.0, 0.0, 0.0]);
+                    let mut best_d = (host[i as usize] - q).length_squared();
+                    for &fi in &around[i as usize] {
+                        let t = faces[fi as usize];
+                        let [a, b, c] = t.map(|k| host[k as usize]);
+                        let (p, bary) = closest_point_triangle(q, a, b, c);
+                        let d = (p - q).length_squared();
+                        if d < best_d {
+                            best_d = d;
+                            best = (t, bary);
                         }
-                        best
-                    })
-                    .collect();
-                let corner = |k: usize| -> Vec<u32> { hits.iter().map(|h| h.0[k]).collect() };
-                let weight = |k: usize| -> Tensor<2> {
-                    let w: Vec<f64> = hits.iter().map(|h| h.1[k]).collect();
-                    tensor::floats(&w, [hits.len(), 1], &phi.device())
-                };
-                SourceMatch::Surface(Box::new((
-                    [
-                        tensor::indices(&corner(0), &phi.device()),
-                        tensor::indices(&corner(1), &phi.device()),
-                        tensor::indices(&corner(2), &phi.device()),
-                    ],
-                    [weight(0), weight(1), weight(2)],
-                )))
-            }
+                    }
+                    best
+                })
+                .collect(),
         };
         ChamferMatches {
             built_at: iter,
-            closest: tensor::points(&closest, &phi.device()),
+            closest,
             nearest,
         }
+    }
+
+    /// Both directions' values and gradients at the host positions `phi` (matches
+    /// refreshed when stale): `(source -> target, target -> source)`.
+    fn host_directions(&self, phi: &[DVec3], iter: usize) -> (HostValue, HostValue) {
+        let mut m = self.matches.lock().expect("chamfer cache poisoned");
+        let c = refreshed(&mut m, iter, self.refresh_every, || {
+            self.compute_matches(phi, iter)
+        });
+        let to_closest: Vec<DVec3> = phi.iter().zip(&c.closest).map(|(p, q)| *p - *q).collect();
+        let (a, grad_a) = mean_rho(&to_closest, self.metric, self.eps);
+        let point = |(t, w): &([u32; 3], [f64; 3])| {
+            phi[t[0] as usize] * w[0] + phi[t[1] as usize] * w[1] + phi[t[2] as usize] * w[2]
+        };
+        let to_target: Vec<DVec3> = c
+            .nearest
+            .iter()
+            .zip(&self.target_points)
+            .map(|(m, q)| point(m) - *q)
+            .collect();
+        let (b, per_point) = mean_rho(&to_target, self.metric, self.eps);
+        // The barycentric gather's adjoint: each target point's gradient goes to its corners.
+        let mut grad_b = vec![DVec3::ZERO; phi.len()];
+        for ((t, w), g) in c.nearest.iter().zip(&per_point) {
+            for k in 0..3 {
+                grad_b[t[k] as usize] += *g * w[k];
+            }
+        }
+        (
+            HostValue::of_points(a, &grad_a),
+            HostValue::of_points(b, &grad_b),
+        )
     }
 
     /// Both directions separately, `(source -> target, target -> source)`, at iteration
     /// `iter` (matches are refreshed when stale).
     pub fn directions(&self, phi: &Tensor<2>, iter: usize) -> (Tensor<1>, Tensor<1>) {
-        let (closest, nearest) = {
-            let mut m = self.matches.lock().expect("chamfer cache poisoned");
-            let c = refreshed(&mut m, iter, self.refresh_every, || {
-                self.compute_matches(phi, iter)
-            });
-            (c.closest.clone(), c.nearest.clone())
-        };
-        let to_target = mean_distance(phi.clone() - closest, self.metric, self.eps);
-        let q = {
-            let mut cache = self.target_tensor.lock().expect("chamfer cache poisoned");
-            cache
-                .get_or_insert_with(|| tensor::points(&self.target_points, &phi.device()))
-                .clone()
-        };
-        let gathered = match nearest {
-            SourceMatch::Vertex(idx) => phi.clone().select(0, idx),
-            SourceMatch::Surface(m) => {
-                let ([c0, c1, c2], [w0, w1, w2]) = *m;
-                phi.clone().select(0, c0) * w0
-                    + phi.clone().select(0, c1) * w1
-                    + phi.clone().select(0, c2) * w2
-            }
-        };
-        let to_source = mean_distance(gathered - q, self.metric, self.eps);
-        (to_target, to_source)
+        let (a, b) = self.host_directions(&tensor::to_points(phi), iter);
+        (host_term(phi, a), host_term(phi, b))
     }
 }
 
@@ -257,8 +248,14 @@ impl Loss for ChamferLoss {
     }
 
     fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1> {
-        let (a, b) = self.directions(phi, iter);
-        a + b
+        let (a, b) = self.host_directions(&tensor::to_points(phi), iter);
+        // One node for both directions.
+        let gradient = a.gradient.iter().zip(b.gradient.iter()).map(|(x, y)| x + y);
+        let sum = HostValue {
+            value: a.value + b.value,
+            gradient: std::sync::Arc::new(gradient.collect()),
+        };
+        host_term(phi, sum)
     }
 }
 
@@ -267,13 +264,12 @@ impl Loss for ChamferLoss {
 /// normal there.
 struct NormalPixels {
     built_at: usize,
-    /// Distinct visible source faces: corner index tensors `[u]`.
-    corners: [Tensor<1, Int>; 3],
-    /// Per pixel: index into the distinct faces `[p]`.
-    pixel_face: Tensor<1, Int>,
-    /// Per pixel target normal `[p, 3]`.
-    target_normal: Tensor<2>,
-    n_pixels: usize,
+    /// Distinct visible source faces (their corners).
+    faces: Vec<[u32; 3]>,
+    /// Per pixel: index into `faces`.
+    pixel_face: Vec<u32>,
+    /// Per pixel target normal.
+    target_normal: Vec<DVec3>,
 }
 
 /// Rendered-normal term: under fixed cameras shared with the target,
@@ -284,8 +280,8 @@ struct NormalPixels {
 ///
 /// over the `P` pixels where both the deformed source and the target are visible, with
 /// `f_p` the visible source face (rasterized without gradient every `refresh_every`
-/// iterations), `n_src(f)` its unit normal `normalize((p1-p0) x (p2-p0))` computed in Burn
-/// from `phi` (so the loss is differentiable in the vertices), and `n_tgt(p)` the target's
+/// iterations), `n_src(f)` its unit normal `normalize((p1-p0) x (p2-p0))` of `phi` (the
+/// gradient flows through it), and `n_tgt(p)` the target's
 /// interpolated vertex normal (a constant).
 pub struct NormalLoss {
     cameras: Vec<Camera>,
@@ -337,14 +333,18 @@ impl NormalLoss {
         }
     }
 
-    fn refresh(&self, phi: &Tensor<2>, iter: usize) -> NormalPixels {
-        let host = tensor::to_points(phi);
+    fn refresh(&self, host: &[DVec3], iter: usize) -> NormalPixels {
+        // The views rasterize in parallel; their pixels are then gathered in view order.
+        let rasters: Vec<_> = self
+            .cameras
+            .par_iter()
+            .map(|cam| rasterize(host, &self.faces, cam))
+            .collect();
         let mut face_slot = vec![u32::MAX; self.faces.len()];
         let mut distinct: Vec<u32> = Vec::new();
         let mut pixel_face = Vec::new();
-        let mut target_normal: Vec<f32> = Vec::new();
-        for (cam, tgt) in self.cameras.iter().zip(&self.target) {
-            let r = rasterize(&host, &self.faces, cam);
+        let mut target_normal: Vec<DVec3> = Vec::new();
+        for (r, tgt) in rasters.iter().zip(&self.target) {
             for (i, &f) in r.face.iter().enumerate() {
                 let (true, Some(n)) = (f != BACKGROUND, tgt[i]) else {
                     continue;
@@ -355,37 +355,60 @@ impl NormalLoss {
                     distinct.push(f);
                 }
                 pixel_face.push(*slot);
-                target_normal.extend_from_slice(&n);
+                target_normal.push(DVec3::new(n[0] as f64, n[1] as f64, n[2] as f64));
             }
         }
-        let corner = |k: usize| -> Vec<u32> {
-            distinct
-                .iter()
-                .map(|&f| self.faces[f as usize][k])
-                .collect()
-        };
-        let n_pixels = pixel_face.len();
         NormalPixels {
             built_at: iter,
-            corners: [
-                tensor::indices(&corner(0), &phi.device()),
-                tensor::indices(&corner(1), &phi.device()),
-                tensor::indices(&corner(2), &phi.device()),
-            ],
-            pixel_face: tensor::indices(&pixel_face, &phi.device()),
-            target_normal: Tensor::<2>::from_data(
-                TensorData::new(target_normal, [n_pixels, 3]),
-                &phi.device(),
-            ),
-            n_pixels,
+            faces: distinct.iter().map(|&f| self.faces[f as usize]).collect(),
+            pixel_face,
+            target_normal,
         }
+    }
+
+    /// `L_normal` at the host positions `phi` and its gradient. With `e1 = p1 - p0`,
+    /// `e2 = p2 - p0`, `n = e1 x e2`, `u = n / |n|` and `g = dL/du` (the signs of the
+    /// pixels' residuals over `P`): `dL/dn = (g - u (u . g)) / |n|`, `dL/de1 = e2 x dL/dn`,
+    /// `dL/de2 = dL/dn x e1`.
+    fn value_and_gradient(px: &NormalPixels, phi: &[DVec3]) -> HostValue {
+        let n_pixels = px.pixel_face.len();
+        let geometry: Vec<(DVec3, DVec3, DVec3, f64)> = px
+            .faces
+            .par_iter()
+            .map(|t| {
+                let [p0, p1, p2] = t.map(|k| phi[k as usize]);
+                let (e1, e2) = (p1 - p0, p2 - p0);
+                let n = e1.cross(e2);
+                let len = (n.length_squared() + 1e-20).sqrt();
+                (e1, e2, n / len, len)
+            })
+            .collect();
+        let inv = 1.0 / n_pixels as f64;
+        let mut value = 0.0;
+        let mut g_unit = vec![DVec3::ZERO; px.faces.len()];
+        for (&f, t) in px.pixel_face.iter().zip(&px.target_normal) {
+            let r = geometry[f as usize].2 - *t;
+            value += r.x.abs() + r.y.abs() + r.z.abs();
+            // d|r|/dr = sign(r), 0 at the kink (as Burn's abs).
+            let sign = |x: f64| if x == 0.0 { 0.0 } else { x.signum() };
+            g_unit[f as usize] += DVec3::new(sign(r.x), sign(r.y), sign(r.z)) * inv;
+        }
+        let mut grad = vec![DVec3::ZERO; phi.len()];
+        for ((t, &(e1, e2, u, len)), g) in px.faces.iter().zip(&geometry).zip(&g_unit) {
+            let gn = (*g - u * u.dot(*g)) / len;
+            let (g1, g2) = (e2.cross(gn), gn.cross(e1));
+            grad[t[0] as usize] -= g1 + g2;
+            grad[t[1] as usize] += g1;
+            grad[t[2] as usize] += g2;
+        }
+        HostValue::of_points(value * inv, &grad)
     }
 
     /// Number of pixels in the current refresh (0 before the first call).
     pub fn n_pixels(&self) -> usize {
         self.cache
             .lock()
-            .map(|c| c.as_ref().map_or(0, |p| p.n_pixels))
+            .map(|c| c.as_ref().map_or(0, |p| p.pixel_face.len()))
             .unwrap_or(0)
     }
 }
@@ -396,23 +419,14 @@ impl Loss for NormalLoss {
     }
 
     fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1> {
+        let host = tensor::to_points(phi);
         let mut cache = self.cache.lock().expect("normal cache poisoned");
         let px = refreshed(&mut cache, iter, self.refresh_every, || {
-            self.refresh(phi, iter)
+            self.refresh(&host, iter)
         });
-        if px.n_pixels == 0 {
+        if px.pixel_face.is_empty() {
             return Tensor::<1>::zeros([1], &phi.device());
         }
-        let p0 = phi.clone().select(0, px.corners[0].clone());
-        let p1 = phi.clone().select(0, px.corners[1].clone());
-        let p2 = phi.clone().select(0, px.corners[2].clone());
-        let n = (p1 - p0.clone()).cross(p2 - p0, 1);
-        let len = n.clone().powi_scalar(2).sum_dim(1).add_scalar(1e-20).sqrt();
-        let n = n / len;
-        let per_pixel = n.select(0, px.pixel_face.clone());
-        (per_pixel - px.target_normal.clone())
-            .abs()
-            .sum_dim(1)
-            .mean()
+        host_term(phi, Self::value_and_gradient(px, &host))
     }
 }

@@ -42,7 +42,7 @@ fn to_host<B: Backend>(t: FloatTensor<B>) -> Vec<f64> {
 }
 
 /// Uploads host f64 values as a float primitive of the given dtype.
-fn from_host<B: Backend>(
+pub(crate) fn from_host<B: Backend>(
     values: Vec<f64>,
     shape: Vec<usize>,
     dtype: DType,

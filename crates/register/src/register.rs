@@ -474,12 +474,11 @@ impl Registrar {
                 }
             }
             DeformKind::Jacobian => {
-                let area_w = area_weights(&self.solver, device);
-                let nf = self.source_f.len();
+                let area_w = Arc::new(area_weights(&self.solver));
                 let norm = cfg.regularizer_norm;
                 push(
                     Weight::IdentityDecay,
-                    Box::new(IdentityTerm::new(nf, area_w.clone(), norm, device)),
+                    Box::new(IdentityTerm::new(area_w.clone(), norm)),
                 );
                 if cfg.lambda_shear > 0.0 {
                     let shear = ShearTerm::new(area_w.clone(), norm, cfg.rotation_refresh_every);
@@ -491,7 +490,6 @@ impl Registrar {
                         &self.source_v,
                         area_w,
                         cfg.rotation_refresh_every,
-                        device,
                     );
                     push(Weight::Constant(cfg.lambda_arap), Box::new(arap));
                 }
@@ -613,11 +611,14 @@ impl Registrar {
             }
             let t = Instant::now();
             let jac = model.jacobians.as_ref().map(|j| j.val());
+            let jac_host: Option<Vec<f64>> =
+                jac.as_ref().map(|j| j.to_data().iter::<f64>().collect());
             let disp = model.displacements.as_ref().map(|d| d.val());
             let state = DeformedState {
                 phi: &phi,
                 phi_host: &phi_host,
                 jacobians: jac.as_ref(),
+                jacobians_host: jac_host.as_deref(),
                 displacements: disp.as_ref(),
             };
             for wr in &mut regularizers {

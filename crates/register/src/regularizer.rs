@@ -14,8 +14,10 @@ use stablescore_mesh::linalg::closest_rotation;
 use stablescore_mesh::ops;
 
 use crate::config::RegularizerNorm;
+use crate::host_term::{HostValue, host_term};
 use crate::poisson::PoissonSolver;
 use crate::tensor;
+use std::sync::Arc;
 
 /// What a regularizer sees of the current deformation.
 pub struct DeformedState<'a> {
@@ -25,6 +27,8 @@ pub struct DeformedState<'a> {
     pub phi_host: &'a [DVec3],
     /// `J~`, `[F, 3, 3]` (NJF deformation).
     pub jacobians: Option<&'a Tensor<3>>,
+    /// Host copy of `J~`, row-major `9 F` (NJF deformation).
+    pub jacobians_host: Option<&'a [f64]>,
     /// `D`, `[N, 3]` (per-vertex deformation).
     pub displacements: Option<&'a Tensor<2>>,
 }
@@ -36,44 +40,63 @@ pub trait Regularizer: Send {
     fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1>;
 }
 
-/// `sum_f w_f rho(d_f)` for per-face 3x3 residuals `d` (`[F, 3, 3]`) and area weights `w`.
-pub fn area_weighted_norm(d: Tensor<3>, area_w: &Tensor<1>, norm: RegularizerNorm) -> Tensor<1> {
-    let nf = d.dims()[0];
-    let sq = d.powi_scalar(2).sum_dim(2).sum_dim(1).reshape([nf]);
-    let per_face = match norm {
-        RegularizerNorm::Frobenius => sq.add_scalar(1e-12).sqrt(),
-        RegularizerNorm::Squared => sq,
-    };
-    (per_face * area_w.clone()).sum()
+/// `E = sum_f w_f rho(d_f)` for per-face 3x3 residuals `d_f = J_f - X_f` (row-major `9 F`,
+/// `X` constant) and area weights `w`, with its gradient in `J`: `2 w_f d_f` (squared) or
+/// `w_f d_f / |d_f|` (Frobenius, `|d| = sqrt(|d|^2 + 1e-12)`).
+pub fn area_weighted_norm(
+    jac: &[f64],
+    reference: impl Fn(usize) -> [f64; 9] + Sync,
+    area_w: &[f64],
+    norm: RegularizerNorm,
+) -> HostValue {
+    let per: Vec<(f64, [f64; 9])> = jac
+        .par_chunks_exact(9)
+        .zip(area_w.par_iter())
+        .enumerate()
+        .map(|(f, (j, &w))| {
+            let x = reference(f);
+            let d: [f64; 9] = std::array::from_fn(|k| j[k] - x[k]);
+            let sq: f64 = d.iter().map(|v| v * v).sum();
+            match norm {
+                RegularizerNorm::Squared => (w * sq, d.map(|v| 2.0 * w * v)),
+                RegularizerNorm::Frobenius => {
+                    let r = (sq + 1e-12).sqrt();
+                    (w * r, d.map(|v| w * v / r))
+                }
+            }
+        })
+        .collect();
+    let value = per.iter().map(|p| p.0).sum();
+    HostValue {
+        value,
+        gradient: Arc::new(per.into_iter().flat_map(|p| p.1).collect()),
+    }
 }
 
-/// Area weights `|t_f| / A` of the solver's faces (sum 1), `[F]`.
-pub fn area_weights(solver: &PoissonSolver, device: &Device) -> Tensor<1> {
+/// Area weights `|t_f| / A` of the solver's faces (sum 1).
+pub fn area_weights(solver: &PoissonSolver) -> Vec<f64> {
     let total = solver.total_area();
-    let w: Vec<f64> = solver.face_areas().iter().map(|a| a / total).collect();
-    tensor::floats(&w, [w.len()], device)
+    solver.face_areas().iter().map(|a| a / total).collect()
 }
 
-fn jacobians<'a>(state: &'a DeformedState, what: &str) -> &'a Tensor<3> {
-    state
-        .jacobians
-        .unwrap_or_else(|| panic!("the {what} term is built for the NJF deformation only"))
+fn jacobians<'a>(state: &'a DeformedState, what: &str) -> (&'a Tensor<3>, &'a [f64]) {
+    match (state.jacobians, state.jacobians_host) {
+        (Some(t), Some(h)) => (t, h),
+        _ => panic!("the {what} term is built for the NJF deformation only"),
+    }
 }
+
+const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
 
 /// Identity term `L_id = sum_f |t_f|/A rho(J~_f - I)` (its weight decays over the run).
 pub struct IdentityTerm {
-    eye: Tensor<3>,
-    area_w: Tensor<1>,
+    area_w: Arc<Vec<f64>>,
     norm: RegularizerNorm,
 }
 
 impl IdentityTerm {
-    pub fn new(n_faces: usize, area_w: Tensor<1>, norm: RegularizerNorm, device: &Device) -> Self {
-        Self {
-            eye: tensor::identity_jacobians(n_faces, device),
-            area_w,
-            norm,
-        }
+    pub fn new(area_w: Arc<Vec<f64>>, norm: RegularizerNorm) -> Self {
+        Self { area_w, norm }
     }
 }
 
@@ -82,8 +105,9 @@ impl Regularizer for IdentityTerm {
         "identity"
     }
     fn loss(&mut self, state: &DeformedState, _iter: usize) -> Tensor<1> {
-        let jac = jacobians(state, "identity");
-        area_weighted_norm(jac.clone() - self.eye.clone(), &self.area_w, self.norm)
+        let (jac, host) = jacobians(state, "identity");
+        let term = area_weighted_norm(host, |_| IDENTITY, &self.area_w, self.norm);
+        host_term(jac, term)
     }
 }
 
@@ -94,14 +118,15 @@ impl Regularizer for IdentityTerm {
 /// that of `||J - R*||` with `R*` fixed. It moves slowly, so it is recomputed every
 /// `refresh_every` iterations.
 pub struct ShearTerm {
-    area_w: Tensor<1>,
+    area_w: Arc<Vec<f64>>,
     norm: RegularizerNorm,
     refresh_every: usize,
-    rotations: Option<Tensor<3>>,
+    /// `R_f` row-major, `9 F`.
+    rotations: Option<Vec<f64>>,
 }
 
 impl ShearTerm {
-    pub fn new(area_w: Tensor<1>, norm: RegularizerNorm, refresh_every: usize) -> Self {
+    pub fn new(area_w: Arc<Vec<f64>>, norm: RegularizerNorm, refresh_every: usize) -> Self {
         Self {
             area_w,
             norm,
@@ -110,19 +135,16 @@ impl ShearTerm {
         }
     }
 
-    /// `R_f` of every row-major 3x3 in `jac`, as a tensor.
-    fn closest_rotations(jac: &Tensor<3>) -> Tensor<3> {
-        let jh: Vec<f64> = jac.to_data().iter::<f64>().collect();
-        let rot: Vec<f64> = jh
-            .par_chunks_exact(9)
+    /// `R_f` of every row-major 3x3 in `jac`.
+    fn closest_rotations(jac: &[f64]) -> Vec<f64> {
+        jac.par_chunks_exact(9)
             .flat_map_iter(|m| {
                 // Row-major J[c][k] -> glam column-major, and back (transpose).
                 let mm =
                     DMat3::from_cols_array(&[m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8]]);
                 closest_rotation(mm).transpose().to_cols_array()
             })
-            .collect();
-        tensor::mat3s(&rot, &jac.device())
+            .collect()
     }
 }
 
@@ -131,12 +153,13 @@ impl Regularizer for ShearTerm {
         "shear"
     }
     fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1> {
-        let jac = jacobians(state, "shear");
+        let (jac, host) = jacobians(state, "shear");
         if self.rotations.is_none() || iter.is_multiple_of(self.refresh_every) {
-            self.rotations = Some(Self::closest_rotations(jac));
+            self.rotations = Some(Self::closest_rotations(host));
         }
-        let rot = self.rotations.clone().expect("just computed");
-        area_weighted_norm(jac.clone() - rot, &self.area_w, self.norm)
+        let rot = self.rotations.as_deref().expect("just computed");
+        let at = |f: usize| -> [f64; 9] { std::array::from_fn(|k| rot[9 * f + k]) };
+        host_term(jac, area_weighted_norm(host, at, &self.area_w, self.norm))
     }
 }
 
@@ -234,107 +257,94 @@ impl Regularizer for UniformLaplacian {
 /// L_arap = sum_f |t_f|/A || D_f - R_f P_f ||_F^2,   D_f = sum_{i in f} phi_i (grad phi_i)^T
 /// ```
 ///
-/// `D_f` is the deformation gradient of `phi` on face `f` (a Burn expression), `P_f = I -
+/// `D_f` is the deformation gradient of `phi` on face `f` (linear in `phi`), `P_f = I -
 /// n_f n_f^T` the source tangent projector and `R_f` the closest rotation of `D_f + n'_f
 /// n_f^T` (`n'_f` the deformed unit normal), computed on the host without gradient every
 /// `refresh_every` iterations. The paper's regularizers act on `J~`, which the Poisson
 /// solve only approximates; this one penalises the distortion the mesh actually undergoes,
 /// so tangential sliding costs energy.
 pub struct RealizedArap {
-    corners: [Tensor<1, Int>; 3],
-    grads: [Tensor<3>; 3],
     faces: Vec<[u32; 3]>,
     hat: Vec<[DVec3; 3]>,
     normals: Vec<DVec3>,
-    area_w: Tensor<1>,
+    area_w: Arc<Vec<f64>>,
     refresh_every: usize,
-    /// `R_f P_f` of the last refresh, `[F, 3, 3]`.
-    target: Option<Tensor<3>>,
+    /// `R_f P_f` of the last refresh.
+    target: Option<Vec<DMat3>>,
 }
 
 impl RealizedArap {
     pub fn new(
         solver: &PoissonSolver,
         source_v: &[DVec3],
-        area_w: Tensor<1>,
+        area_w: Arc<Vec<f64>>,
         refresh_every: usize,
-        device: &Device,
     ) -> Self {
         let faces = solver.faces().to_vec();
-        let nf = faces.len();
-        let hat = solver.face_gradients().to_vec();
-        let corner = |k: usize| {
-            let c: Vec<u32> = faces.iter().map(|t| t[k]).collect();
-            tensor::indices(&c, device)
-        };
-        let grad = |k: usize| {
-            let d: Vec<f64> = hat.iter().flat_map(|g| g[k].to_array()).collect();
-            tensor::floats(&d, [nf, 1, 3], device)
-        };
         Self {
-            corners: [corner(0), corner(1), corner(2)],
-            grads: [grad(0), grad(1), grad(2)],
             normals: ops::face_normals(source_v, &faces),
+            hat: solver.face_gradients().to_vec(),
             faces,
-            hat,
             area_w,
             refresh_every: refresh_every.max(1),
             target: None,
         }
     }
 
-    /// The energy at `phi`; the rotations are recomputed when `refresh` (or on first use).
-    pub fn value(&mut self, phi: &Tensor<2>, phi_host: &[DVec3], refresh: bool) -> Tensor<1> {
-        let nf = self.faces.len();
-        let mut d: Option<Tensor<3>> = None;
+    /// `D_f = sum_k p_k g_k^T` (column `j` is `d phi / d x_j = sum_k p_k g_k[j]`).
+    fn deformation_gradient(&self, phi: &[DVec3], f: usize) -> DMat3 {
+        let t = self.faces[f];
+        let mut df = DMat3::ZERO;
         for k in 0..3 {
-            let pk: Tensor<3> = phi
-                .clone()
-                .select(0, self.corners[k].clone())
-                .unsqueeze_dim(2);
-            let term = pk * self.grads[k].clone();
-            d = Some(match d {
-                None => term,
-                Some(acc) => acc + term,
-            });
+            let p = phi[t[k] as usize];
+            let g = self.hat[f][k];
+            df += DMat3::from_cols(p * g.x, p * g.y, p * g.z);
         }
-        let d = d.expect("three corners");
-        if refresh || self.target.is_none() {
-            self.target = Some(self.rotations(phi_host, &phi.device()));
-        }
-        let target = self.target.clone().expect("just computed");
-        let sq = (d - target)
-            .powi_scalar(2)
-            .sum_dim(2)
-            .sum_dim(1)
-            .reshape([nf]);
-        (sq * self.area_w.clone()).sum()
+        df
     }
 
-    /// `R_f P_f` per face for the deformed positions `phi_host` (host, no gradient).
-    fn rotations(&self, phi_host: &[DVec3], device: &Device) -> Tensor<3> {
-        let deformed_normals = ops::face_normals(phi_host, &self.faces);
-        let targets: Vec<f64> = (0..self.faces.len())
+    /// The energy at `phi` and its gradient; the rotations are recomputed when `refresh`
+    /// (or on first use). With `G_f = 2 w_f (D_f - R_f P_f)`, `dE/dp_k = G_f g_k`.
+    pub fn value(&mut self, phi_host: &[DVec3], refresh: bool) -> HostValue {
+        if refresh || self.target.is_none() {
+            self.target = Some(self.rotations(phi_host));
+        }
+        let target = self.target.as_deref().expect("just computed");
+        let per: Vec<(f64, DMat3)> = (0..self.faces.len())
             .into_par_iter()
-            .flat_map_iter(|f| {
-                let t = self.faces[f];
-                let mut df = DMat3::ZERO;
-                for k in 0..3 {
-                    let p = phi_host[t[k] as usize];
-                    let g = self.hat[f][k];
-                    // Column j of D is d phi / d x_j = sum_k p_k g_k[j].
-                    df += DMat3::from_cols(p * g.x, p * g.y, p * g.z);
-                }
+            .map(|f| {
+                let d = self.deformation_gradient(phi_host, f) - target[f];
+                let w = self.area_w[f];
+                let sq = d.x_axis.length_squared()
+                    + d.y_axis.length_squared()
+                    + d.z_axis.length_squared();
+                (w * sq, d * (2.0 * w))
+            })
+            .collect();
+        let mut grad = vec![DVec3::ZERO; phi_host.len()];
+        for (f, (_, g)) in per.iter().enumerate() {
+            for k in 0..3 {
+                grad[self.faces[f][k] as usize] += *g * self.hat[f][k];
+            }
+        }
+        HostValue::of_points(per.iter().map(|p| p.0).sum(), &grad)
+    }
+
+    /// `R_f P_f` per face for the deformed positions `phi_host`.
+    fn rotations(&self, phi_host: &[DVec3]) -> Vec<DMat3> {
+        let deformed_normals = ops::face_normals(phi_host, &self.faces);
+        (0..self.faces.len())
+            .into_par_iter()
+            .map(|f| {
+                let df = self.deformation_gradient(phi_host, f);
                 let n = self.normals[f];
                 let n2 = deformed_normals[f];
                 let full = df + DMat3::from_cols(n2 * n.x, n2 * n.y, n2 * n.z);
                 let r = closest_rotation(full);
                 let proj = DMat3::IDENTITY - DMat3::from_cols(n * n.x, n * n.y, n * n.z);
-                // Row-major [c][k] for the tensor: transpose of glam's column-major.
-                (r * proj).transpose().to_cols_array()
+                r * proj
             })
-            .collect();
-        tensor::mat3s(&targets, device)
+            .collect()
     }
 }
 
@@ -344,7 +354,7 @@ impl Regularizer for RealizedArap {
     }
     fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1> {
         let refresh = iter.is_multiple_of(self.refresh_every);
-        self.value(state.phi, state.phi_host, refresh)
+        host_term(state.phi, self.value(state.phi_host, refresh))
     }
 }
 
@@ -354,9 +364,7 @@ mod tests {
     use crate::tensor;
 
     fn arap_value(phi_host: &[DVec3], arap: &mut RealizedArap) -> f64 {
-        let device = Device::flex();
-        let phi = tensor::points(phi_host, &device);
-        arap.value(&phi, phi_host, true).into_scalar::<f64>()
+        arap.value(phi_host, true).value
     }
 
     #[test]
@@ -407,8 +415,7 @@ mod tests {
     fn realized_arap_vanishes_on_rigid_motion_and_measures_stretch() {
         let (v, f) = crate::shapes::icosphere(2);
         let solver = PoissonSolver::new(&v, &f, "sphere").unwrap();
-        let device = Device::flex();
-        let mut arap = RealizedArap::new(&solver, &v, area_weights(&solver, &device), 8, &device);
+        let mut arap = RealizedArap::new(&solver, &v, Arc::new(area_weights(&solver)), 8);
         let r = DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 0.5).normalize(), 1.1);
         let moved: Vec<DVec3> = v
             .iter()
@@ -428,7 +435,7 @@ mod tests {
         let (v, f) = crate::shapes::grid(1, 1);
         let solver = PoissonSolver::new(&v, &f, "grid").unwrap();
         let device = Device::flex();
-        let w = area_weights(&solver, &device);
+        let w = Arc::new(area_weights(&solver));
         let r = DMat3::from_rotation_z(0.3);
         let mut m: Vec<f64> = (DMat3::IDENTITY * 2.0).transpose().to_cols_array().to_vec();
         m.extend(r.transpose().to_cols_array());
@@ -438,9 +445,10 @@ mod tests {
             phi: &phi,
             phi_host: &v,
             jacobians: Some(&jac),
+            jacobians_host: Some(&m),
             displacements: None,
         };
-        let mut id = IdentityTerm::new(2, w.clone(), RegularizerNorm::Squared, &device);
+        let mut id = IdentityTerm::new(w.clone(), RegularizerNorm::Squared);
         let rd = r - DMat3::IDENTITY;
         let expect = 0.5 * 3.0 + 0.5 * stablescore_mesh::linalg::frobenius(&rd).powi(2);
         let got = id.loss(&state, 0).into_scalar::<f64>();
@@ -448,5 +456,68 @@ mod tests {
         let mut shear = ShearTerm::new(w, RegularizerNorm::Frobenius, 4);
         let got = shear.loss(&state, 0).into_scalar::<f64>();
         assert!((got - 0.5 * 3f64.sqrt()).abs() < 1e-5, "{got}");
+    }
+
+    /// Central differences of `f` along a fixed pseudo-random direction against the
+    /// directional derivative of its gradient.
+    fn check_gradient(f: impl Fn(&[f64]) -> HostValue, x: &[f64], what: &str) {
+        let dir: Vec<f64> = (0..x.len()).map(|i| (i as f64 * 0.77).sin()).collect();
+        let g = f(x).gradient;
+        let analytic: f64 = g.iter().zip(&dir).map(|(a, b)| a * b).sum();
+        let h = 1e-5;
+        let at = |s: f64| {
+            let y: Vec<f64> = x.iter().zip(&dir).map(|(a, d)| a + s * d).collect();
+            f(&y).value
+        };
+        let fd = (at(h) - at(-h)) / (2.0 * h);
+        assert!(fd.abs() > 1e-6, "{what}: vacuous (fd {fd})");
+        assert!(
+            (fd - analytic).abs() < 1e-5 * fd.abs().max(1.0),
+            "{what}: fd {fd} vs analytic {analytic}"
+        );
+    }
+
+    #[test]
+    fn jacobian_terms_and_arap_gradients_match_finite_differences() {
+        let (v, f) = crate::shapes::icosphere(1);
+        let solver = PoissonSolver::new(&v, &f, "sphere").unwrap();
+        let w = Arc::new(area_weights(&solver));
+        let nf = f.len();
+        let jac: Vec<f64> = (0..9 * nf)
+            .map(|i| IDENTITY[i % 9] + 0.3 * (i as f64 * 1.7).sin())
+            .collect();
+        for norm in [RegularizerNorm::Squared, RegularizerNorm::Frobenius] {
+            check_gradient(
+                |j| area_weighted_norm(j, |_| IDENTITY, &w, norm),
+                &jac,
+                &format!("identity {norm:?}"),
+            );
+            // The shear term's rotations are constants between refreshes.
+            let rot = ShearTerm::closest_rotations(&jac);
+            let at = |f: usize| -> [f64; 9] { std::array::from_fn(|k| rot[9 * f + k]) };
+            check_gradient(
+                |j| area_weighted_norm(j, at, &w, norm),
+                &jac,
+                &format!("shear {norm:?}"),
+            );
+        }
+        let moved: Vec<DVec3> = v
+            .iter()
+            .map(|p| DVec3::new(1.3 * p.x + 0.2 * p.y * p.y, 0.8 * p.y, p.z + 0.1 * p.x))
+            .collect();
+        let mut arap = RealizedArap::new(&solver, &v, w.clone(), 8);
+        arap.value(&moved, true);
+        let flat: Vec<f64> = moved.iter().flat_map(|p| p.to_array()).collect();
+        let points = |x: &[f64]| -> Vec<DVec3> {
+            x.chunks_exact(3)
+                .map(|c| DVec3::new(c[0], c[1], c[2]))
+                .collect()
+        };
+        let cell = std::sync::Mutex::new(arap);
+        check_gradient(
+            |x| cell.lock().unwrap().value(&points(x), false),
+            &flat,
+            "arap",
+        );
     }
 }

@@ -252,7 +252,6 @@ impl Job<'_> {
             &r.source_rasters,
             &targets,
             cfg.max_pixels_per_view,
-            &self.device,
         )?;
         Ok(Guide {
             loss: Box::new(loss),

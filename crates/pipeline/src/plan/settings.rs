@@ -193,8 +193,8 @@ pub struct OrientationSearch {
     pub coarse_match_size: usize,
     /// Candidates re-scored with the full rig.
     pub keep: usize,
-    /// Turns about the vertical axis tried around the best candidate, degrees (one round
-    /// after the other, each around the best so far).
+    /// Turns about the vertical axis tried around the best candidate, degrees, two at a
+    /// time (a pair is scored in parallel around the best so far, then the next pair).
     pub refine_yaw_deg: Vec<f64>,
     /// Refinement turns are scored on the coarse rig (cheap) instead of the full one.
     pub refine_coarse: bool,

@@ -100,7 +100,7 @@ fn setup() -> Setup {
 fn loss_vanishes_at_the_described_deformation_and_not_elsewhere() {
     let device = Device::flex();
     let (v, f, cams, rasters, targets) = setup();
-    let loss = FlowLoss::new(&v, &f, &cams, &rasters, &targets, 100_000, &device).unwrap();
+    let loss = FlowLoss::new(&v, &f, &cams, &rasters, &targets, 100_000).unwrap();
     assert_eq!(loss.pixels_per_view().len(), 3);
     assert!(loss.pixels_per_view().iter().all(|&n| n > 200));
     let moved: Vec<DVec3> = v.iter().map(|&p| deform(p)).collect();
@@ -115,7 +115,7 @@ fn loss_vanishes_at_the_described_deformation_and_not_elsewhere() {
         "loss at rest should be clearly positive: {at_rest}"
     );
     // Subsampling keeps the value (regular subsample of a smooth residual).
-    let sub = FlowLoss::new(&v, &f, &cams, &rasters, &targets, 100, &device).unwrap();
+    let sub = FlowLoss::new(&v, &f, &cams, &rasters, &targets, 100).unwrap();
     assert!(sub.pixels_per_view().iter().all(|&n| n <= 100));
     let at_rest_sub = sub.loss(&tensor(&v, &device), 0).into_scalar::<f64>();
     assert!(
@@ -129,8 +129,8 @@ fn gradient_matches_finite_differences() {
     let plain = Device::flex();
     let device = Device::flex().autodiff();
     let (v, f, cams, rasters, targets) = setup();
-    let loss = FlowLoss::new(&v, &f, &cams, &rasters, &targets, 100_000, &device).unwrap();
-    let loss_plain = FlowLoss::new(&v, &f, &cams, &rasters, &targets, 100_000, &plain).unwrap();
+    let loss = FlowLoss::new(&v, &f, &cams, &rasters, &targets, 100_000).unwrap();
+    let loss_plain = FlowLoss::new(&v, &f, &cams, &rasters, &targets, 100_000).unwrap();
     // Evaluate half-way, where no residual is near the kink of |.|.
     let x0: Vec<DVec3> = v.iter().map(|&p| p.lerp(deform(p), 0.5)).collect();
     let x = tensor(&x0, &device).require_grad();
