@@ -98,6 +98,8 @@ struct FlowPixel {
     view: u32,
     goal: [f64; 2],
     weight: f64,
+    /// The corners' entries in [`FlowLoss::projected`] (one per vertex and view).
+    projected: [u32; 3],
 }
 
 /// Flow loss over a set of views (see the module docs). Evaluated on the host with its
@@ -105,6 +107,8 @@ struct FlowPixel {
 pub struct FlowLoss {
     views: Vec<ViewProjection>,
     pixels: Vec<FlowPixel>,
+    /// The `(vertex, view)` pairs the pixels' corners use, each projected once per call.
+    projected: Vec<(u32, u32)>,
     pixels_per_view: Vec<usize>,
 }
 
@@ -176,6 +180,7 @@ impl FlowLoss {
                     view: k,
                     goal,
                     weight: tgt.weight[p] as f64 / wsum,
+                    projected: [0; 3],
                 });
             }
             views.push(view);
@@ -186,12 +191,22 @@ impl FlowLoss {
             "flow loss: no confident flow pixel in any view (the 2D model found no matches)"
         );
         let per_view = 1.0 / views.len() as f64;
+        let mut slot: std::collections::HashMap<(u32, u32), u32> = Default::default();
+        let mut projected = Vec::new();
         for px in &mut pixels {
             px.weight *= per_view;
+            for c in 0..3 {
+                let key = (px.corners[c], px.view);
+                px.projected[c] = *slot.entry(key).or_insert_with(|| {
+                    projected.push(key);
+                    projected.len() as u32 - 1
+                });
+            }
         }
         Ok(Self {
             views,
             pixels,
+            projected,
             pixels_per_view,
         })
     }
@@ -202,30 +217,38 @@ impl FlowLoss {
     fn value_and_gradient(&self, phi: &[DVec3]) -> stablescore_register::HostValue {
         use rayon::prelude::*;
         let sign = |x: f64| if x == 0.0 { 0.0 } else { x.signum() };
-        let per: Vec<(f64, [DVec3; 3])> = self
+        // Each used (vertex, view) projected once, with its Jacobian.
+        let proj: Vec<([f64; 2], [DVec3; 2])> = self
+            .projected
+            .par_iter()
+            .map(|&(v, k)| self.views[k as usize].project(phi[v as usize]))
+            .collect();
+        // Per pixel: its value and d/d(projection) of each corner, w b_k sign(r).
+        let per: Vec<(f64, [f64; 2])> = self
             .pixels
             .par_iter()
             .map(|px| {
-                let view = &self.views[px.view as usize];
                 let mut r = [-px.goal[0], -px.goal[1]];
-                let mut jac = [[DVec3::ZERO; 2]; 3];
                 for c in 0..3 {
-                    let (q, j) = view.project(phi[px.corners[c] as usize]);
+                    let q = proj[px.projected[c] as usize].0;
                     r[0] += px.bary[c] * q[0];
                     r[1] += px.bary[c] * q[1];
-                    jac[c] = j;
                 }
-                let (sx, sy) = (sign(r[0]) * px.weight, sign(r[1]) * px.weight);
                 let value = px.weight * (r[0].abs() + r[1].abs());
-                let g = std::array::from_fn(|c| (jac[c][0] * sx + jac[c][1] * sy) * px.bary[c]);
-                (value, g)
+                (value, [sign(r[0]) * px.weight, sign(r[1]) * px.weight])
             })
             .collect();
-        let mut grad = vec![DVec3::ZERO; phi.len()];
+        let mut g_proj = vec![[0.0f64; 2]; proj.len()];
         for (px, (_, g)) in self.pixels.iter().zip(&per) {
             for c in 0..3 {
-                grad[px.corners[c] as usize] += g[c];
+                let e = &mut g_proj[px.projected[c] as usize];
+                e[0] += g[0] * px.bary[c];
+                e[1] += g[1] * px.bary[c];
             }
+        }
+        let mut grad = vec![DVec3::ZERO; phi.len()];
+        for ((&(v, _), (_, j)), g) in self.projected.iter().zip(&proj).zip(&g_proj) {
+            grad[v as usize] += j[0] * g[0] + j[1] * g[1];
         }
         let value = per.iter().map(|p| p.0).sum();
         stablescore_register::HostValue::of_points(value, &grad)

@@ -241,6 +241,51 @@ impl<'a> Scorer<'a> {
     /// The share of source foreground pixels whose flow onto the target turned by `r^T`
     /// passes the multi-view consensus.
     fn score(&self, r: DMat3) -> anyhow::Result<f64> {
+        Ok(self.score_many(&[r])?[0])
+    }
+
+    /// [`Scorer::score`] of every rotation in `rs`. The turned target seen by a camera is
+    /// the target seen by that camera turned back, so a view two candidates share (the
+    /// quarter yaws of a rig at quarter azimuths, the yaw steps about a vertical long axis)
+    /// is rendered and embedded once; the views are embedded in two parallel halves and the
+    /// candidates matched in parallel. (An RGB model's shading is not checked to be
+    /// camera-relative: its candidates render the turned target as they are.)
+    fn score_many(&self, rs: &[DMat3]) -> anyhow::Result<Vec<f64>> {
+        if self.model.config.image_kind == stablescore_infer::ImageKind::Rgb {
+            return rs.par_iter().map(|&r| self.score_turned(r)).collect();
+        }
+        let (unique, slots) = shared_views(&self.cameras, rs);
+        let half = unique.len().div_ceil(2);
+        let embed = |cams: &[stablescore_render::Camera]| -> anyhow::Result<_> {
+            let t = render_views(&self.tgt.v, &self.tgt.f, cams);
+            let views_only: Vec<&ViewImage> = t.iter().map(|x| &x.1).collect();
+            let grids = embedding_grids(
+                self.model,
+                &views_only,
+                self.flow.match_size,
+                self.flow.batch,
+                self.device,
+            )?;
+            Ok((t, grids))
+        };
+        let (first, second) = rayon::join(|| embed(&unique[..half]), || embed(&unique[half..]));
+        let (mut views, mut grids) = first?;
+        let (v2, g2) = second?;
+        views.extend(v2);
+        grids.extend(g2);
+        rs.par_iter()
+            .zip(&slots)
+            .map(|(r, row)| {
+                let tv: Vec<&(Raster, ViewImage)> = row.iter().map(|&k| &views[k]).collect();
+                let tg: Vec<&stablescore_infer::EmbeddingMap> =
+                    row.iter().map(|&k| &grids[k]).collect();
+                Ok(self.consistency(*r, &tv, &tg))
+            })
+            .collect()
+    }
+
+    /// One candidate rendered as the turned target itself (any image kind).
+    fn score_turned(&self, r: DMat3) -> anyhow::Result<f64> {
         let rt = r.transpose();
         let turned = Mesh {
             v: self.tgt.v.iter().map(|p| rt * *p).collect(),
@@ -260,31 +305,81 @@ impl<'a> Scorer<'a> {
             self.flow.batch,
             self.device,
         )?;
+        let tv: Vec<&(Raster, ViewImage)> = t.iter().collect();
+        let tg: Vec<&stablescore_infer::EmbeddingMap> = tgt_grids.iter().collect();
+        Ok(self.consistency(r, &tv, &tg))
+    }
+
+    /// The consensus share of the flows from the source's views onto the turned target's
+    /// (`tv`: its rasters and images, `tg`: their embeddings, one per camera).
+    fn consistency(
+        &self,
+        r: DMat3,
+        tv: &[&(Raster, ViewImage)],
+        tg: &[&stablescore_infer::EmbeddingMap],
+    ) -> f64 {
+        let rt = r.transpose();
+        let turned_v: Vec<DVec3> = self.tgt.v.iter().map(|p| rt * *p).collect();
         let flows: Vec<_> = self
             .src_grids
             .iter()
-            .zip(&tgt_grids)
-            .zip(self.src_views.iter().zip(&t))
-            .map(|((gs, gt), (s, (_, tv)))| {
+            .zip(tg)
+            .zip(self.src_views.iter().zip(tv))
+            .map(|((gs, gt), (s, (_, t)))| {
                 let m = match_grids_on(self.device, gs, gt, &self.flow.filter);
                 flow_from_matches(
                     &m,
                     (gt.width, gt.height),
                     (s.width, s.height, &s.mask),
-                    (tv.width, tv.height),
+                    (t.width, t.height),
                 )
             })
             .collect();
-        let tgt_r: Vec<Raster> = t.into_iter().map(|x| x.0).collect();
+        let tgt_r: Vec<Raster> = tv.iter().map(|x| x.0.clone()).collect();
         let keep = multiview_consensus(
             ViewedMesh::new(&self.src_rasters, &self.src_v, &self.src_f),
-            ViewedMesh::new(&tgt_r, &turned.v, &turned.f),
+            ViewedMesh::new(&tgt_r, &turned_v, &self.tgt.f),
             &flows,
             self.consensus,
         );
         let kept: usize = keep.iter().flatten().filter(|k| **k).count();
-        Ok(kept as f64 / self.fg.max(1) as f64)
+        kept as f64 / self.fg.max(1) as f64
     }
+}
+
+/// The cameras that see the target as every rotation of `rs` turns it (`r^T` about the
+/// origin), each once: camera `k` of rotation `r` is `cameras[k]` turned by `r`
+/// (world -> camera `view * r^T`, centre `r * eye`). Returns the distinct cameras and, per
+/// rotation, the index of each of its views among them.
+fn shared_views(
+    cameras: &[stablescore_render::Camera],
+    rs: &[DMat3],
+) -> (Vec<stablescore_render::Camera>, Vec<Vec<usize>>) {
+    let mut unique: Vec<stablescore_render::Camera> = Vec::new();
+    let slots = rs
+        .iter()
+        .map(|r| {
+            let back = glam::DMat4::from_mat3(r.transpose());
+            cameras
+                .iter()
+                .map(|cam| {
+                    let view = cam.view * back;
+                    match unique.iter().position(|c| c.view.abs_diff_eq(view, 1e-9)) {
+                        Some(k) => k,
+                        None => {
+                            unique.push(stablescore_render::Camera {
+                                eye: *r * cam.eye,
+                                view,
+                                ..cam.clone()
+                            });
+                            unique.len() - 1
+                        }
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    (unique, slots)
 }
 
 /// Area-weighted principal variances (decreasing) and axes (columns) of a unit-frame mesh.
@@ -410,13 +505,14 @@ pub fn search_orientation(
     };
     // Candidates are scored in parallel (each renders, embeds and matches on its own).
     let score_coarse = |cands: &mut Vec<OrientationCandidate>| -> anyhow::Result<()> {
-        cands
-            .par_iter_mut()
-            .filter(|c| c.coarse_score.is_none())
-            .try_for_each(|c| -> anyhow::Result<()> {
-                c.coarse_score = Some(coarse.score(from_rows(c.rotation))?);
-                Ok(())
-            })
+        let todo: Vec<usize> = (0..cands.len())
+            .filter(|&i| cands[i].coarse_score.is_none())
+            .collect();
+        let rs: Vec<DMat3> = todo.iter().map(|&i| from_rows(cands[i].rotation)).collect();
+        for (i, s) in todo.into_iter().zip(coarse.score_many(&rs)?) {
+            cands[i].coarse_score = Some(s);
+        }
+        Ok(())
     };
     // Best score among candidates more than 30 degrees from `r` (`key` picks the score).
     let rival = |cands: &[OrientationCandidate],
@@ -501,11 +597,8 @@ pub fn search_orientation(
                 let rotations: Vec<(usize, DMat3)> = std::iter::once((0, DMat3::IDENTITY))
                     .chain(close.iter().map(|&i| (i, from_rows(cands[i].rotation))))
                     .collect();
-                let full = full()?;
-                let scores: Vec<f64> = rotations
-                    .par_iter()
-                    .map(|(_, r)| full.score(*r))
-                    .collect::<anyhow::Result<_>>()?;
+                let rs: Vec<DMat3> = rotations.iter().map(|x| x.1).collect();
+                let scores = full()?.score_many(&rs)?;
                 let f0 = scores[0];
                 full_id = Some(f0);
                 for (&(i, _), &f) in rotations.iter().zip(&scores) {
@@ -599,10 +692,8 @@ pub fn search_orientation(
                 })
                 .collect();
             let scorer = if on_full { full()? } else { &coarse };
-            let scores: Vec<f64> = added
-                .par_iter()
-                .map(|(_, r)| scorer.score(*r))
-                .collect::<anyhow::Result<_>>()?;
+            let rs: Vec<DMat3> = added.iter().map(|x| x.1).collect();
+            let scores = scorer.score_many(&rs)?;
             for (&(i, _), s) in added.iter().zip(scores) {
                 if on_full {
                     cands[i].full_score = Some(s);
@@ -638,13 +729,13 @@ pub fn search_orientation(
             picked.push(i);
         }
     }
-    let full_scorer = full()?;
-    let scores: Vec<(usize, f64)> = picked
-        .par_iter()
-        .filter(|&&i| cands[i].full_score.is_none())
-        .map(|&i| Ok((i, full_scorer.score(from_rows(cands[i].rotation))?)))
-        .collect::<anyhow::Result<_>>()?;
-    for (i, s) in scores {
+    let todo: Vec<usize> = picked
+        .iter()
+        .copied()
+        .filter(|&i| cands[i].full_score.is_none())
+        .collect();
+    let rs: Vec<DMat3> = todo.iter().map(|&i| from_rows(cands[i].rotation)).collect();
+    for (i, s) in todo.into_iter().zip(full()?.score_many(&rs)?) {
         cands[i].full_score = Some(s);
     }
     if !search.refine_coarse {
@@ -726,5 +817,79 @@ mod tests {
             .fold(f64::INFINITY, f64::min);
         assert!(best < 1e-6, "{best}");
         assert!(cands.iter().all(|r| (r.determinant() - 1.0).abs() < 1e-9));
+    }
+
+    #[test]
+    fn quarter_yaws_share_the_views_of_a_quarter_rig() {
+        let cfg = stablescore_render::RigConfig {
+            width: 16,
+            height: 16,
+            ..Default::default()
+        };
+        let views = [(0.0, 0.0), (90.0, 0.0), (180.0, 0.0), (270.0, 0.0)];
+        let rig = stablescore_render::ViewRig::orbit(&views, DVec3::ZERO, 1.0, &cfg).unwrap();
+        let pi = std::f64::consts::PI;
+        let yaws: Vec<DMat3> = (0..4)
+            .map(|k| DMat3::from_rotation_y(k as f64 * pi / 2.0))
+            .collect();
+        let (unique, slots) = shared_views(&rig.cameras, &yaws);
+        assert_eq!(unique.len(), 4, "4 yaws x 4 views are 4 distinct cameras");
+        assert_eq!(slots[0], vec![0, 1, 2, 3]);
+        // Each yaw sees the same cameras in another order.
+        for row in &slots {
+            let mut sorted = row.clone();
+            sorted.sort();
+            assert_eq!(sorted, vec![0, 1, 2, 3]);
+        }
+        // A turned camera sees the mesh as the original camera sees the turned mesh.
+        let p = DVec3::new(0.3, -0.2, 0.1);
+        let r = yaws[1];
+        let turned_cam = &unique[slots[1][2]];
+        let a = turned_cam.project(p);
+        let b = rig.cameras[2].project(r.transpose() * p);
+        let d = (a.x - b.x).abs() + (a.y - b.y).abs() + (a.depth - b.depth).abs();
+        assert!(d < 1e-9, "{a:?} vs {b:?}");
+        // A turn off the yaw axis shares nothing.
+        let tilt = DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 0.5).normalize(), 0.7);
+        let (unique, _) = shared_views(&rig.cameras, &[DMat3::IDENTITY, tilt]);
+        assert_eq!(unique.len(), 8);
+    }
+
+    #[test]
+    fn shared_views_score_as_the_turned_target_does() {
+        let device = Device::flex();
+        let model = stablescore_infer::model::load_default_model(&device).unwrap();
+        let (v, f) = stablescore_mesh::ops::primitives::icosphere(3);
+        let shape = |s: DVec3| Mesh::new(v.iter().map(|p| *p * s).collect(), f.clone());
+        let src = shape(DVec3::new(0.4, 1.0, 0.25));
+        let tgt = shape(DVec3::new(0.45, 1.0, 0.3));
+        let cfg = Plan::shipped();
+        let search = OrientationSearch::default();
+        let scorer = Scorer::new(
+            &src,
+            &tgt,
+            &model,
+            &cfg,
+            &search.coarse_views,
+            64,
+            32,
+            &search.consensus,
+            &device,
+        )
+        .unwrap();
+        let pi = std::f64::consts::PI;
+        let rs = [
+            DMat3::IDENTITY,
+            DMat3::from_rotation_y(pi / 2.0),
+            DMat3::from_rotation_y(pi),
+            DMat3::from_rotation_x(pi),
+            DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 0.5).normalize(), 0.7),
+        ];
+        let shared = scorer.score_many(&rs).unwrap();
+        for (r, s) in rs.iter().zip(&shared) {
+            let own = scorer.score_turned(*r).unwrap();
+            assert!((own - s).abs() < 1e-6, "{own} vs {s}");
+        }
+        assert!(shared[0] > 0.0, "identity keeps some pixels: {}", shared[0]);
     }
 }
