@@ -258,14 +258,7 @@ impl<'a> Scorer<'a> {
         let half = unique.len().div_ceil(2);
         let embed = |cams: &[stablescore_render::Camera]| -> anyhow::Result<_> {
             let t = render_views(&self.tgt.v, &self.tgt.f, cams);
-            let views_only: Vec<&ViewImage> = t.iter().map(|x| &x.1).collect();
-            let grids = embedding_grids(
-                self.model,
-                &views_only,
-                self.flow.match_size,
-                self.flow.batch,
-                self.device,
-            )?;
+            let grids = self.embed(&t)?;
             Ok((t, grids))
         };
         let (first, second) = rayon::join(|| embed(&unique[..half]), || embed(&unique[half..]));
@@ -284,6 +277,21 @@ impl<'a> Scorer<'a> {
             .collect()
     }
 
+    /// The 2D model's embeddings of the target views `t`, at the rig's matching size.
+    fn embed(
+        &self,
+        t: &[(Raster, ViewImage)],
+    ) -> anyhow::Result<Vec<stablescore_infer::EmbeddingMap>> {
+        let views_only: Vec<&ViewImage> = t.iter().map(|x| &x.1).collect();
+        embedding_grids(
+            self.model,
+            &views_only,
+            self.flow.match_size,
+            self.flow.batch,
+            self.device,
+        )
+    }
+
     /// One candidate rendered as the turned target itself (any image kind).
     fn score_turned(&self, r: DMat3) -> anyhow::Result<f64> {
         let rt = r.transpose();
@@ -297,14 +305,7 @@ impl<'a> Scorer<'a> {
                 x.1 = img;
             }
         }
-        let views_only: Vec<&ViewImage> = t.iter().map(|x| &x.1).collect();
-        let tgt_grids = embedding_grids(
-            self.model,
-            &views_only,
-            self.flow.match_size,
-            self.flow.batch,
-            self.device,
-        )?;
+        let tgt_grids = self.embed(&t)?;
         let tv: Vec<&(Raster, ViewImage)> = t.iter().collect();
         let tg: Vec<&stablescore_infer::EmbeddingMap> = tgt_grids.iter().collect();
         Ok(self.consistency(r, &tv, &tg))
