@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use glam::{DMat3, DVec3};
 use stablescore_data_gen::pairs::PairsIndex;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::geodesic::SurfacePoint;
@@ -45,6 +46,10 @@ pub enum Variant {
     /// Oracle diagnostic: the semantic flow computed from the ground-truth map instead of
     /// the 2D model (the registration's ceiling with perfect 2D matches).
     FlowOracle,
+    /// Oracle diagnostic: the target turned beforehand by the rigid fit of the ground truth
+    /// (onto the source: Kabsch over the true pairs, both centred) and no orientation stage
+    /// (what the plan makes of the right orientation).
+    FlowOrientOracle,
     /// Semantic flow without the geodesic consistency filter (every match kept; the
     /// shipped default drops the matches that break the geodesic distances to the
     /// consistent majority and re-matches those cells).
@@ -142,6 +147,7 @@ fn variant_plan(plan: &Plan, v: Variant) -> Plan {
             ..p
         },
         Variant::FlowOrient => p.with(Stage::Orient(OrientationSearch::default())),
+        Variant::FlowOrientOracle => p.without(StageKind::Orient),
         Variant::FlowSpectral => spectral(p),
         Variant::NoneSpectral => spectral(geometry_only(p)),
         Variant::FlowNogeo => {
@@ -342,6 +348,36 @@ fn truth_landmarks(
 }
 
 /// The error of a forward map against the truth.
+/// The target turned about its centroid of the true points by the rotation that best
+/// carries them onto their source points (Kabsch: the closest rotation to
+/// `sum (s_i - s) (t_i - t)^T`), so that it faces like the source. Geodesic distances, and
+/// so the score, are unchanged.
+fn target_facing_source(source: &Mesh, target: &Mesh, truth: &Truth) -> Mesh {
+    let pairs: Vec<(DVec3, DVec3)> = match truth {
+        Truth::Dense(gt) => gt
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| (source.v[i], target.v[t as usize]))
+            .collect(),
+        Truth::Sparse(p) => p
+            .iter()
+            .map(|&(s, t)| (source.v[s as usize], target.v[t as usize]))
+            .collect(),
+    };
+    let n = pairs.len().max(1) as f64;
+    let cs = pairs.iter().map(|p| p.0).sum::<DVec3>() / n;
+    let ct = pairs.iter().map(|p| p.1).sum::<DVec3>() / n;
+    let h = pairs.iter().fold(DMat3::ZERO, |h, (s, t)| {
+        let (a, b) = (*s - cs, *t - ct);
+        h + DMat3::from_cols(a * b.x, a * b.y, a * b.z)
+    });
+    let r = stablescore_mesh::linalg::closest_rotation(h);
+    Mesh {
+        v: target.v.iter().map(|p| ct + r * (*p - ct)).collect(),
+        ..target.clone()
+    }
+}
+
 fn score(target: &Mesh, forward: &[SurfacePoint], truth: &Truth) -> anyhow::Result<EvalSummary> {
     Ok(match truth {
         Truth::Dense(gt) => summarize(&geodesic_errors(&target.v, &target.f, forward, gt)?),
@@ -403,18 +439,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     'outer: for pair in &pairs {
-        let (source, target, truth) = pair.load()?;
+        let (source, loaded_target, truth) = pair.load()?;
         let tier = pair.tier.clone();
-        let oracle_map = match &truth {
-            Truth::Dense(gt) => Some(std::sync::Arc::new(
-                OracleMap::from_vertex_map(&source, &target, gt)
-                    .with_context(|| pair.name.clone())?,
-            )),
-            Truth::Sparse(pairs) => Some(std::sync::Arc::new(
-                OracleMap::from_vertex_pairs(&source, &target, pairs)
-                    .with_context(|| pair.name.clone())?,
-            )),
+        let oracle_of = |target: &Mesh| -> anyhow::Result<_> {
+            Ok(Some(std::sync::Arc::new(
+                match &truth {
+                    Truth::Dense(gt) => OracleMap::from_vertex_map(&source, target, gt),
+                    Truth::Sparse(pairs) => OracleMap::from_vertex_pairs(&source, target, pairs),
+                }
+                .with_context(|| pair.name.clone())?,
+            )))
         };
+        let loaded_oracle = oracle_of(&loaded_target)?;
         let counts: Vec<Option<usize>> = if args.landmarks.is_empty() {
             vec![None]
         } else {
@@ -426,6 +462,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .flat_map(|v| counts.iter().map(move |c| (v, *c)))
         {
             let vplan = variant_plan(&plan, variant);
+            let (target, oracle_map) = match variant {
+                Variant::FlowOrientOracle => {
+                    let t = target_facing_source(&source, &loaded_target, &truth);
+                    let o = oracle_of(&t)?;
+                    (t, o)
+                }
+                _ => (loaded_target.clone(), loaded_oracle.clone()),
+            };
             let landmarks = match (count, &truth) {
                 (Some(n), Truth::Dense(gt)) if n > 0 => Some(truth_landmarks(
                     &source,
@@ -642,4 +686,43 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         stablescore_mesh::io::atomic_write(p, serde_json::to_string_pretty(&j)?.as_bytes())?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_true_rigid_fit_turns_the_target_back_to_face_the_source() {
+        // A stretched sphere turned by 130 degrees about a tilted axis and moved: with the
+        // dense identity truth, or a sparse subset of it, the turned-back target is the
+        // source, moved.
+        let (v, f) = stablescore_mesh::ops::primitives::icosphere(2);
+        let source = Mesh::new(
+            v.iter().map(|p| *p * DVec3::new(0.4, 1.0, 0.2)).collect(),
+            f,
+        );
+        let r = DMat3::from_axis_angle(DVec3::new(0.3, 1.0, -0.2).normalize(), 130f64.to_radians());
+        let shift = DVec3::new(2.0, -1.0, 0.5);
+        let target = Mesh {
+            v: source.v.iter().map(|p| r * *p + shift).collect(),
+            ..source.clone()
+        };
+        let n = source.v.len() as u32;
+        let c = source.v.iter().sum::<DVec3>() / source.v.len() as f64;
+        for truth in [
+            Truth::Dense((0..n).collect()),
+            Truth::Sparse((0..n).step_by(7).map(|i| (i, i)).collect()),
+        ] {
+            let back = target_facing_source(&source, &target, &truth);
+            let ct = back.v.iter().sum::<DVec3>() / back.v.len() as f64;
+            let worst = back
+                .v
+                .iter()
+                .zip(&source.v)
+                .map(|(b, s)| ((*b - ct) - (*s - c)).length())
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-9, "largest offset {worst}");
+        }
+    }
 }

@@ -11,7 +11,7 @@ use stablescore_infer::model::{LoadedModel, load_default_model};
 pub enum Backend {
     /// burn-flex: Burn's pure-Rust CPU backend (the default, fastest on CPU).
     Flex,
-    /// burn-ndarray (CPU).
+    /// burn-ndarray (CPU; needs the `ndarray` build feature).
     Ndarray,
     /// burn-wgpu (GPU; needs the `wgpu` build feature).
     Wgpu,
@@ -22,7 +22,12 @@ pub enum Backend {
 pub fn device(b: Backend) -> anyhow::Result<Device> {
     match b {
         Backend::Flex => Ok(Device::flex()),
+        #[cfg(feature = "ndarray")]
         Backend::Ndarray => Ok(Device::ndarray()),
+        #[cfg(not(feature = "ndarray"))]
+        Backend::Ndarray => anyhow::bail!(
+            "this binary was built without the ndarray backend: rebuild with `cargo build --release --features ndarray`"
+        ),
         #[cfg(feature = "wgpu")]
         Backend::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
         #[cfg(not(feature = "wgpu"))]

@@ -61,7 +61,7 @@ impl HostValue {
 
 /// Backend extension providing host terms. The default body is shared by every concrete
 /// backend (the input only lends its device and dtype); `Autodiff` adds the backward step.
-#[backend_extension(Flex, NdArray, Cube: cfg(feature = "wgpu"), Autodiff)]
+#[backend_extension(Flex, NdArray: cfg(feature = "ndarray"), Cube: cfg(feature = "wgpu"), Autodiff)]
 pub trait HostTermBackend: Backend {
     /// `[E]` for the input `x` whose value and gradient the host computed.
     fn host_term(x: FloatTensor<Self>, term: HostValue) -> FloatTensor<Self> {
@@ -70,6 +70,7 @@ pub trait HostTermBackend: Backend {
 }
 
 impl HostTermBackend for burn::backend::Flex {}
+#[cfg(feature = "ndarray")]
 impl HostTermBackend for burn::backend::NdArray {}
 #[cfg(feature = "wgpu")]
 impl HostTermBackend for burn::backend::Cube {}

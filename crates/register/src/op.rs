@@ -84,7 +84,7 @@ fn backward_host<B: Backend>(grad_phi: FloatTensor<B>, solver: &PoissonSolver) -
 
 /// Backend extension providing the Poisson solve. The default body runs on the host and is
 /// shared by every concrete backend; `Autodiff` adds the backward step.
-#[backend_extension(Flex, NdArray, Cube: cfg(feature = "wgpu"), Autodiff)]
+#[backend_extension(Flex, NdArray: cfg(feature = "ndarray"), Cube: cfg(feature = "wgpu"), Autodiff)]
 pub trait PoissonBackend: Backend {
     /// `Phi = L^-1 G^T M vec(J)`, re-centred per component (see [`crate::poisson`]).
     fn poisson_solve(jacobians: FloatTensor<Self>, solver: SharedSolver) -> FloatTensor<Self> {
@@ -93,6 +93,7 @@ pub trait PoissonBackend: Backend {
 }
 
 impl PoissonBackend for burn::backend::Flex {}
+#[cfg(feature = "ndarray")]
 impl PoissonBackend for burn::backend::NdArray {}
 #[cfg(feature = "wgpu")]
 impl PoissonBackend for burn::backend::Cube {}

@@ -13,6 +13,7 @@ pub fn env_usize(name: &str, default: usize) -> usize {
 #[allow(deprecated)]
 pub fn device() -> burn::prelude::Device {
     match std::env::var("BENCH_BACKEND").as_deref() {
+        #[cfg(feature = "ndarray")]
         Ok("ndarray") => burn::prelude::Device::ndarray(),
         _ => burn::prelude::Device::flex(),
     }

@@ -19,7 +19,11 @@ fn fixture() -> PathBuf {
 
 #[allow(deprecated)] // burn-ndarray is deprecated upstream, still supported.
 fn devices() -> Vec<(&'static str, Device)> {
-    vec![("flex", Device::flex()), ("ndarray", Device::ndarray())]
+    #[allow(unused_mut)]
+    let mut d = vec![("flex", Device::flex())];
+    #[cfg(feature = "ndarray")]
+    d.push(("ndarray", Device::ndarray()));
+    d
 }
 
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {

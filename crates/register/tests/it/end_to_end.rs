@@ -99,6 +99,7 @@ fn registers_bent_stretched_cylinder_remeshed() {
 }
 
 #[test]
+#[cfg(feature = "ndarray")]
 #[allow(deprecated)] // Device::ndarray(): burn-ndarray is deprecated upstream, still supported.
 fn flex_and_ndarray_registrations_agree() {
     let (source, target, _) = pair(false);

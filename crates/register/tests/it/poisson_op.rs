@@ -107,9 +107,9 @@ fn gradient_of_linear_functional_matches_finite_differences() {
 fn gradient_of_quadratic_matches_finite_differences() {
     let device = Device::flex().autodiff();
     check_gradient(&device, |phi| phi.powi_scalar(2).sum(), "sum(phi^2)");
-    let device = Device::ndarray().autodiff();
+    #[cfg(feature = "ndarray")]
     check_gradient(
-        &device,
+        &Device::ndarray().autodiff(),
         |phi| phi.powi_scalar(2).sum(),
         "sum(phi^2) ndarray",
     );
@@ -162,6 +162,7 @@ fn deformation_gradients_reproduce_deformed_mesh() {
 }
 
 #[test]
+#[cfg(feature = "ndarray")]
 fn flex_and_ndarray_agree() {
     let (_, f, s) = sphere(1);
     let j0 = perturbed_jacobians(f.len());
