@@ -347,7 +347,6 @@ fn truth_landmarks(
     Ok((l, wrong_name))
 }
 
-/// The error of a forward map against the truth.
 /// The target turned about its centroid of the true points by the rotation that best
 /// carries them onto their source points (Kabsch: the closest rotation to
 /// `sum (s_i - s) (t_i - t)^T`), so that it faces like the source. Geodesic distances, and
@@ -378,6 +377,7 @@ fn target_facing_source(source: &Mesh, target: &Mesh, truth: &Truth) -> Mesh {
     }
 }
 
+/// The error of a forward map against the truth.
 fn score(target: &Mesh, forward: &[SurfacePoint], truth: &Truth) -> anyhow::Result<EvalSummary> {
     Ok(match truth {
         Truth::Dense(gt) => summarize(&geodesic_errors(&target.v, &target.f, forward, gt)?),
