@@ -29,6 +29,7 @@
 
 pub mod assets;
 pub mod character;
+pub mod collection;
 pub mod geodesic_table;
 pub mod model;
 pub mod obj;

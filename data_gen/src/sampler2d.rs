@@ -178,18 +178,7 @@ pub fn random_colors<R: Rng + ?Sized>(rest: &[Vec3], rng: &mut R) -> Vec<Vec3> {
 
 impl<'a> TrainingSampler<'a> {
     pub fn new(model: &'a TemplateModel, config: SamplerConfig) -> Self {
-        let n = model.n_vertices();
-        let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
-        for t in &model.faces {
-            for k in 0..3 {
-                neighbours[t[k] as usize].push(t[(k + 1) % 3]);
-                neighbours[t[k] as usize].push(t[(k + 2) % 3]);
-            }
-        }
-        for nb in neighbours.iter_mut() {
-            nb.sort_unstable();
-            nb.dedup();
-        }
+        let neighbours = vertex_neighbours(model.n_vertices(), &model.faces);
         Self {
             model,
             config,
@@ -207,77 +196,23 @@ impl<'a> TrainingSampler<'a> {
     }
 
     fn draw_camera<R: Rng + ?Sized>(&self, rng: &mut R, center: DVec3, radius: f64) -> Camera {
-        let p = &self.config.camera;
-        let az = 360.0 * rng.random::<f64>();
-        let el = uniform(rng, p.elevation).clamp(-85.0, 85.0);
-        let fov = uniform(rng, p.fov_deg).clamp(5.0, 120.0);
-        let margin = uniform(rng, p.margin).max(0.5);
-        let jitter = DVec3::new(
-            rng.random::<f64>() - 0.5,
-            rng.random::<f64>() - 0.5,
-            rng.random::<f64>() - 0.5,
-        ) * (2.0 * p.center_jitter * radius);
-        let target = center + jitter;
-        let dir = stablescore_render::view_direction(az, el);
-        let dist = margin * radius / (0.5 * fov.to_radians()).sin();
-        let eye = target + dir * dist;
-        let projection = Projection::Perspective {
-            fov_y_deg: fov,
-            near: (dist - 1.5 * radius).max(0.01 * dist),
-            far: dist + 1.5 * radius,
-        };
-        let size = self.config.size;
-        Camera::look_at(eye, target, DVec3::Y, projection, size, size)
-            .expect("camera from a valid prior: elevation within (-90, 90), positive distance")
+        draw_camera(&self.config.camera, self.config.size, rng, center, radius)
     }
 
     fn render(&self, v: &[DVec3], colors: Option<Vec<Vec3>>, cam: Camera) -> View {
-        let f = &self.model.faces;
-        let raster = rasterize(v, f, &cam);
-        let mut normal = normal_map(&raster, v, f, &cam, true);
-        face_camera(&mut normal, &raster);
-        let rgb_img = match colors {
-            Some(c) => {
-                let mut mesh = Mesh::new(v.to_vec(), f.clone());
-                mesh.color = Some(c);
-                rgb(&raster, &mesh, &cam, &Light::default())
-            }
-            None => Vec::new(),
-        };
-        let mask = raster.face.iter().map(|&x| x != BACKGROUND).collect();
-        View {
-            camera: cam,
-            normal,
-            rgb: rgb_img,
-            mask,
-            raster,
-        }
+        render_view(v, &self.model.faces, colors, cam)
     }
 
     /// Where vertex `i` (world `p`) shows up in `view`, if it is visible there.
     fn visible_pixel(&self, view: &View, i: usize, p: DVec3) -> Option<[f32; 2]> {
-        let cam = &view.camera;
-        let q = cam.project(p);
-        let in_view = q.depth > cam.projection.near()
-            && q.depth < cam.projection.far()
-            && cam.contains(q.x, q.y);
-        if !in_view {
-            return None;
-        }
-        let pix = view.raster.index(q.x as u32, q.y as u32);
-        let face = view.raster.face[pix];
-        if face == BACKGROUND {
-            return None;
-        }
-        let eps = self.config.depth_eps_px * q.depth / cam.focal_px();
-        if (q.depth - view.raster.depth[pix] as f64).abs() > eps.max(1e-4) {
-            return None;
-        }
-        let nb = &self.neighbours[i];
-        let touches = self.model.faces[face as usize]
-            .iter()
-            .any(|&c| c as usize == i || nb.binary_search(&c).is_ok());
-        touches.then_some([q.x as f32, q.y as f32])
+        visible_pixel(
+            view,
+            &self.model.faces,
+            &self.neighbours,
+            self.config.depth_eps_px,
+            i,
+            p,
+        )
     }
 
     /// Draw one sample (deterministic in `seed`).
@@ -359,8 +294,115 @@ impl<'a> TrainingSampler<'a> {
     }
 }
 
+/// Sorted 1-ring of every vertex of a mesh with `n` vertices and faces `f` (for the
+/// visibility test).
+pub fn vertex_neighbours(n: usize, f: &[[u32; 3]]) -> Vec<Vec<u32>> {
+    let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for t in f {
+        for k in 0..3 {
+            neighbours[t[k] as usize].push(t[(k + 1) % 3]);
+            neighbours[t[k] as usize].push(t[(k + 2) % 3]);
+        }
+    }
+    for nb in neighbours.iter_mut() {
+        nb.sort_unstable();
+        nb.dedup();
+    }
+    neighbours
+}
+
+/// A camera drawn from `prior` (square `size` images) looking at the sphere
+/// (`center`, `radius`).
+pub fn draw_camera<R: Rng + ?Sized>(
+    prior: &CameraPrior,
+    size: u32,
+    rng: &mut R,
+    center: DVec3,
+    radius: f64,
+) -> Camera {
+    let p = prior;
+    let az = 360.0 * rng.random::<f64>();
+    let el = uniform(rng, p.elevation).clamp(-85.0, 85.0);
+    let fov = uniform(rng, p.fov_deg).clamp(5.0, 120.0);
+    let margin = uniform(rng, p.margin).max(0.5);
+    let jitter = DVec3::new(
+        rng.random::<f64>() - 0.5,
+        rng.random::<f64>() - 0.5,
+        rng.random::<f64>() - 0.5,
+    ) * (2.0 * p.center_jitter * radius);
+    let target = center + jitter;
+    let dir = stablescore_render::view_direction(az, el);
+    let dist = margin * radius / (0.5 * fov.to_radians()).sin();
+    let eye = target + dir * dist;
+    let projection = Projection::Perspective {
+        fov_y_deg: fov,
+        near: (dist - 1.5 * radius).max(0.01 * dist),
+        far: dist + 1.5 * radius,
+    };
+    Camera::look_at(eye, target, DVec3::Y, projection, size, size)
+        .expect("camera from a valid prior: elevation within (-90, 90), positive distance")
+}
+
+/// The normal render (two-sided, camera-facing), the RGB render when `colors` are given,
+/// and the mask of the mesh `(v, f)` seen by `cam`.
+pub fn render_view(v: &[DVec3], f: &[[u32; 3]], colors: Option<Vec<Vec3>>, cam: Camera) -> View {
+    let raster = rasterize(v, f, &cam);
+    let mut normal = normal_map(&raster, v, f, &cam, true);
+    face_camera(&mut normal, &raster);
+    let rgb_img = match colors {
+        Some(c) => {
+            let mut mesh = Mesh::new(v.to_vec(), f.to_vec());
+            mesh.color = Some(c);
+            rgb(&raster, &mesh, &cam, &Light::default())
+        }
+        None => Vec::new(),
+    };
+    let mask = raster.face.iter().map(|&x| x != BACKGROUND).collect();
+    View {
+        camera: cam,
+        normal,
+        rgb: rgb_img,
+        mask,
+        raster,
+    }
+}
+
+/// Where vertex `i` (world `p`) of the mesh with faces `f` and 1-rings `neighbours` shows up
+/// in `view`, if it is visible there: in the image, the face rasterized at its pixel
+/// touching its 1-ring, at a depth within `depth_eps_px` pixel footprints.
+pub fn visible_pixel(
+    view: &View,
+    f: &[[u32; 3]],
+    neighbours: &[Vec<u32>],
+    depth_eps_px: f64,
+    i: usize,
+    p: DVec3,
+) -> Option<[f32; 2]> {
+    let cam = &view.camera;
+    let q = cam.project(p);
+    let in_view =
+        q.depth > cam.projection.near() && q.depth < cam.projection.far() && cam.contains(q.x, q.y);
+    if !in_view {
+        return None;
+    }
+    let pix = view.raster.index(q.x as u32, q.y as u32);
+    let face = view.raster.face[pix];
+    if face == BACKGROUND {
+        return None;
+    }
+    let eps = depth_eps_px * q.depth / cam.focal_px();
+    if (q.depth - view.raster.depth[pix] as f64).abs() > eps.max(1e-4) {
+        return None;
+    }
+    let nb = &neighbours[i];
+    let touches = f[face as usize]
+        .iter()
+        .any(|&c| c as usize == i || nb.binary_search(&c).is_ok());
+    touches.then_some([q.x as f32, q.y as f32])
+}
+
 /// Centre and radius of a sphere containing both vertex sets.
-fn joint_sphere(a: &[DVec3], b: &[DVec3]) -> (DVec3, f64) {
+pub fn joint_sphere(a: &[DVec3], b: &[DVec3]) -> (DVec3, f64) {
     let (lo, hi) = a.iter().chain(b).fold(
         (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN)),
         |(l, h), p| (l.min(*p), h.max(*p)),

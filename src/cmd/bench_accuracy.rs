@@ -80,13 +80,22 @@ fn variant_name(v: Variant) -> String {
 #[derive(clap::Args)]
 pub struct Args {
     /// Folder written by `stablescore gen-pairs` (several folders: repeat the flag).
-    #[arg(long, required_unless_present_any = ["scape", "print_plan"])]
+    #[arg(long, required_unless_present_any = ["scape", "vts_set", "print_plan"])]
     pub pairs: Vec<PathBuf>,
     /// A real-scan set laid out as ../shared/data/scape: `shapes/*.off`, `corres/*.vts`
     /// (1-based template vertex -> mesh vertex lines) and `pairs.txt` (`A B` per line);
     /// scored on the sparse ground truth of the `.vts` pairs.
     #[arg(long)]
     pub scape: Option<PathBuf>,
+    /// A set of meshes with `.vts` ground truth laid out as ../shared/data/smal: meshes
+    /// `DIR/NAME.off` (NAME may start with one subfolder, e.g. `test/cow2`) and
+    /// `DIR/corres/BASENAME.vts`; the pairs come from --vts-pairs.
+    #[arg(long, requires = "vts_pairs")]
+    pub vts_set: Option<PathBuf>,
+    /// The pair list of --vts-set: `A B` per line (`#` comments), e.g.
+    /// configs/smal-test-pairs.txt.
+    #[arg(long, requires = "vts_set")]
+    pub vts_pairs: Option<PathBuf>,
     /// Variants to run, comma separated; each is an edit of the plan (`flow` runs it as
     /// it is).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "flow,none")]
@@ -254,8 +263,18 @@ fn gen_pairs_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
 
 /// The pairs of a SCAPE-style real-scan folder (`pairs.txt` of mesh names).
 fn scape_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
-    let list = dir.join("pairs.txt");
-    let text = read_list(&list, "")?;
+    vts_folder(dir, &dir.join("pairs.txt"), "shapes", "scape")
+}
+
+/// The pairs of `list` (`A B` lines of mesh names) in a `.vts` set: meshes
+/// `dir/mesh_sub/NAME.off`, ground truth `dir/corres/BASENAME.vts`.
+fn vts_folder(
+    dir: &Path,
+    list: &Path,
+    mesh_sub: &str,
+    tier: &str,
+) -> anyhow::Result<Vec<BenchPair>> {
+    let text = read_list(list, "")?;
     let mut out = Vec::new();
     for (ln, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -271,16 +290,25 @@ fn scape_folder(dir: &Path) -> anyhow::Result<Vec<BenchPair>> {
             );
         };
         let file = |sub: &str, name: &str, ext: &str| {
-            stablescore_mesh::io::output_path(&dir.join(sub), Path::new(&format!("{name}.{ext}")))
+            let base = if sub.is_empty() {
+                dir.to_path_buf()
+            } else {
+                dir.join(sub)
+            };
+            stablescore_mesh::io::output_path(&base, Path::new(&format!("{name}.{ext}")))
                 .map_err(|e| anyhow::anyhow!("{} line {}: {name:?}: {e}", list.display(), ln + 1))
         };
+        let base = |name: &str| name.rsplit('/').next().unwrap_or(name).to_string();
         out.push(BenchPair {
-            name: format!("{a}-{b}"),
-            tier: "scape".to_string(),
+            name: format!("{}-{}", base(a), base(b)),
+            tier: tier.to_string(),
             folder: folder_name(dir),
-            source: file("shapes", a, "off")?,
-            target: file("shapes", b, "off")?,
-            truth: TruthFile::Vts(file("corres", a, "vts")?, file("corres", b, "vts")?),
+            source: file(mesh_sub, a, "off")?,
+            target: file(mesh_sub, b, "off")?,
+            truth: TruthFile::Vts(
+                file("corres", &base(a), "vts")?,
+                file("corres", &base(b), "vts")?,
+            ),
         });
     }
     Ok(out)
@@ -427,7 +455,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .pairs
         .iter()
         .map(|d| gen_pairs_folder(d))
-        .chain(args.scape.iter().map(|d| scape_folder(d)));
+        .chain(args.scape.iter().map(|d| scape_folder(d)))
+        .chain(
+            args.vts_set
+                .iter()
+                .zip(&args.vts_pairs)
+                .map(|(d, list)| vts_folder(d, list, "", &folder_name(d))),
+        );
     for folder in folders {
         pairs.extend(folder?.into_iter().skip(args.skip_pairs).take(limit));
     }

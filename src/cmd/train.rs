@@ -35,6 +35,11 @@ pub struct Args {
     /// Hide the progress bar (for logs).
     #[arg(long)]
     pub no_progress: bool,
+    /// The collection folder of a `[data] source = "collection"` configuration: the
+    /// `[data.collection]` paths (`meshes`, `corres`) are inside it. See
+    /// docs/train-your-domain.md.
+    #[arg(long)]
+    pub collection: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -55,7 +60,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })
         .context("cannot install the Ctrl-C handler")?;
     }
-    let source = build_source(&config)?;
+    let source = build_source(&config, args.collection.as_deref())?;
     eprintln!(
         "training on {} for {} steps ({} pairs/step) -> {}",
         source.describe(),

@@ -12,6 +12,18 @@ pub enum ImageKind {
     Rgb,
 }
 
+/// How the characters a model was trained on stand in its renders (the registration's
+/// frame stage reads it: `--up auto` turns a mesh's long axis to the vertical only for an
+/// upright model).
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum BodyFrame {
+    /// Long axis vertical: humans, bipeds (the template's frame).
+    Upright,
+    /// Long axis horizontal, `+Y` up: quadrupeds (a collection's frame, see
+    /// `stablescore_data_gen::collection`).
+    Level,
+}
+
 /// A rendered view: row-major pixels (`y * width + x`) and the foreground mask.
 #[derive(Clone, Debug, Default)]
 pub struct ViewImage {

@@ -19,7 +19,7 @@ pub mod viz;
 pub use adapter::{Adapter, AdapterConfig};
 pub use backbone::{Backbone, UNetBackbone, UNetConfig};
 pub use flow::{FlowConfig, SemanticFlow, semantic_flow, semantic_flows};
-pub use input::{ImageKind, ViewImage};
+pub use input::{BodyFrame, ImageKind, ViewImage};
 pub use matcher::{GridMatches, MatchFilter, match_grids, match_grids_on, nearest_neighbours};
 pub use model::{LoadedModel, load_any};
 pub use net::{Corr2d, CorrespondenceModel, EmbeddingMap, ModelConfig};

@@ -78,6 +78,17 @@ impl LoadedModel {
     }
 }
 
+/// A model file's JSON config. Fields added after a file was written take their defaults
+/// (burn's `Config` requires every field): `frame` (upright).
+pub fn parse_model_config(json: &[u8]) -> anyhow::Result<ModelConfig> {
+    let mut value: serde_json::Value = serde_json::from_slice(json)?;
+    if let Some(obj) = value.as_object_mut() {
+        obj.entry("frame")
+            .or_insert_with(|| serde_json::json!(crate::input::BodyFrame::Upright));
+    }
+    Ok(serde_json::from_value(value)?)
+}
+
 /// Serialises `model` and `config` into one buffer:
 /// `MAGIC | u32 LE json length | json config | burnpack weights` (f16 when `half`).
 pub fn model_to_bytes(model: &Corr2d, config: &ModelConfig, half: bool) -> anyhow::Result<Vec<u8>> {
@@ -126,7 +137,7 @@ pub fn model_from_bytes(bytes: &[u8], what: &str, device: &Device) -> anyhow::Re
     if bytes.len() < 12 + n {
         bail!("{what}: truncated (config of {n} bytes announced)");
     }
-    let config: ModelConfig = serde_json::from_slice(&bytes[12..12 + n])
+    let config = parse_model_config(&bytes[12..12 + n])
         .with_context(|| format!("{what}: bad model config"))?;
     let model = config
         .init(device)
@@ -206,6 +217,7 @@ pub fn load_any(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::input::BodyFrame;
 
     fn small_config() -> ModelConfig {
         ModelConfig::new()
@@ -242,6 +254,19 @@ mod tests {
             "{:?}",
             &norms[..4]
         );
+    }
+
+    #[test]
+    fn the_body_frame_is_stored_and_defaults_to_upright() {
+        // A config written before the field existed (the shipped model's) reads as upright.
+        let old = r#"{"unet":{"in_channels":4,"encoder_channels":[8,8,16],"decoder_channels":[8,8],"bottleneck_dilations":[2],"global_context":true},"adapter":{"embed_dim":16,"bottleneck_div":4,"init_temperature":0.07},"input_size":32,"image_kind":"Normal"}"#;
+        let cfg = parse_model_config(old.as_bytes()).unwrap();
+        assert_eq!(cfg.frame, BodyFrame::Upright);
+        let device = Device::flex();
+        let level = small_config().with_frame(BodyFrame::Level);
+        let bytes = model_to_bytes(&level.init(&device).unwrap(), &level, true).unwrap();
+        let back = model_from_bytes(&bytes, "level.ssc", &device).unwrap();
+        assert_eq!(back.config.frame, BodyFrame::Level);
     }
 
     #[test]

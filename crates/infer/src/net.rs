@@ -8,7 +8,7 @@ use burn::tensor::DType;
 
 use crate::adapter::{Adapter, AdapterConfig};
 use crate::backbone::{Backbone, UNetBackbone, UNetConfig};
-use crate::input::{ImageKind, ViewImage, encode_view};
+use crate::input::{BodyFrame, ImageKind, ViewImage, encode_view};
 
 /// Full model configuration.
 #[derive(Config, Debug, PartialEq)]
@@ -24,6 +24,9 @@ pub struct ModelConfig {
     /// What the input images hold.
     #[config(default = "ImageKind::Normal")]
     pub image_kind: ImageKind,
+    /// How the training characters stood (files without it: upright).
+    #[config(default = "BodyFrame::Upright")]
+    pub frame: BodyFrame,
 }
 
 impl ModelConfig {

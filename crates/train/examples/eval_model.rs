@@ -1,8 +1,10 @@
 //! Scores a model file on the held-out validation pairs of a training configuration, split
 //! by same / different camera, next to the raw normal-colour and identity baselines.
 //!
-//! `cargo run --release -p stablescore-train --example eval_model -- CONFIG [MODEL]...`
-//! (no MODEL: the untrained initialisation of the configured architecture, seed fixed).
+//! `cargo run --release -p stablescore-train --example eval_model -- [--collection DIR]
+//! CONFIG [MODEL]...` (no MODEL: the untrained initialisation of the configured
+//! architecture, seed fixed; `--collection`: the folder of a `source = "collection"`
+//! configuration).
 
 use std::path::PathBuf;
 
@@ -19,12 +21,21 @@ fn row(name: &str, split: &str, m: &ValMetrics) {
 }
 
 fn main() -> anyhow::Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let collection = match args.iter().position(|a| a == "--collection") {
+        Some(i) if i + 1 < args.len() => {
+            let dir = PathBuf::from(args.remove(i + 1));
+            args.remove(i);
+            Some(dir)
+        }
+        Some(_) => anyhow::bail!("--collection needs a folder"),
+        None => None,
+    };
     let Some(cfg_path) = args.first() else {
-        anyhow::bail!("usage: eval_model CONFIG [MODEL]...");
+        anyhow::bail!("usage: eval_model [--collection DIR] CONFIG [MODEL]...");
     };
     let cfg = TrainConfig::load(&PathBuf::from(cfg_path))?;
-    let source = build_source(&cfg)?;
+    let source = build_source(&cfg, collection.as_deref())?;
     let all = validation_pairs(&cfg, source.as_ref())?;
     let split = |same: bool| -> Vec<TrainPair> {
         all.iter()

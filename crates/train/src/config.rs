@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use stablescore_infer::loss::{NegativeMining, NegativePenalty};
-use stablescore_infer::{AdapterConfig, ImageKind, ModelConfig, UNetConfig};
+use stablescore_infer::{AdapterConfig, BodyFrame, ImageKind, ModelConfig, UNetConfig};
 
 /// Backbone names in the TOML file.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -40,6 +40,19 @@ pub struct ModelSection {
     pub bottleneck_dilations: Vec<usize>,
     pub global_context: bool,
     pub init_temperature: f64,
+    /// How the training characters stand, stored in the model for the registration's
+    /// frame stage: `upright` (humans: the long axis vertical) or `level` (quadrupeds: the
+    /// long axis horizontal, +Y up).
+    pub frame: FrameName,
+}
+
+/// Body frame names in the TOML file ([`stablescore_infer::BodyFrame`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FrameName {
+    #[default]
+    Upright,
+    Level,
 }
 
 impl Default for ModelSection {
@@ -57,6 +70,7 @@ impl Default for ModelSection {
             bottleneck_dilations: m.unet.bottleneck_dilations,
             global_context: m.unet.global_context,
             init_temperature: m.adapter.init_temperature,
+            frame: FrameName::Upright,
         }
     }
 }
@@ -66,6 +80,10 @@ impl ModelSection {
         ModelConfig::new()
             .with_input_size(self.input_size)
             .with_image_kind(ImageKind::Normal)
+            .with_frame(match self.frame {
+                FrameName::Upright => BodyFrame::Upright,
+                FrameName::Level => BodyFrame::Level,
+            })
             .with_unet(
                 UNetConfig::new()
                     .with_encoder_channels(self.encoder_channels.clone())
@@ -187,6 +205,78 @@ pub enum SourceName {
     Template,
     /// Procedural stick figures (tests, smoke runs).
     Synthetic,
+    /// The user's own meshes sharing a correspondence through a template
+    /// ([`CollectionSection`]; the folder is `train --collection DIR`).
+    Collection,
+}
+
+/// How a correspondence to the template is given for each mesh of a collection.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MapName {
+    /// `CORRES/NAME.vts` when present, else `CORRES/NAME.txt`, else the identity.
+    #[default]
+    Auto,
+    /// `CORRES/NAME.vts`: line k is the 1-based vertex of template point k (the public
+    /// sets' convention).
+    Vts,
+    /// `CORRES/NAME.txt`: line k is the 0-based vertex of template point k.
+    Txt,
+    /// Shared connectivity: template point k is vertex k of every mesh (a rigged
+    /// character's poses, a morph family).
+    Identity,
+}
+
+/// A folder of meshes that share a correspondence to a template (`[data.collection]`).
+/// Paths are relative to the folder given by `train --collection DIR` and cannot leave it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CollectionSection {
+    /// Subfolder holding the meshes (`.obj`, `.off`, `.ply`, `.glb`, `.gltf`), e.g.
+    /// `train`; `.` for the folder itself.
+    pub meshes: String,
+    /// Subfolder holding the correspondence files.
+    pub corres: String,
+    pub map: MapName,
+    /// The meshes' up axis: `+x`, `-x`, `+y`, `-y`, `+z` or `-z`.
+    pub up: String,
+    /// The reference mesh (its name without extension; empty: the first in name order):
+    /// every mesh is turned onto it, and the negatives' geodesics are measured on it.
+    pub reference: String,
+    /// Meshes held out of training for validation: with N >= 2, every N-th in name order
+    /// starting with the second (the reference first); 0: validate on the training meshes.
+    pub val_every: usize,
+}
+
+impl Default for CollectionSection {
+    fn default() -> Self {
+        Self {
+            meshes: ".".to_string(),
+            corres: "corres".to_string(),
+            map: MapName::Auto,
+            up: "+y".to_string(),
+            reference: String::new(),
+            val_every: 0,
+        }
+    }
+}
+
+impl CollectionSection {
+    /// The up axis as a unit vector.
+    pub fn up_vector(&self) -> anyhow::Result<glam::DVec3> {
+        use glam::DVec3;
+        Ok(match self.up.trim() {
+            "+x" | "x" => DVec3::X,
+            "-x" => DVec3::NEG_X,
+            "+y" | "y" => DVec3::Y,
+            "-y" => DVec3::NEG_Y,
+            "+z" | "z" => DVec3::Z,
+            "-z" => DVec3::NEG_Z,
+            other => {
+                anyhow::bail!("data.collection.up = {other:?}: expected +x, -x, +y, -y, +z or -z")
+            }
+        })
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -205,6 +295,7 @@ pub struct DataSection {
     pub geodesic_samples: usize,
     /// Batches rendered ahead by the loader thread.
     pub prefetch: usize,
+    pub collection: CollectionSection,
 }
 
 impl Default for DataSection {
@@ -217,6 +308,7 @@ impl Default for DataSection {
             p_hard_pose: 0.0,
             geodesic_samples: 3000,
             prefetch: 2,
+            collection: CollectionSection::default(),
         }
     }
 }
@@ -329,6 +421,13 @@ impl TrainConfig {
             "data.p_hard_pose must be in [0, 1]"
         );
         anyhow::ensure!(self.val.pairs > 0, "val.pairs must be positive");
+        if self.data.source == SourceName::Collection {
+            self.data.collection.up_vector()?;
+            anyhow::ensure!(
+                self.data.collection.val_every != 1,
+                "data.collection.val_every = 1 would hold out every mesh (0: none, N >= 2: every N-th)"
+            );
+        }
         Ok(())
     }
 }
@@ -336,6 +435,26 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn collection_sections_parse_and_check_the_up_axis() {
+        let cfg: TrainConfig = toml::from_str(
+            "[model]\nframe = \"level\"\n[data]\nsource = \"collection\"\n\
+             [data.collection]\nmeshes = \"train\"\nmap = \"vts\"\nup = \"+z\"\n",
+        )
+        .unwrap();
+        assert_eq!(cfg.data.source, SourceName::Collection);
+        assert_eq!(cfg.data.collection.map, MapName::Vts);
+        assert_eq!(cfg.data.collection.corres, "corres");
+        assert_eq!(cfg.data.collection.up_vector().unwrap(), glam::DVec3::Z);
+        assert_eq!(cfg.model.model_config().frame, BodyFrame::Level);
+        assert!(cfg.validate().is_ok());
+        let mut bad = cfg.clone();
+        bad.data.collection.up = "up".into();
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("data.collection.up"), "{e}");
+        assert!(toml::from_str::<TrainConfig>("[data.collection]\nmesh = \"x\"\n").is_err());
+    }
 
     #[test]
     fn empty_toml_gives_defaults_and_partial_overrides() {

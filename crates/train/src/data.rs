@@ -127,6 +127,231 @@ impl PairSource for TemplatePairs {
     }
 }
 
+/// At most this many meshes are read from a collection folder.
+pub const MAX_COLLECTION_MESHES: usize = 10_000;
+
+/// Pairs rendered on the fly from a collection of meshes that share a correspondence
+/// through a template ([`stablescore_data_gen::collection`]); a match's `vertex` is a
+/// template point. Geodesics are measured on the reference mesh (mesh 0), over its
+/// vertices, in the collection's scale.
+pub struct CollectionPairs {
+    pub collection: stablescore_data_gen::collection::Collection,
+    pub config: stablescore_data_gen::sampler2d::SamplerConfig,
+    pub geodesics: stablescore_data_gen::GeodesicTable,
+    /// Where the meshes came from (for `describe`).
+    pub folder: std::path::PathBuf,
+    sides: Vec<f32>,
+    /// Meshes training pairs are drawn from, and validation pairs (seeds at or above
+    /// `val_seed`) when some are held out.
+    train: Vec<usize>,
+    val: Vec<usize>,
+    val_seed: u64,
+}
+
+/// `rel` under `root`, refusing paths that leave it (`.` is the root itself).
+fn inside(root: &std::path::Path, rel: &str, what: &str) -> anyhow::Result<std::path::PathBuf> {
+    if rel.trim().is_empty() || rel.trim() == "." {
+        return Ok(root.to_path_buf());
+    }
+    stablescore_mesh::io::output_path(root, std::path::Path::new(rel.trim()))
+        .map_err(|e| anyhow::anyhow!("data.collection.{what}: {e}"))
+}
+
+/// The mesh files of `dir` (known extensions, sorted by name, at most
+/// [`MAX_COLLECTION_MESHES`]).
+fn mesh_files(dir: &std::path::Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    use anyhow::Context;
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
+        let p = e
+            .with_context(|| format!("cannot list {}", dir.display()))?
+            .path();
+        if p.is_file() && stablescore_mesh::io::Format::from_path(&p).is_ok() {
+            out.push(p);
+            anyhow::ensure!(
+                out.len() <= MAX_COLLECTION_MESHES,
+                "{}: more than {MAX_COLLECTION_MESHES} meshes",
+                dir.display()
+            );
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+impl CollectionPairs {
+    /// Reads the collection under `root` as `section` says, and loads (or builds and
+    /// caches in the folder `cache`) the geodesic table of its reference mesh with `k`
+    /// samples. Validation pairs are the seeds from `val_seed` on.
+    pub fn load(
+        root: &std::path::Path,
+        section: &crate::config::CollectionSection,
+        config: stablescore_data_gen::sampler2d::SamplerConfig,
+        (k, cache): (usize, &std::path::Path),
+        val_seed: u64,
+    ) -> anyhow::Result<Self> {
+        use crate::config::MapName;
+        use anyhow::Context;
+        use stablescore_register::correspond::{read_ground_truth, read_vts};
+        let mesh_dir = inside(root, &section.meshes, "meshes")?;
+        let corres = inside(root, &section.corres, "corres")?;
+        let mut files = mesh_files(&mesh_dir)?;
+        anyhow::ensure!(
+            files.len() >= 2,
+            "{}: a collection needs at least 2 meshes, found {}",
+            mesh_dir.display(),
+            files.len()
+        );
+        let stem = |p: &std::path::Path| {
+            p.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        };
+        if !section.reference.is_empty() {
+            let i = files
+                .iter()
+                .position(|p| stem(p) == section.reference)
+                .ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "data.collection.reference {:?} is not a mesh of {}",
+                        section.reference,
+                        mesh_dir.display()
+                    )
+                })?;
+            let r = files.remove(i);
+            files.insert(0, r);
+        }
+        let meshes = files
+            .iter()
+            .map(|p| {
+                let m = stablescore_mesh::io::load(p)?;
+                let name = stem(p);
+                let file = |ext: &str| corres.join(format!("{name}.{ext}"));
+                let n = m.v.len();
+                let points = match section.map {
+                    MapName::Vts => read_vts(&file("vts"), n)?,
+                    MapName::Txt => read_ground_truth(&file("txt"), n)?,
+                    MapName::Identity => (0..n as u32).collect(),
+                    MapName::Auto if file("vts").is_file() => read_vts(&file("vts"), n)?,
+                    MapName::Auto if file("txt").is_file() => read_ground_truth(&file("txt"), n)?,
+                    MapName::Auto => (0..n as u32).collect(),
+                };
+                Ok((name, m.v, m.f, points))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let n_meshes = meshes.len();
+        let collection =
+            stablescore_data_gen::collection::Collection::new(meshes, section.up_vector()?)
+                .with_context(|| format!("collection {}", mesh_dir.display()))?;
+        let r = &collection.meshes[0];
+        let v32: Vec<glam::Vec3> = r.v.iter().map(|p| p.as_vec3()).collect();
+        let hash = stablescore_data_gen::geodesic_table::template_hash(&v32, &r.f);
+        let cache = cache.join(format!("geodesic_collection_{hash:016x}_k{k}.bin"));
+        let geodesics =
+            stablescore_data_gen::GeodesicTable::load_or_build_at(&cache, &v32, &r.f, k)
+                .with_context(|| format!("geodesics of {}", r.name))?;
+        let sides = collection.point_sides();
+        let (mut train, mut val) = (Vec::new(), Vec::new());
+        for i in 0..n_meshes {
+            if section.val_every >= 2 && i % section.val_every == 1 {
+                val.push(i);
+            } else {
+                train.push(i);
+            }
+        }
+        anyhow::ensure!(
+            !train.is_empty(),
+            "data.collection.val_every = {} leaves no training mesh",
+            section.val_every
+        );
+        Ok(Self {
+            collection,
+            config,
+            geodesics,
+            folder: mesh_dir,
+            sides,
+            train,
+            val,
+            val_seed,
+        })
+    }
+
+    /// Names of the meshes held out for validation.
+    pub fn validation_meshes(&self) -> Vec<&str> {
+        self.val
+            .iter()
+            .map(|&i| self.collection.meshes[i].name.as_str())
+            .collect()
+    }
+}
+
+impl PairSource for CollectionPairs {
+    fn sample(&self, seed: u64) -> anyhow::Result<TrainPair> {
+        let mut sampler = stablescore_data_gen::collection::CollectionSampler::new(
+            &self.collection,
+            self.config.clone(),
+        );
+        sampler.subset = if seed >= self.val_seed && !self.val.is_empty() {
+            self.val.clone()
+        } else {
+            self.train.clone()
+        };
+        let s = sampler.sample(seed);
+        let view = |v: &stablescore_data_gen::sampler2d::View| ViewImage {
+            width: v.raster.width as usize,
+            height: v.raster.height as usize,
+            pixels: v.normal.clone(),
+            mask: v.mask.clone(),
+        };
+        let mb = &self.collection.meshes[s.mesh_b];
+        let tgt_vertex =
+            s.b.raster
+                .face
+                .iter()
+                .zip(&s.b.raster.bary)
+                .map(|(&f, &b)| {
+                    if f == stablescore_render::BACKGROUND {
+                        u32::MAX
+                    } else {
+                        mb.vertex_point[nearest_corner(mb.f[f as usize], b) as usize]
+                    }
+                })
+                .collect();
+        Ok(TrainPair {
+            src: view(&s.a),
+            tgt: view(&s.b),
+            matches: s.matches,
+            tgt_vertex,
+            same_camera: Some(s.same_camera),
+        })
+    }
+
+    fn geodesic(&self, a: u32, b: u32) -> f32 {
+        let p = &self.collection.meshes[0].points;
+        match (p.get(a as usize), p.get(b as usize)) {
+            (Some(&i), Some(&j)) => self.geodesics.distance(i as usize, j as usize),
+            _ => 0.0,
+        }
+    }
+
+    fn side(&self, v: u32) -> f32 {
+        self.sides.get(v as usize).copied().unwrap_or(0.0)
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "collection {} ({} meshes, {} held out, {} template points, reference {}, {}x{} normal renders)",
+            self.folder.display(),
+            self.collection.meshes.len(),
+            self.val.len(),
+            self.collection.n_points,
+            self.collection.meshes[0].name,
+            self.config.size,
+            self.config.size
+        )
+    }
+}
+
 /// A procedural 2D stick figure (torso, head, two arms, two legs as capsules, seen from the
 /// front) in random poses and proportions: a self-contained stand-in for the template in
 /// tests. Left and right limbs look identical locally (cylinder normals), so telling them
@@ -418,6 +643,112 @@ impl PairSource for SyntheticPairs {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A folder `train/` of three ellipsoid meshes (one bent, one with its vertices listed in
+    /// reverse) with `corres/NAME.vts` files, as the public sets lay them out.
+    fn write_collection(dir: &std::path::Path) {
+        use glam::DVec3;
+        let (v, f) = stablescore_mesh::ops::primitives::icosphere(3);
+        let n = v.len();
+        let body: Vec<DVec3> = v.iter().map(|p| *p * DVec3::new(1.0, 0.5, 0.3)).collect();
+        std::fs::create_dir_all(dir.join("train")).unwrap();
+        std::fs::create_dir_all(dir.join("corres")).unwrap();
+        for (k, name) in ["a", "b", "c"].iter().enumerate() {
+            let bend = 0.1 * k as f64;
+            let bent: Vec<DVec3> = body
+                .iter()
+                .map(|p| *p + DVec3::new(0.0, bend * p.x * p.x, 0.0))
+                .collect();
+            let (vk, fk, vts): (Vec<DVec3>, Vec<[u32; 3]>, Vec<usize>) = if k == 2 {
+                (
+                    bent.into_iter().rev().collect(),
+                    f.iter()
+                        .map(|t| t.map(|i| (n - 1 - i as usize) as u32))
+                        .collect(),
+                    (0..n).map(|i| n - i).collect(),
+                )
+            } else {
+                (bent, f.clone(), (1..=n).collect())
+            };
+            let m = stablescore_mesh::Mesh::new(vk, fk);
+            stablescore_mesh::io::save(&dir.join(format!("train/{name}.obj")), &m).unwrap();
+            let text: String = vts.iter().map(|i| format!("{i}\n")).collect();
+            std::fs::write(dir.join(format!("corres/{name}.vts")), text).unwrap();
+        }
+    }
+
+    #[test]
+    fn collections_load_sample_and_measure_on_the_reference() {
+        let dir = tempfile::tempdir().unwrap();
+        write_collection(dir.path());
+        let cache = dir.path().join("cache");
+        let geo = (64, cache.as_path());
+        let section = crate::config::CollectionSection {
+            meshes: "train".into(),
+            val_every: 2,
+            ..Default::default()
+        };
+        let mut cfg = stablescore_data_gen::sampler2d::SamplerConfig {
+            size: 64,
+            rgb: false,
+            p_same_shape: 0.0,
+            ..Default::default()
+        };
+        cfg.camera.p_same = 1.0;
+        let src = CollectionPairs::load(dir.path(), &section, cfg.clone(), geo, 1000).unwrap();
+        assert_eq!(src.collection.meshes.len(), 3);
+        assert_eq!(src.validation_meshes(), vec!["b"]);
+        // Training pairs are two different training meshes (a and c, bent differently);
+        // validation pairs show the held-out b on both sides (one camera: equal images).
+        for seed in 0..4 {
+            let s = src.sample(seed).unwrap();
+            assert!(s.matches.len() > 20, "{}", s.matches.len());
+            assert_ne!(s.src.pixels, s.tgt.pixels);
+            let v = src.sample(1000 + seed).unwrap();
+            assert!(v.matches.len() > 20, "{}", v.matches.len());
+            assert_eq!(v.src.pixels, v.tgt.pixels);
+        }
+        // Geodesics between template points: symmetric, zero on the diagonal, at most the
+        // reference's size (the collection is scaled to a body's area).
+        let (a, b) = (3u32, 200u32);
+        assert_eq!(src.geodesic(a, a), 0.0);
+        assert!((src.geodesic(a, b) - src.geodesic(b, a)).abs() < 1e-6);
+        assert!(src.geodesic(a, b) > 0.0 && src.geodesic(a, b) < 3.0);
+        // The cached table is found again.
+        let again = CollectionPairs::load(dir.path(), &section, cfg.clone(), geo, 1000).unwrap();
+        assert_eq!(again.geodesic(a, b), src.geodesic(a, b));
+
+        // Bad folders and files are named.
+        let escape = crate::config::CollectionSection {
+            meshes: "../train".into(),
+            ..section.clone()
+        };
+        let e = CollectionPairs::load(dir.path(), &escape, cfg.clone(), geo, 1000)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("data.collection.meshes"), "{e}");
+        std::fs::write(dir.path().join("corres/b.vts"), "1\n99999\n").unwrap();
+        let vts = crate::config::CollectionSection {
+            map: crate::config::MapName::Vts,
+            ..section.clone()
+        };
+        let e = format!(
+            "{:#}",
+            CollectionPairs::load(dir.path(), &vts, cfg.clone(), geo, 1000)
+                .err()
+                .unwrap()
+        );
+        assert!(e.contains("b.vts") && e.contains("99999"), "{e}");
+        std::fs::remove_file(dir.path().join("corres/b.vts")).unwrap();
+        let e = format!(
+            "{:#}",
+            CollectionPairs::load(dir.path(), &vts, cfg, geo, 1000)
+                .err()
+                .unwrap()
+        );
+        assert!(e.contains("b.vts"), "{e}");
+    }
 
     #[test]
     fn synthetic_pairs_are_deterministic_and_matched() {

@@ -88,10 +88,41 @@ pub struct CheckpointState {
     pub config: TrainConfig,
 }
 
-/// Builds the pair source named by the configuration.
-pub fn build_source(cfg: &TrainConfig) -> anyhow::Result<Arc<dyn PairSource>> {
+/// Builds the pair source named by the configuration; `collection` is the folder of a
+/// `source = "collection"` run (`train --collection DIR`).
+pub fn build_source(
+    cfg: &TrainConfig,
+    collection: Option<&std::path::Path>,
+) -> anyhow::Result<Arc<dyn PairSource>> {
     let size = cfg.model.input_size;
     Ok(match cfg.data.source {
+        SourceName::Collection => {
+            let root = collection.ok_or_else(|| {
+                anyhow::anyhow!(
+                    "data.source = \"collection\" needs the folder: `train --collection DIR`"
+                )
+            })?;
+            let mut s = stablescore_data_gen::sampler2d::SamplerConfig {
+                size: size as u32,
+                rgb: false,
+                p_same_shape: cfg.data.p_same_shape,
+                ..Default::default()
+            };
+            s.camera.p_same = cfg.data.p_same_camera;
+            Arc::new(
+                crate::data::CollectionPairs::load(
+                    root,
+                    &cfg.data.collection,
+                    s,
+                    (
+                        cfg.data.geodesic_samples,
+                        &stablescore_data_gen::assets::cache_dir(),
+                    ),
+                    cfg.val.seed,
+                )
+                .with_context(|| format!("cannot load the collection {}", root.display()))?,
+            )
+        }
         SourceName::Synthetic => Arc::new(SyntheticPairs::new(size)),
         SourceName::Template => {
             let mut s = stablescore_data_gen::sampler2d::SamplerConfig {
@@ -238,7 +269,9 @@ impl NetKind for UNetKind {
     }
     fn load(&self, path: &Path, device: &Device) -> anyhow::Result<Corr2d> {
         let m = load_model(path, device)?;
-        if m.config != self.0 {
+        // The body frame is not architecture: a human model may be fine-tuned into a level
+        // (quadruped) one, which is saved with the configuration's frame.
+        if m.config.clone().with_frame(self.0.frame) != self.0 {
             bail!(
                 "{}: the model's architecture differs from the configuration's [model] section",
                 path.display()

@@ -217,8 +217,14 @@ impl Job<'_> {
         report: &mut StageReport,
     ) -> anyhow::Result<()> {
         let along = |m: &Mesh| long_axis_up(m, f.min_elongation, f.up_tolerance_deg);
+        let level = self
+            .model
+            .is_some_and(|m| m.config.frame == stablescore_infer::BodyFrame::Level);
         let (up, from) = match f.up {
             UpChoice::Axis(a) => (a, None),
+            // A level model's characters (quadrupeds) lie along a horizontal long axis: the
+            // files' +Y is kept (`--up` turns others).
+            UpChoice::Auto if level => (UpAxis::PosY, Some("the level 2D model: +Y kept")),
             UpChoice::Auto => match along(&state.source) {
                 Some(a) => (a, Some("the source's long axis")),
                 None => match along(&state.target) {

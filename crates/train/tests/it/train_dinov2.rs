@@ -31,7 +31,7 @@ fn config(steps: usize) -> TrainConfig {
 fn adapter_trains_on_the_frozen_backbone_and_round_trips() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config(80);
-    let source = build_source(&cfg).unwrap();
+    let source = build_source(&cfg, None).unwrap();
     let report = train(&options(cfg.clone(), dir.path()), source.clone()).unwrap();
     assert_eq!(report.steps, 80);
     let l = losses(dir.path());
@@ -93,7 +93,7 @@ fn dinov2_config_without_weights_is_refused() {
     let mut cfg = config(1);
     cfg.model.backbone_weights = Some(PathBuf::from("/nonexistent/dinov2"));
     let dir = tempfile::tempdir().unwrap();
-    let source = build_source(&cfg).unwrap();
+    let source = build_source(&cfg, None).unwrap();
     let err = format!(
         "{:#}",
         train(&options(cfg, dir.path()), source).unwrap_err()

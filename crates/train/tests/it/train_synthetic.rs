@@ -19,7 +19,7 @@ fn tiny_config(steps: usize) -> TrainConfig {
 fn training_reduces_loss_and_improves_matching() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = tiny_config(150);
-    let source = build_source(&cfg).unwrap();
+    let source = build_source(&cfg, None).unwrap();
     let report = train(&options(cfg, dir.path()), source).unwrap();
     assert_eq!(report.steps, 150);
     let l = losses(dir.path());
@@ -56,7 +56,7 @@ fn training_reduces_loss_and_improves_matching() {
 fn resume_continues_from_the_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = tiny_config(6);
-    let source = build_source(&cfg).unwrap();
+    let source = build_source(&cfg, None).unwrap();
     train(&options(cfg.clone(), dir.path()), source.clone()).unwrap();
     let mut more = cfg.clone();
     more.train.steps = 10;
@@ -83,7 +83,7 @@ fn resume_continues_from_the_checkpoint() {
 fn stop_flag_saves_a_checkpoint_and_stops() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = tiny_config(50);
-    let source = build_source(&cfg).unwrap();
+    let source = build_source(&cfg, None).unwrap();
     let opts = options(cfg, dir.path());
     opts.stop.store(true, std::sync::atomic::Ordering::SeqCst);
     let report = train(&opts, source).unwrap();
@@ -98,7 +98,7 @@ fn init_fine_tunes_from_a_model_file() {
     let dir = tempfile::tempdir().unwrap();
     let first = dir.path().join("first");
     let cfg = tiny_config(60);
-    let source = build_source(&cfg).unwrap();
+    let source = build_source(&cfg, None).unwrap();
     let trained = train(&options(cfg.clone(), &first), source.clone()).unwrap();
     let (_, untrained) = trained.val[0];
     let (_, end) = *trained.val.last().unwrap();
