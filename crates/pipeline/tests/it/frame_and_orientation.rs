@@ -231,6 +231,25 @@ fn a_source_without_a_long_axis_takes_the_target_s() {
     assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+y", false));
 }
 
+#[test]
+fn a_level_model_keeps_plus_y_for_bodies_lying_along_x() {
+    // A quadruped-like ellipsoid along X: an upright (human) model stands it up along X, a
+    // level (quadruped) model keeps the files' +Y.
+    let (v, f) = stablescore_mesh::ops::primitives::icosphere(2);
+    let body = Mesh::new(
+        v.iter().map(|p| *p * DVec3::new(2.5, 0.8, 0.6)).collect(),
+        f,
+    );
+    let plan = still(vec![Stage::Frame(FrameConfig::default())]);
+    let mut net = load_default_model(&Device::flex()).expect("the shipped 2D model");
+    let out = run(&body, &body, Some(&net), &plan);
+    assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+x", true));
+    net.config.frame = stablescore_infer::BodyFrame::Level;
+    let out = run(&body, &body, Some(&net), &plan);
+    assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+y", false));
+    assert!(worst_offset(&out.result.vertices, &body.v) < 1e-4);
+}
+
 /// Mean distance (target's unit frame) of registered source vertices to their true target
 /// vertices (shared template connectivity: the identity map).
 fn mean_error(registered: &[DVec3], target: &Mesh) -> f64 {
