@@ -41,6 +41,10 @@ pub struct CollectionMesh {
     neighbours: Vec<Vec<u32>>,
 }
 
+/// One input mesh of [`Collection::new`]: its name, `V`, `F` and the vertex of every
+/// template point.
+pub type NamedMesh = (String, Vec<DVec3>, Vec<[u32; 3]>, Vec<u32>);
+
 /// Meshes sharing a correspondence through a template, in one frame.
 #[derive(Clone, Debug)]
 pub struct Collection {
@@ -109,10 +113,7 @@ fn nearest_points(n: usize, neighbours: &[Vec<u32>], points: &[u32]) -> Vec<u32>
 impl Collection {
     /// Builds a collection from `(name, V, F, points)` per mesh, with the meshes' up axis
     /// `up` (any non-zero vector). Mesh 0 is the reference. Errors name the mesh.
-    pub fn new(
-        meshes: Vec<(String, Vec<DVec3>, Vec<[u32; 3]>, Vec<u32>)>,
-        up: DVec3,
-    ) -> anyhow::Result<Self> {
+    pub fn new(meshes: Vec<NamedMesh>, up: DVec3) -> anyhow::Result<Self> {
         anyhow::ensure!(
             meshes.len() >= 2,
             "a collection needs at least 2 meshes, found {}",
