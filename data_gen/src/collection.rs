@@ -18,10 +18,11 @@ use glam::{DMat3, DVec3, Vec3};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
+use stablescore_mesh::linalg::rotation_between;
 
 use crate::sampler2d::{
-    Match, SamplerConfig, View, draw_camera, joint_sphere, random_colors, render_view,
-    vertex_neighbours, visible_pixel,
+    Match, SamplerConfig, View, draw_camera, joint_sphere, keep_random_matches, random_colors,
+    render_view, vertex_neighbours, visible_pixel,
 };
 
 /// Area of the reference mesh after scaling, m^2 (a human body's surface, as the template's).
@@ -53,21 +54,6 @@ pub struct Collection {
     pub n_points: usize,
     /// The scale applied to every input mesh.
     pub scale: f64,
-}
-
-/// The shortest rotation taking unit `a` onto unit `b` (a half turn about an axis
-/// perpendicular to `a` when they are opposite).
-fn rotation_between(a: DVec3, b: DVec3) -> DMat3 {
-    let c = a.cross(b);
-    let d = a.dot(b).clamp(-1.0, 1.0);
-    if c.length() < 1e-12 {
-        if d > 0.0 {
-            return DMat3::IDENTITY;
-        }
-        let p = if a.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
-        return DMat3::from_axis_angle(a.cross(p).normalize(), std::f64::consts::PI);
-    }
-    DMat3::from_axis_angle(c.normalize(), d.acos())
 }
 
 /// The proper rotation `R` minimising `sum |R p_i - q_i|^2` over centred point sets
@@ -302,13 +288,7 @@ impl<'a> CollectionSampler<'a> {
                 })
             })
             .collect();
-        if matches.len() > cfg.max_matches {
-            use rand::seq::SliceRandom;
-            let mut r = StdRng::seed_from_u64(match_seed);
-            matches.shuffle(&mut r);
-            matches.truncate(cfg.max_matches);
-            matches.sort_by_key(|m| m.vertex);
-        }
+        keep_random_matches(&mut matches, cfg.max_matches, match_seed);
         CollectionSample {
             a,
             b,

@@ -267,13 +267,7 @@ impl<'a> TrainingSampler<'a> {
                 })
             })
             .collect();
-        if matches.len() > cfg.max_matches {
-            use rand::seq::SliceRandom;
-            let mut r = StdRng::seed_from_u64(match_seed);
-            matches.shuffle(&mut r);
-            matches.truncate(cfg.max_matches);
-            matches.sort_by_key(|m| m.vertex);
-        }
+        keep_random_matches(&mut matches, cfg.max_matches, match_seed);
         TrainingSample {
             a,
             b,
@@ -291,6 +285,17 @@ impl<'a> TrainingSampler<'a> {
     /// Samples for `seeds`, in parallel.
     pub fn batch(&self, seeds: &[u64]) -> Vec<TrainingSample> {
         seeds.par_iter().map(|&s| self.sample(s)).collect()
+    }
+}
+
+/// At most `max` of `matches`, a random subset drawn with `seed`, in vertex order.
+pub fn keep_random_matches(matches: &mut Vec<Match>, max: usize, seed: u64) {
+    if matches.len() > max {
+        use rand::seq::SliceRandom;
+        let mut r = StdRng::seed_from_u64(seed);
+        matches.shuffle(&mut r);
+        matches.truncate(max);
+        matches.sort_by_key(|m| m.vertex);
     }
 }
 

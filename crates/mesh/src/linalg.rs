@@ -64,6 +64,21 @@ pub fn sym_eigen3(m: DMat3) -> ([f64; 3], DMat3) {
     (vals, DMat3::from_cols(e0, e1, e2))
 }
 
+/// The shortest rotation taking unit `a` onto unit `b` (a half turn about an axis
+/// perpendicular to `a` when they are opposite).
+pub fn rotation_between(a: DVec3, b: DVec3) -> DMat3 {
+    let c = a.cross(b);
+    let d = a.dot(b).clamp(-1.0, 1.0);
+    if c.length() < 1e-9 {
+        if d > 0.0 {
+            return DMat3::IDENTITY;
+        }
+        let p = if a.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+        return DMat3::from_axis_angle(a.cross(p).normalize(), std::f64::consts::PI);
+    }
+    DMat3::from_axis_angle(c.normalize(), d.acos())
+}
+
 /// The rotation closest to `m` in the Frobenius norm, `argmin_{R in SO(3)} ||m - R||_F`:
 /// the orthogonal polar factor `Q` of `m = Q S` (scaled Newton iteration
 /// `X <- (g X + X^-T / g) / 2`, `g = sqrt(||X^-1|| / ||X||)`), corrected to
@@ -175,6 +190,20 @@ pub fn fit_similarity(
 mod tests {
     use super::*;
     use glam::DQuat;
+
+    #[test]
+    fn rotation_between_maps_a_onto_b_by_the_smallest_turn() {
+        let a = DVec3::new(1.0, 2.0, -0.5).normalize();
+        for b in [DVec3::new(-0.3, 0.1, 0.9).normalize(), a, -a, DVec3::Y] {
+            let r = rotation_between(a, b);
+            assert!((r * a - b).length() < 1e-12, "{b}");
+            assert!((r.determinant() - 1.0).abs() < 1e-12);
+            assert!((r * r.transpose() - DMat3::IDENTITY).abs_diff_eq(DMat3::ZERO, 1e-12));
+            // The turn angle is the angle between a and b: tr R = 1 + 2 cos(theta).
+            let cos = (r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) / 2.0;
+            assert!((cos - a.dot(b)).abs() < 1e-9, "{cos} vs {}", a.dot(b));
+        }
+    }
 
     fn rot(axis: DVec3, angle: f64) -> DMat3 {
         DMat3::from_axis_angle(axis.normalize(), angle)

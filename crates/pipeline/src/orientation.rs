@@ -28,7 +28,7 @@ use rayon::prelude::*;
 use stablescore_infer::ViewImage;
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
-use stablescore_mesh::linalg::sym_eigen3;
+use stablescore_mesh::linalg::{rotation_between, sym_eigen3};
 use stablescore_render::{BACKGROUND, Raster};
 
 use stablescore_infer::flow::{embedding_grids, flow_from_matches};
@@ -428,21 +428,6 @@ fn snap(u: DVec3, tol_deg: f64) -> Option<DVec3> {
         .into_iter()
         .map(|a| a * u.dot(a).signum())
         .find(|a| a.dot(u) >= tol_deg.to_radians().cos())
-}
-
-/// The shortest rotation taking unit `a` onto unit `b` (a half turn about an axis
-/// perpendicular to `a` when they are opposite).
-fn rotation_between(a: DVec3, b: DVec3) -> DMat3 {
-    let c = a.cross(b);
-    let d = a.dot(b).clamp(-1.0, 1.0);
-    if c.length() < 1e-9 {
-        if d > 0.0 {
-            return DMat3::IDENTITY;
-        }
-        let p = if a.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
-        return DMat3::from_axis_angle(a.cross(p).normalize(), std::f64::consts::PI);
-    }
-    DMat3::from_axis_angle(c.normalize(), d.acos())
 }
 
 /// Finds the rotation of `src` that makes it face like `tgt` (both in their unit frames,

@@ -47,6 +47,37 @@ fn nearest_corner(face: [u32; 3], bary: [f32; 3]) -> u32 {
     face[k]
 }
 
+/// The model input of a sampler view: its normal render and mask.
+fn normal_image(v: &stablescore_data_gen::sampler2d::View) -> ViewImage {
+    ViewImage {
+        width: v.raster.width as usize,
+        height: v.raster.height as usize,
+        pixels: v.normal.clone(),
+        mask: v.mask.clone(),
+    }
+}
+
+/// Per pixel of `view` (a render of the mesh with faces `f`), `label` of the face corner
+/// nearest the pixel's surface point (`u32::MAX` off the mask).
+fn pixel_vertices(
+    view: &stablescore_data_gen::sampler2d::View,
+    f: &[[u32; 3]],
+    label: impl Fn(u32) -> u32,
+) -> Vec<u32> {
+    view.raster
+        .face
+        .iter()
+        .zip(&view.raster.bary)
+        .map(|(&t, &b)| {
+            if t == stablescore_render::BACKGROUND {
+                u32::MAX
+            } else {
+                label(nearest_corner(f[t as usize], b))
+            }
+        })
+        .collect()
+}
+
 /// Pairs rendered on the fly from the parametric template (data_gen's 2D sampler).
 pub struct TemplatePairs {
     pub model: stablescore_data_gen::TemplateModel,
@@ -80,29 +111,10 @@ impl PairSource for TemplatePairs {
         let sampler =
             stablescore_data_gen::sampler2d::TrainingSampler::new(&self.model, self.config.clone());
         let s = sampler.sample(seed);
-        let view = |v: &stablescore_data_gen::sampler2d::View| ViewImage {
-            width: v.raster.width as usize,
-            height: v.raster.height as usize,
-            pixels: v.normal.clone(),
-            mask: v.mask.clone(),
-        };
-        let faces = &self.model.faces;
-        let tgt_vertex =
-            s.b.raster
-                .face
-                .iter()
-                .zip(&s.b.raster.bary)
-                .map(|(&f, &b)| {
-                    if f == stablescore_render::BACKGROUND {
-                        u32::MAX
-                    } else {
-                        nearest_corner(faces[f as usize], b)
-                    }
-                })
-                .collect();
+        let tgt_vertex = pixel_vertices(&s.b, &self.model.faces, |v| v);
         Ok(TrainPair {
-            src: view(&s.a),
-            tgt: view(&s.b),
+            src: normal_image(&s.a),
+            tgt: normal_image(&s.b),
             matches: s.matches.clone(),
             tgt_vertex,
             same_camera: Some(s.same_camera),
@@ -297,29 +309,11 @@ impl PairSource for CollectionPairs {
             self.train.clone()
         };
         let s = sampler.sample(seed);
-        let view = |v: &stablescore_data_gen::sampler2d::View| ViewImage {
-            width: v.raster.width as usize,
-            height: v.raster.height as usize,
-            pixels: v.normal.clone(),
-            mask: v.mask.clone(),
-        };
         let mb = &self.collection.meshes[s.mesh_b];
-        let tgt_vertex =
-            s.b.raster
-                .face
-                .iter()
-                .zip(&s.b.raster.bary)
-                .map(|(&f, &b)| {
-                    if f == stablescore_render::BACKGROUND {
-                        u32::MAX
-                    } else {
-                        mb.vertex_point[nearest_corner(mb.f[f as usize], b) as usize]
-                    }
-                })
-                .collect();
+        let tgt_vertex = pixel_vertices(&s.b, &mb.f, |v| mb.vertex_point[v as usize]);
         Ok(TrainPair {
-            src: view(&s.a),
-            tgt: view(&s.b),
+            src: normal_image(&s.a),
+            tgt: normal_image(&s.b),
             matches: s.matches,
             tgt_vertex,
             same_camera: Some(s.same_camera),
