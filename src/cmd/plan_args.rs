@@ -4,14 +4,10 @@
 
 use std::path::PathBuf;
 
-use anyhow::bail;
 use stablescore_pipeline::landmarks::Landmarks;
-use stablescore_pipeline::plan::{
-    FrameConfig, Guidance, OrientationSearch, Plan, Stage, StageKind, UpChoice,
-};
-use stablescore_pipeline::spectral::SpectralConfig;
+use stablescore_pipeline::plan::{Guidance, Plan, PlanEdits};
 use stablescore_pipeline::{PairInput, PairResult, PairRunner, RunContext};
-use stablescore_register::{DeformKind, RegisterConfig, RunControl};
+use stablescore_register::{DeformKind, RunControl};
 
 use super::common::{self, ModelArgs};
 
@@ -104,91 +100,39 @@ pub struct PlanArgs {
 impl PlanArgs {
     /// The plan these flags ask for (checked).
     pub fn plan(&self) -> anyhow::Result<Plan> {
-        let mut plan = match &self.plan {
+        let plan = match &self.plan {
             Some(p) => Plan::load(p)?,
             None => Plan::shipped(),
         };
-        if let Some(p) = &self.config {
-            plan.register = RegisterConfig::load(p)?;
-        }
-        if let Some(d) = self.deform {
-            plan.register.deform = d;
-        }
-        if self.no_shear {
-            plan.register.lambda_shear = 0.0;
-        }
-        if let Some(n) = self.iters {
-            if n == 0 {
-                bail!("--iters must be at least 1");
-            }
-            plan.register.iterations = n;
-        }
-        if let Some(g) = self.guidance {
-            plan.guidance = g;
-        }
-        let up = self.up.as_deref().map(UpChoice::parse).transpose()?;
-        if let Some(up) = up {
-            let frame = plan.frame().copied().unwrap_or_default();
-            plan = plan.with(Stage::Frame(FrameConfig { up, ..frame }));
-        }
-        match self.orientation_mode()? {
-            Some(Some(o)) => plan = plan.with(Stage::Orient(o)),
-            Some(None) => plan = plan.without(StageKind::Orient),
-            // Unasked: a forced up axis takes the meshes as aligned, and the geometry-only
-            // baseline takes them as given.
-            None => {
-                if matches!(up, Some(UpChoice::Axis(_))) || self.guidance == Some(Guidance::None) {
-                    plan = plan.without(StageKind::Orient);
-                }
-            }
-        }
-        if self.refine_spectral {
-            plan = plan
-                .without(StageKind::PatchFit)
-                .with(Stage::Spectral(SpectralConfig::default()));
-        }
-        if self.no_geodesic_filter {
-            plan.geodesic_filter = None;
-        }
-        if self.no_retry {
-            plan = plan.without(StageKind::Retry);
-        }
-        if self.no_patch_fit {
-            plan = plan.without(StageKind::PatchFit);
-        }
-        if self.no_layout_prior {
-            plan.layout_prior = None;
-        }
-        if let Some(v) = &self.views {
-            plan.views = stablescore_render::parse_views(v)?;
-        }
-        if self.strict_landmarks {
-            plan.landmarks.strict = true;
-        }
-        if let Some(w) = self.landmark_weight {
-            plan.landmarks.weight = w;
-        }
-        plan.check("the command line's plan")?;
-        Ok(plan)
+        self.edits().apply(plan, "the command line's plan")
     }
 
-    /// `Some(Some(search))` / `Some(None)` (off) when a flag asks; `None` when none does.
-    fn orientation_mode(&self) -> anyhow::Result<Option<Option<OrientationSearch>>> {
-        if self.no_orientation_search {
-            return Ok(Some(None));
-        }
-        if self.search_orientation {
-            return Ok(Some(Some(OrientationSearch::default())));
-        }
-        let Some(s) = &self.orientation else {
-            return Ok(None);
+    /// The flags as edits of a plan (the one home of what each flag does).
+    pub fn edits(&self) -> PlanEdits {
+        let orientation = if self.no_orientation_search {
+            Some("off".to_string())
+        } else if self.search_orientation {
+            Some("full".to_string())
+        } else {
+            self.orientation.clone()
         };
-        Ok(Some(match s.trim().to_ascii_lowercase().as_str() {
-            "auto" => Some(OrientationSearch::auto()),
-            "full" => Some(OrientationSearch::default()),
-            "off" | "none" => None,
-            other => bail!("unknown --orientation {other:?} (use auto, full or off)"),
-        }))
+        PlanEdits {
+            register_config: self.config.clone(),
+            iterations: self.iters,
+            guidance: self.guidance,
+            deform: self.deform,
+            no_shear: self.no_shear,
+            up: self.up.clone(),
+            orientation,
+            refine_spectral: self.refine_spectral,
+            no_geodesic_filter: self.no_geodesic_filter,
+            no_retry: self.no_retry,
+            no_patch_fit: self.no_patch_fit,
+            no_layout_prior: self.no_layout_prior,
+            views: self.views.clone(),
+            strict_landmarks: self.strict_landmarks,
+            landmark_weight: self.landmark_weight,
+        }
     }
 
     /// With `--print-plan`: writes the plan to stdout and says so (the command then exits).

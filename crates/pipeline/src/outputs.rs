@@ -204,6 +204,25 @@ pub fn write_outputs(
             stablescore_mesh::io::atomic_write(&file(rel)?, text.as_bytes())?;
         }
     }
+    let mut report = report_json(names, source, target, out, extra);
+    if let Some(timings) = report.pointer_mut("/timings") {
+        timings["outputs_s"] = t.elapsed().as_secs_f64().into();
+    }
+    let text = serde_json::to_string_pretty(&report)?;
+    stablescore_mesh::io::atomic_write(&file("report.json")?, text.as_bytes())?;
+    Ok(t.elapsed().as_secs_f64())
+}
+
+/// The content of `report.json` (without the seconds spent writing the outputs): the
+/// meshes' names and counts, the run's iterations, losses and frames, the plan, one report
+/// per stage, the landmarks' check and residuals, the timings; `extra` merged in.
+pub fn report_json(
+    names: (&str, &str),
+    source: &Mesh,
+    target: &Mesh,
+    out: &PipelineOutput,
+    extra: serde_json::Value,
+) -> serde_json::Value {
     let mut report = serde_json::json!({
         "source": names.0,
         "target": names.1,
@@ -228,13 +247,10 @@ pub fn write_outputs(
         "timings": {
             "pipeline_s": out.timings,
             "registration": out.result.timings,
-            "outputs_s": t.elapsed().as_secs_f64(),
         },
     });
     if let (Some(r), serde_json::Value::Object(e)) = (report.as_object_mut(), extra) {
         r.extend(e);
     }
-    let text = serde_json::to_string_pretty(&report)?;
-    stablescore_mesh::io::atomic_write(&file("report.json")?, text.as_bytes())?;
-    Ok(t.elapsed().as_secs_f64())
+    report
 }

@@ -2,7 +2,7 @@
 //! vertices no face uses, run the plan, make the maps, write the outputs, score against a
 //! ground truth.
 
-use crate::outputs::{Maps, correspondence_maps, write_outputs};
+use crate::outputs::{Maps, correspondence_maps, report_json, write_outputs};
 use crate::pipeline::{PipelineOutput, RunContext, run_pipeline};
 use crate::plan::Plan;
 use burn::prelude::Device;
@@ -44,6 +44,57 @@ pub struct PairResult {
     pub errors: Option<EvalSummary>,
     /// Wall-clock seconds of the pair (run, maps, outputs).
     pub seconds: f64,
+    /// The meshes as registered: the inputs with the vertices no face uses parked on the
+    /// surface (what the outputs' previews and headers show).
+    pub source: Mesh,
+    pub target: Mesh,
+}
+
+impl PairResult {
+    /// `report.json`'s content for this pair (`names` as in [`PairInput::names`], `extra`
+    /// merged in).
+    pub fn report(&self, names: (&str, &str), extra: serde_json::Value) -> serde_json::Value {
+        report_json(
+            names,
+            &self.source,
+            &self.target,
+            &self.out,
+            self.with_errors(extra),
+        )
+    }
+
+    /// Writes `register`'s outputs into `dir` (see [`crate::outputs`]); returns the seconds
+    /// spent.
+    pub fn write(
+        &self,
+        dir: &Path,
+        names: (&str, &str),
+        extra: serde_json::Value,
+    ) -> anyhow::Result<f64> {
+        let extra = self.with_errors(extra);
+        write_outputs(
+            dir,
+            names,
+            &self.source,
+            &self.target,
+            &self.out,
+            &self.maps,
+            extra,
+        )
+    }
+
+    /// `extra` with the pair's seconds and, with a truth, its geodesic error.
+    fn with_errors(&self, mut extra: serde_json::Value) -> serde_json::Value {
+        if let Some(o) = extra.as_object_mut() {
+            o.insert("total_s".into(), self.seconds.into());
+            if let Some(e) = &self.errors
+                && let Ok(v) = serde_json::to_value(e)
+            {
+                o.insert("geodesic_error_x100".into(), v);
+            }
+        }
+        extra
+    }
 }
 
 impl PairRunner<'_> {
@@ -93,30 +144,19 @@ impl PairRunner<'_> {
             )?)),
             None => None,
         };
-        if let Some(dir) = pair.out {
-            let mut extra = pair.extra;
-            if let Some(o) = extra.as_object_mut() {
-                o.insert("total_s".into(), t.elapsed().as_secs_f64().into());
-                if let Some(e) = &errors {
-                    o.insert("geodesic_error_x100".into(), serde_json::to_value(e)?);
-                }
-            }
-            write_outputs(
-                dir,
-                pair.names,
-                &source_parked,
-                &target_parked,
-                &out,
-                &maps,
-                extra,
-            )?;
-        }
-        Ok(PairResult {
+        let mut result = PairResult {
             out,
             maps,
             errors,
             seconds: t.elapsed().as_secs_f64(),
-        })
+            source: source_parked,
+            target: target_parked,
+        };
+        if let Some(dir) = pair.out {
+            result.write(dir, pair.names, pair.extra)?;
+            result.seconds = t.elapsed().as_secs_f64();
+        }
+        Ok(result)
     }
 }
 

@@ -39,6 +39,55 @@ pub fn eval_point(v: &[DVec3], f: &[[u32; 3]], p: &SurfacePoint) -> DVec3 {
     v[t[0] as usize] * p.1[0] + v[t[1] as usize] * p.1[1] + v[t[2] as usize] * p.1[2]
 }
 
+/// The vertex of face `p.0` nearest the surface point `p` (Euclidean, on `v`): a dense map
+/// as vertex indices, the form pyFM and `gt.txt` use.
+pub fn nearest_corner(v: &[DVec3], f: &[[u32; 3]], p: &SurfacePoint) -> u32 {
+    let at = eval_point(v, f, p);
+    let t = f[p.0 as usize];
+    let d = |i: usize| v[t[i] as usize].distance_squared(at);
+    let best = (0..3).min_by(|&a, &b| d(a).total_cmp(&d(b))).unwrap_or(0);
+    t[best]
+}
+
+/// Per vertex of a mesh with `n` vertices and faces `f`, the first face that uses it and
+/// the corner it is there (`None`: no face uses it).
+pub fn vertex_corners(f: &[[u32; 3]], n: usize) -> Vec<Option<(u32, usize)>> {
+    let mut out = vec![None; n];
+    for (fi, t) in f.iter().enumerate() {
+        for (c, &v) in t.iter().enumerate() {
+            if let Some(slot @ None) = out.get_mut(v as usize) {
+                *slot = Some((fi as u32, c));
+            }
+        }
+    }
+    out
+}
+
+/// Vertex indices as surface points (each at a corner of a face that uses it, weight 1), so
+/// that a vertex map scores like a projected one; the error names the first bad index.
+pub fn vertex_points(
+    f: &[[u32; 3]],
+    n: usize,
+    vertices: &[u32],
+) -> std::result::Result<Vec<SurfacePoint>, String> {
+    let corners = vertex_corners(f, n);
+    vertices
+        .iter()
+        .enumerate()
+        .map(|(i, &k)| match corners.get(k as usize) {
+            None => Err(format!(
+                "entry {i}: vertex {k} is out of range (the mesh has {n} vertices)"
+            )),
+            Some(None) => Err(format!("entry {i}: vertex {k} is used by no face")),
+            Some(Some((face, corner))) => {
+                let mut b = [0.0; 3];
+                b[*corner] = 1.0;
+                Ok((*face, b))
+            }
+        })
+        .collect()
+}
+
 /// Writes a correspondence file atomically; `header` lines get a `# ` prefix.
 pub fn write_correspondence(path: &Path, header: &[String], points: &[SurfacePoint]) -> Result<()> {
     let mut s = String::with_capacity(points.len() * 40 + 256);
@@ -163,6 +212,35 @@ fn read_vertex_lines(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn nearest_corner_and_vertex_points_invert_each_other() {
+        let v = vec![DVec3::ZERO, DVec3::X, DVec3::Y, DVec3::new(1.0, 1.0, 0.0)];
+        let f = vec![[0, 1, 2], [1, 3, 2]];
+        // (0.2, 0.7, 0.1) on face 0 is at (0.7, 0.1): nearest vertex 1 (distance 0.316).
+        assert_eq!(nearest_corner(&v, &f, &(0, [0.2, 0.7, 0.1])), 1);
+        // (0.1, 0.5, 0.4) on face 1 = [1, 3, 2] is at (0.6, 0.9): vertex 3 at 0.41, vertex 2
+        // at 0.61, vertex 1 at 0.98.
+        assert_eq!(nearest_corner(&v, &f, &(1, [0.1, 0.5, 0.4])), 3);
+        let pts = vertex_points(&f, 4, &[3, 0, 2]).unwrap();
+        assert_eq!(
+            pts,
+            vec![
+                (1, [0.0, 1.0, 0.0]),
+                (0, [1.0, 0.0, 0.0]),
+                (0, [0.0, 0.0, 1.0])
+            ]
+        );
+        let back: Vec<u32> = pts.iter().map(|p| nearest_corner(&v, &f, p)).collect();
+        assert_eq!(back, vec![3, 0, 2]);
+        let e = vertex_points(&f, 5, &[0, 4]).unwrap_err();
+        assert!(
+            e.contains("entry 1") && e.contains("used by no face"),
+            "{e}"
+        );
+        let e = vertex_points(&f, 4, &[9]).unwrap_err();
+        assert!(e.contains("out of range"), "{e}");
+    }
+
     use super::*;
 
     #[test]

@@ -156,7 +156,8 @@ pub struct RunControl {
 }
 
 impl RunControl {
-    fn stopped(&self) -> bool {
+    /// Whether the stop flag is set.
+    pub fn stopped(&self) -> bool {
         self.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst))
     }
 }

@@ -472,13 +472,5 @@ pub(super) fn vertex_pairs(
 
 /// Per vertex, a face that uses it and the corner it is there.
 fn vertex_faces(mesh: &Mesh) -> Vec<Option<(u32, usize)>> {
-    let mut out = vec![None; mesh.v.len()];
-    for (fi, f) in mesh.f.iter().enumerate() {
-        for (c, &v) in f.iter().enumerate() {
-            if let Some(slot @ None) = out.get_mut(v as usize) {
-                *slot = Some((fi as u32, c));
-            }
-        }
-    }
-    out
+    stablescore_register::correspond::vertex_corners(&mesh.f, mesh.v.len())
 }

@@ -224,6 +224,17 @@ pub fn run_pipeline(
             .map(|(l, c, _)| Arc::new(LandmarkPoints::new(l, &state.source, &state.target, c)));
         let t = std::time::Instant::now();
         let mut report = StageReport::new(stage.kind());
+        // Stopped (Ctrl-C, or a caller's flag): the optional stages are skipped, so the
+        // result comes soon; a registration stage stops at its first iteration.
+        let optional = matches!(
+            stage.kind(),
+            StageKind::Orient | StageKind::Retry | StageKind::PatchFit | StageKind::Spectral
+        );
+        if optional && run.control.stopped() {
+            report.note = Some("skipped: the run was stopped".to_string());
+            state.reports.push(report);
+            continue;
+        }
         job.run_stage(stage, &mut state, &mut report)?;
         report.seconds = t.elapsed().as_secs_f64();
         state.reports.push(report);

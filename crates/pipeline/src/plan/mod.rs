@@ -8,9 +8,11 @@
 //! `--print-plan` writes the one a command line would run (configs/plan.toml is the shipped
 //! one). `report.json` carries the plan that ran.
 
+mod edits;
 mod settings;
 mod toggle;
 
+pub use edits::PlanEdits;
 pub use settings::*;
 
 use crate::geodesic_filter::GeodesicFilterConfig;

@@ -1,0 +1,183 @@
+//! Edits of a plan as a user asks for them: `register`'s plan flags and the Python
+//! package's `register(...)` keywords both fill a [`PlanEdits`], so the same request gives
+//! the same plan everywhere (`--print-plan` shows it).
+
+use std::path::PathBuf;
+
+use anyhow::bail;
+use stablescore_register::{DeformKind, RegisterConfig};
+
+use super::{FrameConfig, Guidance, OrientationSearch, Plan, Stage, StageKind, UpChoice};
+use crate::spectral::SpectralConfig;
+
+/// What to change in a plan; `Default` changes nothing.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlanEdits {
+    /// The registration's settings from this TOML file, in place of the plan's `[register]`.
+    pub register_config: Option<PathBuf>,
+    /// The number of iterations (at least 1).
+    pub iterations: Option<usize>,
+    pub guidance: Option<Guidance>,
+    pub deform: Option<DeformKind>,
+    /// Drop the shear-resistant term.
+    pub no_shear: bool,
+    /// `auto`, or a forced axis `+x`, `-x`, `+y`, `-y`, `+z`, `-z`. A forced axis also takes
+    /// the meshes as facing the same way, unless `orientation` asks for a search.
+    pub up: Option<String>,
+    /// `auto`, `full` or `off`. Unasked, `guidance = none` drops the orientation stage too.
+    pub orientation: Option<String>,
+    /// ZoomOut refinement in place of the patch fit.
+    pub refine_spectral: bool,
+    pub no_geodesic_filter: bool,
+    pub no_retry: bool,
+    pub no_patch_fit: bool,
+    pub no_layout_prior: bool,
+    /// `"azimuth:elevation,..."` in degrees, or `default` / `paper`.
+    pub views: Option<String>,
+    /// A landmark found wrong is an error.
+    pub strict_landmarks: bool,
+    pub landmark_weight: Option<f64>,
+}
+
+impl PlanEdits {
+    /// `plan` with these edits, checked (`what` names the request in errors).
+    pub fn apply(&self, mut plan: Plan, what: &str) -> anyhow::Result<Plan> {
+        if let Some(p) = &self.register_config {
+            plan.register = RegisterConfig::load(p)?;
+        }
+        if let Some(d) = self.deform {
+            plan.register.deform = d;
+        }
+        if self.no_shear {
+            plan.register.lambda_shear = 0.0;
+        }
+        if let Some(n) = self.iterations {
+            if n == 0 {
+                bail!("{what}: the number of iterations must be at least 1");
+            }
+            plan.register.iterations = n;
+        }
+        if let Some(g) = self.guidance {
+            plan.guidance = g;
+        }
+        let up = self.up.as_deref().map(UpChoice::parse).transpose()?;
+        if let Some(up) = up {
+            let frame = plan.frame().copied().unwrap_or_default();
+            plan = plan.with(Stage::Frame(FrameConfig { up, ..frame }));
+        }
+        match orientation_mode(self.orientation.as_deref())? {
+            Some(Some(o)) => plan = plan.with(Stage::Orient(o)),
+            Some(None) => plan = plan.without(StageKind::Orient),
+            // Unasked: a forced up axis takes the meshes as aligned, and the geometry-only
+            // baseline takes them as given.
+            None => {
+                if matches!(up, Some(UpChoice::Axis(_))) || self.guidance == Some(Guidance::None) {
+                    plan = plan.without(StageKind::Orient);
+                }
+            }
+        }
+        if self.refine_spectral {
+            plan = plan
+                .without(StageKind::PatchFit)
+                .with(Stage::Spectral(SpectralConfig::default()));
+        }
+        if self.no_geodesic_filter {
+            plan.geodesic_filter = None;
+        }
+        if self.no_retry {
+            plan = plan.without(StageKind::Retry);
+        }
+        if self.no_patch_fit {
+            plan = plan.without(StageKind::PatchFit);
+        }
+        if self.no_layout_prior {
+            plan.layout_prior = None;
+        }
+        if let Some(v) = &self.views {
+            plan.views = stablescore_render::parse_views(v)
+                .map_err(|e| anyhow::anyhow!("{what}: bad views {v:?}: {e}"))?;
+        }
+        if self.strict_landmarks {
+            plan.landmarks.strict = true;
+        }
+        if let Some(w) = self.landmark_weight {
+            plan.landmarks.weight = w;
+        }
+        plan.check(what)?;
+        Ok(plan)
+    }
+}
+
+/// `Some(Some(search))` / `Some(None)` (off) when asked; `None` when not.
+fn orientation_mode(mode: Option<&str>) -> anyhow::Result<Option<Option<OrientationSearch>>> {
+    let Some(s) = mode else {
+        return Ok(None);
+    };
+    Ok(Some(match s.trim().to_ascii_lowercase().as_str() {
+        "auto" => Some(OrientationSearch::auto()),
+        "full" => Some(OrientationSearch::default()),
+        "off" | "none" => None,
+        other => bail!("unknown orientation {other:?} (use auto, full or off)"),
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_edits_leave_the_shipped_plan() {
+        let plan = PlanEdits::default().apply(Plan::shipped(), "t").unwrap();
+        assert_eq!(plan, Plan::shipped());
+    }
+
+    #[test]
+    fn geometry_only_drops_the_orientation_unless_asked_and_a_forced_axis_too() {
+        let none = PlanEdits {
+            guidance: Some(Guidance::None),
+            iterations: Some(7),
+            ..Default::default()
+        };
+        let plan = none.apply(Plan::shipped(), "t").unwrap();
+        assert_eq!(plan.guidance, Guidance::None);
+        assert_eq!(plan.register.iterations, 7);
+        assert!(!plan.has(StageKind::Orient));
+        let asked = PlanEdits {
+            orientation: Some("full".into()),
+            ..none
+        };
+        let plan = asked.apply(Plan::shipped(), "t").unwrap();
+        assert_eq!(plan.orientation(), Some(&OrientationSearch::default()));
+        let axis = PlanEdits {
+            up: Some("+z".into()),
+            ..Default::default()
+        };
+        assert!(
+            !axis
+                .apply(Plan::shipped(), "t")
+                .unwrap()
+                .has(StageKind::Orient)
+        );
+    }
+
+    #[test]
+    fn bad_edits_are_refused_with_the_request_named() {
+        let zero = PlanEdits {
+            iterations: Some(0),
+            ..Default::default()
+        };
+        let e = zero.apply(Plan::shipped(), "my request").unwrap_err();
+        assert!(e.to_string().contains("my request"), "{e}");
+        let orient = PlanEdits {
+            orientation: Some("sideways".into()),
+            ..Default::default()
+        };
+        let e = orient.apply(Plan::shipped(), "t").unwrap_err();
+        assert!(e.to_string().contains("sideways"), "{e}");
+        let views = PlanEdits {
+            views: Some("north".into()),
+            ..Default::default()
+        };
+        assert!(views.apply(Plan::shipped(), "t").is_err());
+    }
+}
