@@ -12,7 +12,7 @@ use crate::convert::{
 
 /// A triangle mesh: ``vertices`` (n x 3 float64), ``faces`` (m x 3 int64, 0-based), and
 /// where the file has them ``uv`` (k x 2 float64) with ``uv_faces`` (m x 3 int64, the UV
-/// of each face corner) and ``texture`` (h x w x 4 uint8 RGBA).
+/// of each face corner), ``texture`` (h x w x 4 uint8 RGBA) and ``colors`` (n x 3).
 ///
 /// ``Mesh(vertices, faces)`` makes one from arrays (checked as a loaded file is:
 /// shapes, NaN, indices in range, non-zero area); ``load_mesh(path)`` reads a file.
@@ -65,6 +65,17 @@ impl PyMesh {
     #[getter]
     fn texture<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray3<u8>>> {
         Some(image_array(py, self.mesh.texture.as_ref()?))
+    }
+
+    /// Per-vertex colours, n x 3 float64 linear RGB in 0..1, or None.
+    #[getter]
+    fn colors<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
+        let c = self.mesh.color.as_ref()?;
+        Some(rows_array(
+            py,
+            c.iter()
+                .map(|c| [f64::from(c.x), f64::from(c.y), f64::from(c.z)]),
+        ))
     }
 
     /// Where the mesh came from (its path, or how it was made).
