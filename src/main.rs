@@ -43,6 +43,8 @@ enum Command {
     Transfer(cmd::transfer::Args),
     /// Blend two registrations of one source (shape interpolation).
     Interpolate(cmd::interpolate::Args),
+    /// Landmarks: `suggest` writes a starter set for a human mesh.
+    Landmarks(cmd::landmarks::Args),
 }
 
 fn main() {
@@ -60,6 +62,7 @@ fn main() {
         Command::Flow(a) => cmd::flow::run(a),
         Command::Transfer(a) => cmd::transfer::run(a),
         Command::Interpolate(a) => cmd::interpolate::run(a),
+        Command::Landmarks(a) => cmd::landmarks::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

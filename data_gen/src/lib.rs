@@ -31,6 +31,7 @@ pub mod assets;
 pub mod character;
 pub mod collection;
 pub mod geodesic_table;
+pub mod landmarks;
 pub mod model;
 pub mod obj;
 pub mod pairs;

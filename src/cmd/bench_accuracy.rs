@@ -67,6 +67,9 @@ pub enum Variant {
     /// Semantic flow without the layout prior (the geodesic trilateration pull of the proxy
     /// stage).
     FlowNoPrior,
+    /// Geometry and the ground-truth landmarks, no 2D model (`--guidance landmarks`: the
+    /// orientation from the landmarks); runs only with --landmarks N > 0.
+    Landmarks,
 }
 
 /// The variant as spelled on the command line (`flow-orient`, `no-shear`, ...).
@@ -115,7 +118,8 @@ pub struct Args {
     pub json: Option<PathBuf>,
     /// Landmark counts, comma separated: each variant runs once per count with that many
     /// ground-truth landmarks (geodesic farthest points of the source and their true
-    /// targets; 0: none), its rows named `VARIANT+lmN`. Dense ground truth only.
+    /// targets, with a sparse `.vts` truth the nearest points that have one; 0: none), its
+    /// rows named `VARIANT+lmN`.
     #[arg(long, value_delimiter = ',')]
     pub landmarks: Vec<usize>,
     /// With --landmarks: one landmark of each run is deliberately wrong, its target the
@@ -153,6 +157,10 @@ fn variant_plan(plan: &Plan, v: Variant) -> Plan {
         }
         Variant::Corr3d => Plan {
             guidance: Guidance::Corr3d,
+            ..p
+        },
+        Variant::Landmarks => Plan {
+            guidance: Guidance::Landmarks,
             ..p
         },
         Variant::FlowOrient => p.with(Stage::Orient(OrientationSearch::default())),
@@ -338,33 +346,42 @@ impl BenchPair {
 }
 
 /// `n` ground-truth landmarks: the source's geodesic farthest points (after the start
-/// vertex) and their true target vertices. With `wrong`, the first landmark well off the
-/// source's left-right mid-plane (x of its centroid) gets the truth of its mirror vertex
-/// instead; its name is returned with the landmarks.
+/// vertex), each taken to the nearest source vertex that has a truth (itself with a dense
+/// truth, the nearest `.vts` point with a sparse one), and their true target vertices.
+/// With `wrong`, the first landmark well off the source's left-right mid-plane (x of its
+/// centroid) gets the truth of its mirror point instead; its name is returned with the
+/// landmarks.
 fn truth_landmarks(
     source: &Mesh,
     target: &Mesh,
-    gt: &[u32],
+    truth: &Truth,
     n: usize,
     wrong: bool,
 ) -> anyhow::Result<(Landmarks, Option<String>)> {
+    let known: Vec<(u32, u32)> = match truth {
+        Truth::Dense(gt) => gt.iter().enumerate().map(|(i, &t)| (i as u32, t)).collect(),
+        Truth::Sparse(p) => p.clone(),
+    };
+    let known_at: Vec<glam::DVec3> = known.iter().map(|(s, _)| source.v[*s as usize]).collect();
+    let knn = stablescore_mesh::knn::PointKnn::new(&known_at)?;
+    let truth_near = |p: glam::DVec3| known[knn.nearest(p).0];
     let graph = stablescore_mesh::geodesic::EdgeGraph::new(&source.v, &source.f)?;
-    let picks: Vec<usize> = graph
-        .farthest_point_sampling(n + 1, 0)
-        .into_iter()
-        .skip(1)
-        .collect();
-    let mut pairs: Vec<(u32, u32)> = picks.iter().map(|&s| (s as u32, gt[s])).collect();
+    let mut pairs: Vec<(u32, u32)> = Vec::new();
+    for s in graph.farthest_point_sampling(n + 1, 0).into_iter().skip(1) {
+        let pair = truth_near(source.v[s]);
+        if !pairs.iter().any(|p| p.0 == pair.0) {
+            pairs.push(pair);
+        }
+    }
     let mut wrong_name = None;
     if wrong {
-        let knn = stablescore_mesh::knn::PointKnn::new(&source.v)?;
         let cx = source.v.iter().map(|p| p.x).sum::<f64>() / source.v.len().max(1) as f64;
         let far = 0.2 * source.area().sqrt();
-        for (k, &s) in picks.iter().enumerate() {
-            let p = source.v[s];
-            let mirror = knn.nearest(glam::DVec3::new(2.0 * cx - p.x, p.y, p.z)).0;
-            if source.v[mirror].distance(p) > far {
-                pairs[k].1 = gt[mirror];
+        for (k, pair) in pairs.iter_mut().enumerate() {
+            let p = source.v[pair.0 as usize];
+            let mirror = truth_near(glam::DVec3::new(2.0 * cx - p.x, p.y, p.z));
+            if source.v[mirror.0 as usize].distance(p) > far {
+                pair.1 = mirror.1;
                 wrong_name = Some((k + 1).to_string());
                 break;
             }
@@ -504,19 +521,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
                 _ => (loaded_target.clone(), loaded_oracle.clone()),
             };
-            let landmarks = match (count, &truth) {
-                (Some(n), Truth::Dense(gt)) if n > 0 => Some(truth_landmarks(
+            let landmarks = match count {
+                Some(n) if n > 0 => Some(truth_landmarks(
                     &source,
                     &target,
-                    gt,
+                    &truth,
                     n,
                     args.wrong_landmark,
                 )?),
-                (Some(n), Truth::Sparse(_)) if n > 0 => {
-                    anyhow::bail!("{}: --landmarks needs a dense ground truth", pair.name)
-                }
                 _ => None,
             };
+            if vplan.guidance == Guidance::Landmarks && landmarks.is_none() {
+                eprintln!(
+                    "{}: {} skipped: the landmarks guidance needs --landmarks N > 0",
+                    pair.name,
+                    variant_name(variant)
+                );
+                continue;
+            }
             let wrong_name = landmarks.as_ref().and_then(|(_, w)| w.clone());
             let oracle = match variant {
                 Variant::FlowOracle => oracle_map.clone(),

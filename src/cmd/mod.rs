@@ -9,6 +9,7 @@ pub mod flow;
 pub mod gen_pairs;
 pub mod info;
 pub mod interpolate;
+pub mod landmarks;
 pub mod plan_args;
 pub mod register;
 pub mod render;

@@ -28,7 +28,9 @@ pub struct PlanArgs {
     #[arg(long)]
     pub iters: Option<usize>,
     /// What guides the registration besides geometry (default: flow). `none` also drops
-    /// the orientation stage unless --orientation asks for it.
+    /// the orientation stage unless --orientation asks for it; `landmarks` needs
+    /// --landmarks (or --source-landmarks and --target-landmarks), uses no 2D model, and
+    /// takes the orientation from the landmarks' fit.
     #[arg(long, value_enum)]
     pub guidance: Option<Guidance>,
     /// Deformation model (overrides the config's `deform`).

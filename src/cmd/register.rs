@@ -131,6 +131,13 @@ pub fn print_orientation(out: &PipelineOutput) {
     let Some(o) = &out.orientation else {
         return;
     };
+    if o.path.starts_with("landmarks") {
+        eprintln!(
+            "orientation from the landmarks ({}): the target turned {:.1} deg (fit score {:.3}: 1 is a rigid copy)",
+            o.path, o.angle_deg, o.score
+        );
+        return;
+    }
     let secs = out
         .timings
         .get("orientation_search_s")

@@ -203,3 +203,136 @@ fn batch_reads_each_pairs_landmarks_from_its_manifest() {
     ]);
     refused(&o, &["m.json: pair 0", "not both"]);
 }
+
+#[test]
+fn the_landmarks_guidance_registers_with_no_model_and_needs_landmarks() {
+    let (tmp, src) = pair_in_tmp();
+    let dir = tmp.path();
+    // Without landmarks: refused, saying what is missing.
+    let o = run(&[
+        "register",
+        common::s(&dir.join("source.obj")),
+        common::s(&dir.join("target.obj")),
+        "--out",
+        common::s(&dir.join("none")),
+        "--guidance",
+        "landmarks",
+        "--quiet",
+    ]);
+    refused(&o, &["landmarks guidance needs landmarks"]);
+    let lm = dir.join("pairs.txt");
+    write_pairs(&lm, &spread(&src));
+    let out = dir.join("out");
+    let o = run(&[
+        "register",
+        common::s(&dir.join("source.obj")),
+        common::s(&dir.join("target.obj")),
+        "--out",
+        common::s(&out),
+        "--guidance",
+        "landmarks",
+        "--landmarks",
+        common::s(&lm),
+        "--iters",
+        "150",
+        "--quiet",
+    ]);
+    ok(&o);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("orientation from the landmarks"),
+        "{stderr}"
+    );
+    let report: serde_json::Value = common::read_json(&out.join("report.json"));
+    assert_eq!(report["plan"]["guidance"], "landmarks");
+    // The cylinder and its bent copy face the same way: the fit's turn is small, kept as
+    // aligned.
+    assert_eq!(report["orientation"]["path"], "landmarks: aligned");
+    let orient = report["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["stage"] == "orient")
+        .unwrap();
+    assert_eq!(orient["metrics"]["landmarks_used"], 6.0);
+    let residuals = report["landmarks"]["residuals"].as_array().unwrap();
+    assert_eq!(residuals.len(), 6);
+    for r in residuals {
+        assert!(r["distance_x100"].as_f64().unwrap() < 5.0, "{r}");
+    }
+}
+
+#[test]
+fn landmarks_suggest_puts_the_template_tips_on_a_body() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pairs = tmp.path().join("pairs");
+    ok(&run(&[
+        "gen-pairs",
+        "--out",
+        common::s(&pairs),
+        "--n",
+        "1",
+        "--seed",
+        "4242",
+        "--tier",
+        "noniso",
+    ]));
+    let target = pairs.join("pair_000/target.obj");
+    let out = tmp.path().join("lm/suggested.json");
+    let o = run(&[
+        "landmarks",
+        "suggest",
+        common::s(&target),
+        "--out",
+        common::s(&out),
+        "--extra",
+        "2",
+        "--quiet",
+    ]);
+    let stdout = ok(&o);
+    for name in [
+        "head",
+        "hand_left",
+        "hand_right",
+        "foot_left",
+        "foot_right",
+        "point_7",
+    ] {
+        assert!(stdout.contains(name), "{name} missing: {stdout}");
+    }
+    assert!(out.with_extension("pp").is_file());
+    assert!(tmp.path().join("lm/suggested.json.png").is_file());
+    // The target is the template posed and reshaped (its vertex i is the template's):
+    // each tip lands near its true vertex.
+    let mesh = stablescore_mesh::io::load(&target).unwrap();
+    let template = stablescore_data_gen::TemplateModel::load().unwrap();
+    let rest = template.mesh(
+        &stablescore_data_gen::ShapeParams::default(),
+        &stablescore_data_gen::Pose::rest(),
+    );
+    let truth =
+        stablescore_data_gen::landmarks::template_landmarks(&rest, &template.body_parts(), 2)
+            .unwrap();
+    let pp = std::fs::read_to_string(out.with_extension("pp")).unwrap();
+    let scale = mesh.area().sqrt();
+    for (name, i) in &truth[..5] {
+        let line = pp
+            .lines()
+            .find(|l| l.contains(&format!("name=\"{name}\"")))
+            .unwrap_or_else(|| panic!("{name} not in {pp}"));
+        let num = |key: &str| -> f64 {
+            let rest = line.split(&format!("{key}=\"")).nth(1).unwrap();
+            rest.split('"').next().unwrap().parse().unwrap()
+        };
+        let p = glam::DVec3::new(num("x"), num("y"), num("z"));
+        let miss = p.distance(mesh.v[*i as usize]) / scale;
+        assert!(
+            miss < 0.1,
+            "{name}: {miss:.3} of sqrt(area) from its true vertex"
+        );
+    }
+    // The file is one that register reads, paired by name with itself.
+    let back =
+        stablescore_pipeline::landmarks::Landmarks::load_sides(&out, &out, &mesh, &mesh).unwrap();
+    assert_eq!(back.len(), 7);
+}

@@ -50,8 +50,6 @@ fn prediction(
         .map_err(|e| PyValueError::new_err(format!("pred: {e}")))
 }
 
-/// geodesic_error(target, pred, gt) -> dict
-///
 /// The paper's metric, as ``stablescore eval`` prints it: for every source vertex the
 /// geodesic distance on ``target`` between its predicted point and its true vertex,
 /// divided by sqrt(target area), x100. Returns ``{"n", "mean", "median", "max", "pck5",

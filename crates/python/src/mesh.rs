@@ -115,8 +115,6 @@ impl PyMesh {
     }
 }
 
-/// load_mesh(path, *, allow_external_refs=False) -> Mesh
-///
 /// Reads a mesh file: OBJ (with its MTL and texture), OFF, PLY, glTF / GLB. Files the mesh
 /// names (textures, buffers) must stay in its folder unless ``allow_external_refs`` (a
 /// mesh from elsewhere could otherwise read any file you can read). A missing or

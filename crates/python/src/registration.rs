@@ -89,8 +89,6 @@ impl PyRegistration {
         surface_points(py, &self.result.maps.backward)
     }
 
-    /// point_map() -> (source_to_target, target_to_source)
-    ///
     /// The maps as vertex indices (int64), each surface point replaced by the nearest
     /// corner of its face: ``source_to_target[i]`` is the target vertex of source vertex
     /// ``i`` (n_source; the form of ``gt.txt``), ``target_to_source[j]`` the source vertex
@@ -136,8 +134,6 @@ impl PyRegistration {
         self.result.seconds
     }
 
-    /// save(dir)
-    ///
     /// Writes what ``stablescore register --out DIR`` writes: ``registered.obj``,
     /// ``correspondence.txt``, ``target_to_source.txt``, ``report.json``, ``preview.png``,
     /// ``flow/`` and the landmarks used. Files are written atomically, none outside
@@ -228,7 +224,7 @@ fn guidance_arg(g: Option<&str>) -> PyResult<Option<Guidance>> {
     g.map(|g| {
         serde_json::from_value(serde_json::Value::String(g.to_ascii_lowercase())).map_err(|_| {
             PyValueError::new_err(format!(
-                "guidance: unknown {g:?} (use flow, corr3d or none)"
+                "guidance: unknown {g:?} (use flow, corr3d, none or landmarks)"
             ))
         })
     })
@@ -248,10 +244,6 @@ fn device_arg(backend: &str) -> PyResult<Device> {
     }
 }
 
-/// register(source, target, *, plan=None, iters=None, landmarks=None, backend="flex",
-/// progress=True, model=None, guidance=None, orientation=None, up=None, views=None,
-/// allow_external_refs=False) -> Registration
-///
 /// Registers ``source`` onto ``target`` (Stable-SCore: multi-view semantic flow of the 2D
 /// model guiding a Neural-Jacobian-Field registration), as ``stablescore register`` does.
 ///
@@ -269,8 +261,10 @@ fn device_arg(backend: &str) -> PyResult<Device> {
 /// - ``backend``: ``"flex"`` (Burn's CPU backend).
 /// - ``progress``: show a progress bar on stderr.
 /// - ``model``: a 2D model file (``.ssc``); ``None`` uses the model built in.
-/// - ``guidance``: ``"flow"`` (default), ``"corr3d"`` or ``"none"`` (geometry only, which
-///   also drops the orientation stage unless ``orientation`` asks for it).
+/// - ``guidance``: ``"flow"`` (default), ``"corr3d"``, ``"none"`` (geometry only, which
+///   also drops the orientation stage unless ``orientation`` asks for it) or
+///   ``"landmarks"`` (geometry and the landmarks, no 2D model; the orientation from the
+///   landmarks).
 /// - ``orientation``: ``"auto"`` (default), ``"full"`` or ``"off"``.
 /// - ``up``: ``"auto"`` (default) or a forced axis, ``"+y"``, ``"-z"``, ...
 /// - ``views``: the camera rig, ``"azimuth:elevation,..."`` in degrees.

@@ -32,9 +32,6 @@ fn to_dict<'py>(py: Python<'py>, v: &impl Serialize) -> PyResult<Bound<'py, PyAn
     json_to_py(py, &value)
 }
 
-/// transfer_texture(source, target, correspondence, out, *, direction="to_source",
-/// size=1024, vertex_colors=False, allow_external_refs=False) -> dict
-///
 /// Bakes one mesh's appearance into the other's UV layout through a registration's map:
 /// ``direction="to_source"`` reads ``correspondence`` as ``correspondence.txt`` (the
 /// target's texture into the source's layout), ``"to_target"`` as
@@ -87,9 +84,6 @@ pub fn transfer_texture<'py>(
     to_dict(py, &done)
 }
 
-/// transfer_rig(source, registered, out, *, target=None, target_to_source=None,
-/// allow_external_refs=False) -> dict
-///
 /// Carries the rigged source's skin (glTF / GLB) onto ``registered`` (the
 /// ``registered.obj`` a registration wrote), and with ``target`` and its
 /// ``target_to_source.txt`` onto the target too. Writes ``registered_rigged.glb``,
@@ -123,8 +117,6 @@ pub fn transfer_rig<'py>(
     to_dict(py, &done)
 }
 
-/// retopo(registered, source, target, out, *, allow_external_refs=False) -> dict
-///
 /// The registered mesh as a re-topology of the target: writes ``registered.glb`` (with the
 /// source's UVs and texture), ``registered_textured.obj`` when the source is textured,
 /// and ``retopo_report.json`` (deviation from the target, face distortion) into ``out``;

@@ -3,6 +3,7 @@ the GIL released, Ctrl-C."""
 
 import _thread
 import json
+import signal
 import threading
 import time
 
@@ -158,12 +159,19 @@ def test_the_gil_is_released_during_the_work(pair):
 
 def test_ctrl_c_stops_a_registration_promptly(pair):
     source, target = pair
+    # Python's own Ctrl-C handler, also where the test runs with SIGINT ignored (a shell's
+    # background job), which would make interrupt_main() a no-op.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(1.0, _thread.interrupt_main)
-    start = time.perf_counter()
-    timer.start()
-    with pytest.raises(KeyboardInterrupt):
-        ss.register(source, target, guidance="none", iters=1_000_000, progress=False)
-    elapsed = time.perf_counter() - start
-    timer.cancel()
+    try:
+        start = time.perf_counter()
+        timer.start()
+        # Bounded: uninterrupted, this runs for a minute or so, and the test fails.
+        with pytest.raises(KeyboardInterrupt):
+            ss.register(source, target, guidance="none", iters=50_000, progress=False)
+        elapsed = time.perf_counter() - start
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     # 1 s until the interrupt, then the current iteration and the stage's wrap-up.
     assert elapsed < 6.0, elapsed

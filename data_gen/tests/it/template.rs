@@ -435,3 +435,57 @@ fn template_meshes_carry_the_body_uv_layout() {
         f_uv.len()
     );
 }
+
+#[test]
+fn the_template_landmarks_are_its_tips_then_spread_points() {
+    use stablescore_data_gen::landmarks::template_landmarks;
+    let model = model();
+    let rest = model.mesh(&ShapeParams::default(), &Pose::rest());
+    let parts = model.body_parts();
+    let l = template_landmarks(&rest, &parts, 4).unwrap();
+    let names: Vec<&str> = l.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "head",
+            "hand_left",
+            "hand_right",
+            "foot_left",
+            "foot_right",
+            "point_6",
+            "point_7",
+            "point_8",
+            "point_9"
+        ]
+    );
+    let at = |name: &str| rest.v[l.iter().find(|(n, _)| n == name).unwrap().1 as usize];
+    let (bb_lo, bb_hi) = rest.bounding_box();
+    // The head tip is the top of the body; the feet are at its bottom, the hands between.
+    assert!((at("head").y - bb_hi.y).abs() < 1e-9);
+    for foot in ["foot_left", "foot_right"] {
+        assert!(
+            at(foot).y < bb_lo.y + 0.1 * (bb_hi.y - bb_lo.y),
+            "{foot} {}",
+            at(foot)
+        );
+    }
+    for hand in ["hand_left", "hand_right"] {
+        let h = at(hand).y;
+        assert!(h > at("foot_left").y && h < at("head").y, "{hand} {h}");
+    }
+    // Left and right on opposite sides of the body's mid-plane, mirror images.
+    let cx = rest.v.iter().map(|p| p.x).sum::<f64>() / rest.v.len() as f64;
+    for (a, b) in [("hand_left", "hand_right"), ("foot_left", "foot_right")] {
+        assert!(
+            (at(a).x - cx) * (at(b).x - cx) < 0.0,
+            "{a} and {b} on one side"
+        );
+        let mirror = glam::DVec3::new(2.0 * cx - at(b).x, at(b).y, at(b).z);
+        assert!(at(a).distance(mirror) < 0.05, "{a} is not {b}'s mirror");
+    }
+    // The extra points are distinct vertices, none of them a tip.
+    let mut ids: Vec<u32> = l.iter().map(|(_, i)| *i).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), l.len());
+}

@@ -8,6 +8,7 @@
 
 pub mod check;
 pub mod loss;
+pub mod orient;
 pub mod parse;
 
 use glam::DVec3;
@@ -53,6 +54,14 @@ pub struct LandmarkConfig {
     /// A residual above this (x100 of sqrt(target area)) is drawn in another colour in
     /// preview.png.
     pub large_residual: f64,
+    /// Orientation without a 2D model: a turn of the landmarks' fit below this (degrees)
+    /// leaves the meshes as they are (a rigid fit of landmarks on two poses tilts by some
+    /// degrees even when the bodies face the same way).
+    pub aligned_deg: f64,
+    /// Orientation with a 2D model: the search's turn is replaced by the landmarks' when
+    /// the two differ by more than this (degrees; a body taken front to back differs by
+    /// about 180).
+    pub override_deg: f64,
 }
 
 impl Default for LandmarkConfig {
@@ -64,6 +73,8 @@ impl Default for LandmarkConfig {
             strict: false,
             patch_fit_slack: 0.01,
             large_residual: 5.0,
+            aligned_deg: 20.0,
+            override_deg: 60.0,
         }
     }
 }
@@ -76,9 +87,12 @@ impl LandmarkConfig {
                 && ok(self.max_disagreement)
                 && ok(self.patch_fit_slack)
                 && ok(self.large_residual)
-                && (0.0..=1.0).contains(&self.wrong_weight),
+                && (0.0..=1.0).contains(&self.wrong_weight)
+                && (0.0..=180.0).contains(&self.aligned_deg)
+                && (0.0..=180.0).contains(&self.override_deg),
             "{what}: [landmarks] weight, max_disagreement, patch_fit_slack and large_residual \
-             must be finite and >= 0, wrong_weight in [0, 1]"
+             must be finite and >= 0, wrong_weight in [0, 1], aligned_deg and override_deg \
+             in [0, 180]"
         );
         Ok(())
     }

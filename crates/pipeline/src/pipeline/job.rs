@@ -4,12 +4,14 @@
 use super::guidance::RawFlows;
 use super::state::State;
 use super::*;
-use crate::orientation::{long_axis_up, search_orientation};
+use crate::landmarks::orient::landmark_turn;
+use crate::orientation::{OrientationChoice, angle_deg, long_axis_up, search_orientation};
 use crate::patch_fit::{PatchAnchor, fit_patches_with};
 use crate::plan::*;
 use crate::spectral::refine_spectral;
 use crate::views::*;
 use burn::prelude::Device;
+use glam::DMat3;
 use stablescore_infer::flow::SemanticFlow;
 use stablescore_infer::model::LoadedModel;
 use stablescore_infer::{ImageKind, ViewImage};
@@ -244,23 +246,64 @@ impl Job<'_> {
         Ok(())
     }
 
-    /// The orientation stage: the target turned to face like the source. The quick check
-    /// steps aside without a 2D model.
+    /// The orientation stage: the target turned to face like the source. With three or more
+    /// landmarks (not found wrong, not on a line) their fit gives a turn: without a 2D model
+    /// it is the stage's answer; with one, the search runs as usual and the landmarks'
+    /// turn replaces its choice when the two differ by more than `landmarks.override_deg`.
+    /// Without a model or landmarks the quick check steps aside.
     fn orient(
         &self,
         o: &OrientationSearch,
         state: &mut State,
         report: &mut StageReport,
     ) -> anyhow::Result<()> {
-        if o.quick && self.model.is_none() {
-            report.note = Some("skipped: no 2D model".to_string());
-            return Ok(());
+        let sf = Similarity::unit_frame(&state.source.v, &state.source.f);
+        let tf = Similarity::unit_frame(&state.target.v, &state.target.f);
+        let lm = self.landmarks.as_ref().and_then(|l| {
+            let s: Vec<_> = l.source.iter().map(|p| sf.to_unit(*p)).collect();
+            let t: Vec<_> = l.target.iter().map(|p| tf.to_unit(*p)).collect();
+            landmark_turn(&s, &t, &l.weights)
+        });
+        if let Some(t) = &lm {
+            report
+                .metrics
+                .insert("landmark_turn_deg".into(), t.angle_deg);
+            report
+                .metrics
+                .insert("landmark_fit_residual".into(), t.residual);
+            report
+                .metrics
+                .insert("landmarks_used".into(), t.used as f64);
+        }
+        let lc = &self.cfg.landmarks;
+        if self.model.is_none() {
+            match &lm {
+                Some(t) => {
+                    let aligned = t.angle_deg < lc.aligned_deg;
+                    let r = if aligned { DMat3::IDENTITY } else { t.rotation };
+                    let path = if aligned {
+                        "landmarks: aligned"
+                    } else {
+                        "landmarks"
+                    };
+                    if !aligned {
+                        state.turn_target(r)?;
+                    }
+                    state.orientation = Some(OrientationChoice::from_landmarks(r, path, t));
+                    return Ok(());
+                }
+                None if o.quick || self.cfg.guidance == Guidance::Landmarks => {
+                    report.note = Some(
+                        "skipped: no 2D model, and fewer than 3 landmarks off a line".to_string(),
+                    );
+                    return Ok(());
+                }
+                None => {}
+            }
         }
         let model = self.model("the orientation search")?;
         let t = Instant::now();
-        let sf = Similarity::unit_frame(&state.source.v, &state.source.f);
-        let tf = Similarity::unit_frame(&state.target.v, &state.target.f);
-        let choice = search_orientation(
+        let mut choice = search_orientation(
             &sf.map_mesh(&state.source),
             &tf.map_mesh(&state.target),
             model,
@@ -272,6 +315,19 @@ impl Job<'_> {
             "orientation_search_s".to_string(),
             t.elapsed().as_secs_f64(),
         );
+        if let Some(l) = &lm {
+            let apart = angle_deg(choice.matrix().transpose() * l.rotation);
+            report
+                .metrics
+                .insert("landmarks_vs_search_deg".into(), apart);
+            if apart > lc.override_deg {
+                let mut from_lm =
+                    OrientationChoice::from_landmarks(l.rotation, "landmarks over the search", l);
+                from_lm.source_up = choice.source_up.clone();
+                from_lm.candidates = std::mem::take(&mut choice.candidates);
+                choice = from_lm;
+            }
+        }
         if choice.angle_deg != 0.0 {
             state.turn_target(choice.matrix())?;
         }
@@ -306,7 +362,7 @@ impl Job<'_> {
         let guide = match self.cfg.guidance {
             // A carried deformation with no iterations to run needs no guidance.
             _ if control.iterations == Some(0) && carry.is_some() => None,
-            Guidance::None => None,
+            Guidance::None | Guidance::Landmarks => None,
             Guidance::Flow | Guidance::Corr3d => {
                 Some(self.guidance(&reg, source, target, &mut timings, cache)?)
             }

@@ -185,6 +185,12 @@ pub fn run_pipeline(
             "the oracle flow needs the flow guidance"
         );
     }
+    anyhow::ensure!(
+        plan.guidance != crate::plan::Guidance::Landmarks
+            || run.landmarks.as_ref().is_some_and(|l| !l.is_empty()),
+        "the landmarks guidance needs landmarks (--landmarks FILE, or --source-landmarks S \
+         --target-landmarks T)"
+    );
     let t = std::time::Instant::now();
     let landmarks = match &run.landmarks {
         Some(l) if !l.is_empty() => {

@@ -245,7 +245,12 @@ impl Plan {
     /// Whether the plan needs the 2D model: flow or corr3d guidance, or an orientation
     /// stage.
     pub fn needs_model(&self) -> bool {
-        self.guidance != Guidance::None || self.has(StageKind::Orient)
+        match self.guidance {
+            Guidance::Flow | Guidance::Corr3d => true,
+            Guidance::None => self.has(StageKind::Orient),
+            // Its orientation comes from the landmarks.
+            Guidance::Landmarks => false,
+        }
     }
 
     stage_settings! {

@@ -18,6 +18,9 @@ pub enum Guidance {
     Corr3d,
     /// Geometry only (Chamfer, normals, regularizers).
     None,
+    /// Geometry and the user's landmarks, no 2D model (a shape the model cannot read):
+    /// needs landmarks; with three or more the orientation stage takes its turn from them.
+    Landmarks,
 }
 
 /// A second attempt at the proxy stage when its map breaks the body's geodesic distances

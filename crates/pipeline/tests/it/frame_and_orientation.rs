@@ -331,3 +331,71 @@ fn oracle_flows_follow_the_frame_turn() {
         errors[0]
     );
 }
+
+#[test]
+fn without_a_model_the_landmarks_turn_a_body_taken_front_to_back() {
+    use stablescore_pipeline::landmarks::Landmarks;
+    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let source = model.mesh(&ShapeParams::default(), &Pose::rest());
+    let r = DMat3::from_rotation_y(180f64.to_radians());
+    let target = Mesh::new(
+        source
+            .v
+            .iter()
+            .map(|p| r * *p + DVec3::new(0.3, 0.0, -2.0))
+            .collect(),
+        source.f.clone(),
+    );
+    let plan = Plan {
+        guidance: Guidance::Landmarks,
+        ..still(vec![Stage::Orient(OrientationSearch::auto())])
+    };
+    assert!(!plan.needs_model());
+    // No landmarks: refused, naming what is missing.
+    let device = Device::flex();
+    let Err(e) = run_pipeline(
+        &source,
+        &target,
+        None,
+        &plan,
+        &RunContext::default(),
+        device.clone().autodiff(),
+        &device,
+    ) else {
+        panic!("the landmarks guidance ran without landmarks");
+    };
+    assert!(e.to_string().contains("needs landmarks"), "{e}");
+    // Five vertex pairs spread over the body (the same vertex on both: the truth).
+    let graph = stablescore_mesh::geodesic::EdgeGraph::new(&source.v, &source.f).unwrap();
+    let text: String = graph
+        .farthest_point_sampling(6, 0)
+        .iter()
+        .skip(1)
+        .map(|&i| format!("{i} {i}\n"))
+        .collect();
+    let l = Landmarks::parse_pairs(&text, "test", false, &source, &target).unwrap();
+    let run_ctx = RunContext {
+        landmarks: Some(std::sync::Arc::new(l)),
+        ..RunContext::default()
+    };
+    let out = run_pipeline(
+        &source,
+        &target,
+        None,
+        &plan,
+        &run_ctx,
+        device.clone().autodiff(),
+        &device,
+    )
+    .unwrap();
+    let choice = out
+        .orientation
+        .as_ref()
+        .expect("oriented from the landmarks");
+    assert_eq!(choice.path, "landmarks");
+    let err = angle_deg(choice.matrix().transpose() * r);
+    assert!(err < 1.0, "kept a turn {err:.1} deg from the truth");
+    assert!(choice.score > 0.99, "a rigid copy fits: {}", choice.score);
+    let worst = worst_offset(&out.result.vertices, &target.v);
+    assert!(worst < 1e-3, "largest vertex offset {worst}");
+}
