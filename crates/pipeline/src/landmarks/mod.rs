@@ -59,8 +59,10 @@ pub struct LandmarkConfig {
     /// degrees even when the bodies face the same way).
     pub aligned_deg: f64,
     /// Orientation with a 2D model: the search's turn is replaced by the landmarks' when
-    /// the two differ by more than this (degrees; a body taken front to back differs by
-    /// about 180).
+    /// the two differ by more than this (degrees): a body taken front to back, about 180.
+    /// Smaller disagreements are left to the search, because the rigid fit of landmarks on
+    /// two different poses can be tens of degrees off (on SCAPE dev pairs a straight body
+    /// against a bent one: 85 degrees off where the search was right).
     pub override_deg: f64,
 }
 
@@ -74,7 +76,7 @@ impl Default for LandmarkConfig {
             patch_fit_slack: 0.01,
             large_residual: 5.0,
             aligned_deg: 20.0,
-            override_deg: 60.0,
+            override_deg: 120.0,
         }
     }
 }
