@@ -81,31 +81,9 @@ impl OrientationChoice {
     pub fn matrix(&self) -> DMat3 {
         from_rows(self.rotation)
     }
-
-    /// The choice `r` made from the landmarks' turn `t` (`path` says how); its score is
-    /// `1 - t.residual` (1: the landmarks are a rigid copy), no margin.
-    pub fn from_landmarks(
-        r: DMat3,
-        path: &str,
-        t: &crate::landmarks::orient::LandmarkTurn,
-    ) -> Self {
-        Self {
-            kind: "landmarks".to_string(),
-            rotation: rows(r),
-            angle_deg: angle_deg(r),
-            score: 1.0 - t.residual,
-            margin: 0.0,
-            thin: false,
-            path: path.to_string(),
-            elongation: [0.0; 2],
-            long_axis_tilt_deg: [0.0; 2],
-            source_up: "+y".to_string(),
-            candidates: Vec::new(),
-        }
-    }
 }
 
-fn rows(m: DMat3) -> [[f64; 3]; 3] {
+pub(crate) fn rows(m: DMat3) -> [[f64; 3]; 3] {
     let t = m.transpose();
     [
         t.x_axis.to_array(),

@@ -87,8 +87,8 @@ def test_the_maps_and_point_map(pair):
     # A vertex map is the surface map rounded to a corner: close in mean.
     assert abs(vertices["mean"] - surface["mean"]) < 2.0
     # The registration beats the start (the source as it is, identity truth).
-    start = ss.geodesic_error(target, np.arange(len(sv)) * 0 + np.argmin(
-        ((tv[None, :, :] - sv[:, None, :]) ** 2).sum(-1), axis=1), gt)
+    nearest = np.argmin(((tv[None, :, :] - sv[:, None, :]) ** 2).sum(-1), axis=1)
+    start = ss.geodesic_error(target, nearest, gt)
     assert surface["mean"] < start["mean"], (surface, start)
 
 

@@ -6,7 +6,7 @@
 use glam::{DMat3, DVec3};
 use stablescore_mesh::linalg::{fit_similarity, sym_eigen3};
 
-use crate::orientation::angle_deg;
+use crate::orientation::{OrientationChoice, angle_deg, rows};
 
 /// Fewer landmarks, or landmarks closer to a line than this (the second principal
 /// spread over the first), fix no rotation.
@@ -57,6 +57,24 @@ pub fn landmark_turn(source: &[DVec3], target: &[DVec3], weights: &[f64]) -> Opt
         residual: (miss / spread.max(1e-300)).sqrt(),
         used: p.len(),
     })
+}
+
+/// The orientation stage's choice `r` made from the landmarks' turn `t` (`path` says how):
+/// its score is `1 - t.residual` (1: the landmarks are a rigid copy), no margin.
+pub fn choice_from_landmarks(r: DMat3, path: &str, t: &LandmarkTurn) -> OrientationChoice {
+    OrientationChoice {
+        kind: "landmarks".to_string(),
+        rotation: rows(r),
+        angle_deg: angle_deg(r),
+        score: 1.0 - t.residual,
+        margin: 0.0,
+        thin: false,
+        path: path.to_string(),
+        elongation: [0.0; 2],
+        long_axis_tilt_deg: [0.0; 2],
+        source_up: "+y".to_string(),
+        candidates: Vec::new(),
+    }
 }
 
 /// Whether points span a plane: the second eigenvalue of their scatter is not negligible

@@ -4,8 +4,8 @@
 use super::guidance::RawFlows;
 use super::state::State;
 use super::*;
-use crate::landmarks::orient::landmark_turn;
-use crate::orientation::{OrientationChoice, angle_deg, long_axis_up, search_orientation};
+use crate::landmarks::orient::{choice_from_landmarks, landmark_turn};
+use crate::orientation::{angle_deg, long_axis_up, search_orientation};
 use crate::patch_fit::{PatchAnchor, fit_patches_with};
 use crate::plan::*;
 use crate::spectral::refine_spectral;
@@ -137,11 +137,8 @@ impl Job<'_> {
             },
             Stage::Retry(rc) => self.retry(rc, state, report),
             Stage::PatchFit(pc) => {
+                // (A stopped run skips this stage: see the stage loop.)
                 let out = state.out.as_mut().ok_or_else(no_registration)?;
-                if out.result.stopped_early {
-                    report.note = Some("skipped: the registration was stopped".to_string());
-                    return Ok(());
-                }
                 // Landmarks hold their patches (pinned in the fit, vetoed if moved away);
                 // not the ones the check found wrong.
                 let anchors: Vec<PatchAnchor> = match &self.landmarks {
@@ -279,17 +276,13 @@ impl Job<'_> {
         if self.model.is_none() {
             match &lm {
                 Some(t) => {
-                    let aligned = t.angle_deg < lc.aligned_deg;
-                    let r = if aligned { DMat3::IDENTITY } else { t.rotation };
-                    let path = if aligned {
-                        "landmarks: aligned"
+                    let choice = if t.angle_deg < lc.aligned_deg {
+                        choice_from_landmarks(DMat3::IDENTITY, "landmarks: aligned", t)
                     } else {
-                        "landmarks"
+                        state.turn_target(t.rotation)?;
+                        choice_from_landmarks(t.rotation, "landmarks", t)
                     };
-                    if !aligned {
-                        state.turn_target(r)?;
-                    }
-                    state.orientation = Some(OrientationChoice::from_landmarks(r, path, t));
+                    state.orientation = Some(choice);
                     return Ok(());
                 }
                 None if o.quick || self.cfg.guidance == Guidance::Landmarks => {
@@ -321,8 +314,7 @@ impl Job<'_> {
                 .metrics
                 .insert("landmarks_vs_search_deg".into(), apart);
             if apart > lc.override_deg {
-                let mut from_lm =
-                    OrientationChoice::from_landmarks(l.rotation, "landmarks over the search", l);
+                let mut from_lm = choice_from_landmarks(l.rotation, "landmarks over the search", l);
                 from_lm.source_up = choice.source_up.clone();
                 from_lm.candidates = std::mem::take(&mut choice.candidates);
                 choice = from_lm;
