@@ -194,11 +194,23 @@ impl UNetConfig {
     }
 }
 
-/// Bilinear resize of `x: [B, C, H, W]` to `[B, C, h, w]` (half-pixel centres).
+/// Bilinear resize of `x: [B, C, H, W]` to `[B, C, h, w]` (half-pixel centres, torch's
+/// `align_corners=False`).
+///
+/// Inference on the CPU (a tensor no autodiff graph tracks, on the Flex device) runs the
+/// separable kernel [`resize_bilinear_planes`]: Burn's kernel recomputes both source
+/// coordinates in f64 for every output element and was a quarter of a 2D model run.
+/// Training and the GPU keep Burn's `interpolate` (its backward, the device's own kernel).
 pub fn resize_bilinear(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
-    let [_, _, h, w] = x.dims();
+    let [b, c, h, w] = x.dims();
     if [h, w] == size {
         return x;
+    }
+    let device = x.device();
+    if !x.is_tracked() && device == Device::flex() {
+        let src = crate::host_f32(x);
+        let out = resize_bilinear_planes(&src, b * c, [h, w], size);
+        return Tensor::from_data(TensorData::new(out, [b, c, size[0], size[1]]), &device);
     }
     interpolate(
         x,
@@ -206,6 +218,62 @@ pub fn resize_bilinear(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
             .with_output_size(size)
             .with_align_corners(false),
     )
+}
+
+/// The two taps of output coordinate `o` on an axis of `n_in` samples resized to `n_out`
+/// with half-pixel centres: `s = max((o + 1/2) n_in / n_out - 1/2, 0)`, `lo = floor(s)`,
+/// `hi = min(lo + 1, n_in - 1)`, weight `s - lo` on `hi` (as torch and Burn).
+fn bilinear_taps(n_in: usize, n_out: usize) -> Vec<(usize, usize, f32)> {
+    let ratio = n_in as f64 / n_out as f64;
+    (0..n_out)
+        .map(|o| {
+            let s = ((o as f64 + 0.5) * ratio - 0.5).max(0.0);
+            let lo = (s.floor() as usize).min(n_in - 1);
+            let hi = (lo + 1).min(n_in - 1);
+            (lo, hi, (s - lo as f64) as f32)
+        })
+        .collect()
+}
+
+/// Bilinear resize of `planes` row-major `[H, W]` planes (`src`, contiguous) to `size`:
+/// rows first (`[H, w]`), then columns, each plane on its own rayon task.
+pub fn resize_bilinear_planes(
+    src: &[f32],
+    planes: usize,
+    [h, w]: [usize; 2],
+    [oh, ow]: [usize; 2],
+) -> Vec<f32> {
+    use rayon::prelude::*;
+    assert_eq!(
+        src.len(),
+        planes * h * w,
+        "resize: {planes} planes of {h}x{w}"
+    );
+    assert!(h > 0 && w > 0, "resize: empty input plane");
+    let (tx, ty) = (bilinear_taps(w, ow), bilinear_taps(h, oh));
+    let mut out = vec![0f32; planes * oh * ow];
+    if out.is_empty() {
+        return out;
+    }
+    out.par_chunks_mut(oh * ow)
+        .zip(src.par_chunks(h * w))
+        .for_each_init(
+            || vec![0f32; h * ow],
+            |rows, (dst, plane)| {
+                for (row_in, row_out) in plane.chunks_exact(w).zip(rows.chunks_exact_mut(ow)) {
+                    for (o, &(lo, hi, t)) in row_out.iter_mut().zip(&tx) {
+                        *o = row_in[lo] + t * (row_in[hi] - row_in[lo]);
+                    }
+                }
+                for (row_out, &(lo, hi, t)) in dst.chunks_exact_mut(ow).zip(&ty) {
+                    let (a, b) = (&rows[lo * ow..(lo + 1) * ow], &rows[hi * ow..(hi + 1) * ow]);
+                    for ((o, &a), &b) in row_out.iter_mut().zip(a).zip(b) {
+                        *o = a + t * (b - a);
+                    }
+                }
+            },
+        );
+    out
 }
 
 impl Backbone for UNetBackbone {
@@ -254,5 +322,77 @@ impl Backbone for UNetBackbone {
             levels.push(h.clone());
         }
         levels
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn burn_resize(x: Tensor<4>, size: [usize; 2]) -> Vec<f32> {
+        let out = interpolate(
+            x,
+            InterpolateOptions::new(InterpolateMode::Bilinear)
+                .with_output_size(size)
+                .with_align_corners(false),
+        );
+        crate::host_f32(out)
+    }
+
+    /// A 1x2 row doubled: half-pixel centres put the outputs at source coordinates -0.25,
+    /// 0.25, 0.75, 1.25, clamped to [0, 1]: `[a, 0.75 a + 0.25 b, 0.25 a + 0.75 b, b]`.
+    #[test]
+    fn doubling_a_row_gives_the_hand_computed_quarters() {
+        let out = resize_bilinear_planes(&[1.0, 5.0], 1, [1, 2], [1, 4]);
+        assert_eq!(out, vec![1.0, 2.0, 4.0, 5.0]);
+        // Columns the same way: a 2x1 plane to 3x1 samples at 0, 0.5, 1 (s = (o + 0.5) 2/3 - 0.5).
+        let out = resize_bilinear_planes(&[2.0, 8.0], 1, [2, 1], [3, 1]);
+        assert!(
+            (out[0] - 2.0).abs() < 1e-6
+                && (out[1] - 5.0).abs() < 1e-6
+                && (out[2] - 8.0).abs() < 1e-6
+        );
+    }
+
+    /// The host kernel against Burn's `interpolate` on upsampling by 2 and 8, a non-integer
+    /// factor and a downsampling, several planes.
+    #[test]
+    fn the_host_kernel_matches_burns_interpolate() {
+        let device = Device::flex();
+        for (hw, size) in [
+            ([8, 8], [16, 16]),
+            ([4, 6], [32, 48]),
+            ([7, 5], [16, 9]),
+            ([16, 12], [7, 5]),
+        ] {
+            let n = 2 * 3 * hw[0] * hw[1];
+            let data: Vec<f32> = (0..n)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 7.0)
+                .collect();
+            let x = Tensor::<4>::from_data(TensorData::new(data, [2, 3, hw[0], hw[1]]), &device);
+            let ours = resize_bilinear(x.clone(), size);
+            assert_eq!(ours.dims(), [2, 3, size[0], size[1]]);
+            let ours = crate::host_f32(ours);
+            let theirs = burn_resize(x, size);
+            for (a, b) in ours.iter().zip(&theirs) {
+                assert!((a - b).abs() < 1e-5, "{hw:?} -> {size:?}: {a} vs {b}");
+            }
+        }
+    }
+
+    /// A tracked input keeps Burn's kernel, so training gets its gradient: the gradient of
+    /// `sum(resize(x))` for a doubling is the number of output samples each input feeds.
+    #[test]
+    fn a_tracked_input_keeps_its_gradient() {
+        let device = Device::flex().autodiff();
+        let x = Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 2.0], [1, 1, 1, 2]), &device)
+            .require_grad();
+        let y = resize_bilinear(x.clone(), [1, 4]);
+        let g = crate::host_f32(x.grad(&y.sum().backward()).expect("x has a gradient"));
+        // Weights of a: 1 + 0.75 + 0.25 = 2, of b the same.
+        assert!(
+            (g[0] - 2.0).abs() < 1e-6 && (g[1] - 2.0).abs() < 1e-6,
+            "{g:?}"
+        );
     }
 }

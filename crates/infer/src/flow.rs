@@ -26,7 +26,9 @@ pub struct FlowConfig {
     /// embedding resolution.
     pub match_size: usize,
     pub filter: MatchFilter,
-    /// Views per forward pass.
+    /// Views per forward pass. On the CPU 4 is faster than 8: the convolutions' buffers for
+    /// 8 views at 256 px are fresh pages on every call (twice the system time), for 4 they
+    /// are reused. The scores and flows are the same.
     pub batch: usize,
 }
 
@@ -35,7 +37,7 @@ impl Default for FlowConfig {
         Self {
             match_size: 128,
             filter: MatchFilter::default(),
-            batch: 8,
+            batch: 4,
         }
     }
 }

@@ -174,8 +174,8 @@ fn main() -> anyhow::Result<()> {
     println!("| outputs (OBJ, maps, previews, report) | {out_s:.2} |");
     println!("| **total (after model load)** | **{total:.2}** |");
     println!(
-        "\nper iteration (ms): solve {:.2}, losses {:?}, regularizers {:.2}, backward {:.2}, optimizer {:.2}",
-        r.solve_ms, r.losses_ms, r.regularizers_ms, r.backward_ms, r.optimizer_ms
+        "\nper iteration (ms): solve {:.2}, host terms side by side {:.2} (losses {:?}, regularizers {:.2}), backward {:.2}, optimizer {:.2}",
+        r.solve_ms, r.host_terms_ms, r.losses_ms, r.regularizers_ms, r.backward_ms, r.optimizer_ms
     );
     let stages: Vec<String> = out
         .stages

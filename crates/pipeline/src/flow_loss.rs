@@ -19,7 +19,6 @@
 //! measured in units of the image width so the weight does not depend on the resolution;
 //! each view's term is the confidence-weighted mean over its pixels and views are averaged.
 
-use burn::tensor::Tensor;
 use glam::DVec3;
 use stablescore_register::Loss;
 use stablescore_render::{BACKGROUND, Camera, Projection, Raster};
@@ -265,8 +264,7 @@ impl Loss for FlowLoss {
         "flow"
     }
 
-    fn loss(&self, phi: &Tensor<2>, _iter: usize) -> Tensor<1> {
-        let host = stablescore_register::tensor::to_points(phi);
-        stablescore_register::host_term(phi, self.value_and_gradient(&host))
+    fn host_value(&self, phi: &[DVec3], _iter: usize) -> Option<stablescore_register::HostValue> {
+        Some(self.value_and_gradient(phi))
     }
 }

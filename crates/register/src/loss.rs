@@ -21,12 +21,37 @@ use crate::host_term::{HostValue, host_term};
 use crate::tensor;
 
 /// A loss term on the current deformed source vertices `phi` (`[n, 3]`, unit frame of the
-/// target). Returns a one-element tensor, *unweighted*; the registration multiplies it by
-/// the term's weight. `iter` is the current iteration (for schedules and refresh rates).
-pub trait Loss: Send {
+/// target), *unweighted*; the registration multiplies it by the term's weight. `iter` is
+/// the current iteration (for schedules and refresh rates).
+///
+/// A term is either a **host term** (it implements [`Loss::host_value`]: value and gradient
+/// from the host copy of `phi`, no graph, so the registration evaluates the host terms of
+/// an iteration in parallel and then enters each as one node) or a **graph term** (it
+/// overrides [`Loss::loss`] with Burn expressions and leaves `host_value` at `None`).
+pub trait Loss: Send + Sync {
     /// Short name for logs and the report (e.g. "chamfer").
     fn name(&self) -> &str;
-    fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1>;
+
+    /// The value and its gradient in `phi` (row-major `[n, 3]`) at the host positions
+    /// `phi`; `None` for a graph term.
+    fn host_value(&self, _phi: &[DVec3], _iter: usize) -> Option<HostValue> {
+        None
+    }
+
+    /// The one-element term on `phi`. The default enters [`Loss::host_value`] as one node;
+    /// graph terms override it.
+    ///
+    /// # Panics
+    /// If a term implements neither (a programming error, not an input one).
+    fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1> {
+        match self.host_value(&tensor::to_points(phi), iter) {
+            Some(value) => host_term(phi, value),
+            None => panic!(
+                "the loss term {:?} implements neither host_value nor loss",
+                self.name()
+            ),
+        }
+    }
 }
 
 /// `rho(|d|)` of one difference under `metric`, and its gradient in `d`.
@@ -247,15 +272,14 @@ impl Loss for ChamferLoss {
         "chamfer"
     }
 
-    fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1> {
-        let (a, b) = self.host_directions(&tensor::to_points(phi), iter);
+    fn host_value(&self, phi: &[DVec3], iter: usize) -> Option<HostValue> {
+        let (a, b) = self.host_directions(phi, iter);
         // One node for both directions.
         let gradient = a.gradient.iter().zip(b.gradient.iter()).map(|(x, y)| x + y);
-        let sum = HostValue {
+        Some(HostValue {
             value: a.value + b.value,
             gradient: std::sync::Arc::new(gradient.collect()),
-        };
-        host_term(phi, sum)
+        })
     }
 }
 
@@ -418,15 +442,15 @@ impl Loss for NormalLoss {
         "normal"
     }
 
-    fn loss(&self, phi: &Tensor<2>, iter: usize) -> Tensor<1> {
-        let host = tensor::to_points(phi);
+    fn host_value(&self, phi: &[DVec3], iter: usize) -> Option<HostValue> {
         let mut cache = self.cache.lock().expect("normal cache poisoned");
         let px = refreshed(&mut cache, iter, self.refresh_every, || {
-            self.refresh(&host, iter)
+            self.refresh(phi, iter)
         });
-        if px.pixel_face.is_empty() {
-            return Tensor::<1>::zeros([1], &phi.device());
-        }
-        host_term(phi, Self::value_and_gradient(px, &host))
+        Some(if px.pixel_face.is_empty() {
+            HostValue::of_points(0.0, &vec![DVec3::ZERO; phi.len()])
+        } else {
+            Self::value_and_gradient(px, phi)
+        })
     }
 }

@@ -2,7 +2,7 @@
 //! history, and the per-stage stopwatch.
 
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde::Serialize;
 
@@ -18,8 +18,11 @@ pub struct Timings {
     pub iteration_ms: f64,
     /// Poisson solve (or displacement update) per iteration.
     pub solve_ms: f64,
-    /// Per loss term.
+    /// Per loss term: its host evaluation (on whichever core ran it) and its graph node.
     pub losses_ms: BTreeMap<String, f64>,
+    /// The host terms' side-by-side evaluation (wall): less than the sum of their parts
+    /// when both cores work.
+    pub host_terms_ms: f64,
     /// All regularizers together.
     pub regularizers_ms: f64,
     /// Reading the total, backward pass and gradient collection.
@@ -32,15 +35,16 @@ pub struct Timings {
 pub struct Stopwatch {
     pub solve: Duration,
     pub losses: BTreeMap<String, Duration>,
+    pub host_terms: Duration,
     pub regularizers: Duration,
     pub backward: Duration,
     pub optimizer: Duration,
 }
 
 impl Stopwatch {
-    /// Adds the time since `since` to the loss `name`.
-    pub fn add_loss(&mut self, name: &str, since: Instant) {
-        *self.losses.entry(name.to_string()).or_default() += since.elapsed();
+    /// Adds `took` to the loss `name`.
+    pub fn add_loss(&mut self, name: &str, took: Duration) {
+        *self.losses.entry(name.to_string()).or_default() += took;
     }
 
     /// The per-iteration means over `iterations`, with the set-up and loop totals.
@@ -62,6 +66,7 @@ impl Stopwatch {
                 .iter()
                 .map(|(k, d)| (k.clone(), per(*d)))
                 .collect(),
+            host_terms_ms: per(self.host_terms),
             regularizers_ms: per(self.regularizers),
             backward_ms: per(self.backward),
             optimizer_ms: per(self.optimizer),

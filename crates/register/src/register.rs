@@ -26,16 +26,24 @@ use stablescore_render::{Camera, RigConfig, ViewRig, default_views, parse_views}
 use crate::config::{DeformKind, RegisterConfig, SourceMatchKind};
 use crate::error::{RegisterError, Result};
 use crate::frame::Similarity;
+use crate::host_term::host_term;
 use crate::loss::{ChamferLoss, Loss, NormalLoss};
 pub use crate::monitor::Timings;
 use crate::monitor::{Monitor, Stopwatch, TermValues};
 use crate::op::poisson_solve;
 use crate::poisson::PoissonSolver;
 use crate::regularizer::{
-    DeformedState, IdentityTerm, RealizedArap, Regularizer, ShearTerm, UniformLaplacian,
-    area_weights,
+    DeformedState, HostState, IdentityTerm, RealizedArap, Regularizer, ShearTerm, UniformLaplacian,
+    area_weights, enter_host_value,
 };
 use crate::tensor;
+use rayon::prelude::*;
+
+/// `f()` and how long it took, when it gave something.
+fn timed<T>(f: impl FnOnce() -> Option<T>) -> Option<(T, std::time::Duration)> {
+    let t = Instant::now();
+    f().map(|v| (v, t.elapsed()))
+}
 
 /// The optimised deformation: one 3x3 matrix per face and one translation per component
 /// (NJF), or one displacement per vertex (the baseline); the unused fields are `None`.
@@ -590,7 +598,52 @@ impl Registrar {
                 });
             }
 
-            // L = sum_k w_k(it) L_k: the losses on phi, then the regularizers.
+            // L = sum_k w_k(it) L_k: the losses on phi, then the regularizers. The host
+            // terms read only host copies, so they are evaluated side by side first (both
+            // cores busy); then every term enters the graph, in order.
+            let loss_weights: Vec<Option<f64>> = self
+                .losses
+                .iter()
+                .map(|wl| {
+                    let w = wl.weight.at(cfg, it, n_iter);
+                    // A faded prior costs nothing.
+                    (w != 0.0 || !matches!(wl.weight, Weight::Fading(..))).then_some(w)
+                })
+                .collect();
+            let reg_weights: Vec<f64> = regularizers
+                .iter()
+                .map(|wr| wr.weight.at(cfg, it, n_iter))
+                .collect();
+            let jac = model.jacobians.as_ref().map(|j| j.val());
+            let jac_host: Option<Vec<f64>> =
+                jac.as_ref().map(|j| j.to_data().iter::<f64>().collect());
+            let host = HostState {
+                phi: &phi_host,
+                jacobians: jac_host.as_deref(),
+            };
+            let t = Instant::now();
+            let (loss_hosts, reg_hosts) = rayon::join(
+                || {
+                    self.losses
+                        .par_iter()
+                        .zip(&loss_weights)
+                        .map(|(wl, w)| w.and_then(|_| timed(|| wl.loss.host_value(&phi_host, it))))
+                        .collect::<Vec<_>>()
+                },
+                || {
+                    regularizers
+                        .par_iter_mut()
+                        .zip(&reg_weights)
+                        .map(|(wr, &w)| {
+                            (w > 0.0)
+                                .then(|| timed(|| wr.term.host_value(host, it)))
+                                .flatten()
+                        })
+                        .collect::<Vec<_>>()
+                },
+            );
+            clock.host_terms += t.elapsed();
+
             let mut values = TermValues::new();
             let mut total: Option<Tensor<1>> = None;
             let mut add = |name: &str, value: Tensor<1>, weight: f64| {
@@ -601,19 +654,16 @@ impl Registrar {
                     Some(s) => s + term,
                 });
             };
-            for wl in &self.losses {
-                let w = wl.weight.at(cfg, it, n_iter);
-                if w == 0.0 && matches!(wl.weight, Weight::Fading(..)) {
-                    continue; // a faded prior costs nothing
-                }
+            for ((wl, w), host_value) in self.losses.iter().zip(&loss_weights).zip(loss_hosts) {
+                let Some(w) = *w else { continue };
                 let t = Instant::now();
-                add(wl.loss.name(), wl.loss.loss(&phi, it), w);
-                clock.add_loss(wl.loss.name(), t);
+                let (value, host_time) = match host_value {
+                    Some((v, took)) => (host_term(&phi, v), took),
+                    None => (wl.loss.loss(&phi, it), Default::default()),
+                };
+                add(wl.loss.name(), value, w);
+                clock.add_loss(wl.loss.name(), t.elapsed() + host_time);
             }
-            let t = Instant::now();
-            let jac = model.jacobians.as_ref().map(|j| j.val());
-            let jac_host: Option<Vec<f64>> =
-                jac.as_ref().map(|j| j.to_data().iter::<f64>().collect());
             let disp = model.displacements.as_ref().map(|d| d.val());
             let state = DeformedState {
                 phi: &phi,
@@ -622,14 +672,20 @@ impl Registrar {
                 jacobians_host: jac_host.as_deref(),
                 displacements: disp.as_ref(),
             };
-            for wr in &mut regularizers {
-                let w = wr.weight.at(cfg, it, n_iter);
-                if w > 0.0 {
-                    let value = wr.term.loss(&state, it);
-                    add(wr.term.name(), value, w);
+            for ((wr, &w), host_value) in regularizers.iter_mut().zip(&reg_weights).zip(reg_hosts) {
+                if w <= 0.0 {
+                    continue;
                 }
+                let t = Instant::now();
+                let (value, host_time) = match host_value {
+                    Some(((input, v), took)) => {
+                        (enter_host_value(&state, input, v, wr.term.name()), took)
+                    }
+                    None => (wr.term.loss(&state, it), Default::default()),
+                };
+                add(wr.term.name(), value, w);
+                clock.regularizers += t.elapsed() + host_time;
             }
-            clock.regularizers += t.elapsed();
 
             let Some(total) = total else {
                 break; // nothing to optimise

@@ -33,11 +33,78 @@ pub struct DeformedState<'a> {
     pub displacements: Option<&'a Tensor<2>>,
 }
 
-/// A regularizer term. `loss` returns the unweighted value; terms whose variables are
-/// absent from the state (e.g. a Jacobian term in vertex mode) are never built.
+/// The host copies a host regularizer reads (no tensors: they are evaluated in parallel).
+#[derive(Clone, Copy)]
+pub struct HostState<'a> {
+    /// `phi`, unit frame.
+    pub phi: &'a [DVec3],
+    /// `J~` row-major, `9 F` (NJF deformation).
+    pub jacobians: Option<&'a [f64]>,
+}
+
+impl<'a> DeformedState<'a> {
+    /// The host part of the state.
+    pub fn host(&self) -> HostState<'a> {
+        HostState {
+            phi: self.phi_host,
+            jacobians: self.jacobians_host,
+        }
+    }
+}
+
+/// The variable a host regularizer's gradient is taken in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HostInput {
+    /// The solved vertices `phi` (`[N, 3]`).
+    Phi,
+    /// The Jacobians `J~` (`[F, 3, 3]`).
+    Jacobians,
+}
+
+/// A regularizer term, unweighted; terms whose variables are absent from the state (e.g. a
+/// Jacobian term in vertex mode) are never built. As with [`crate::Loss`], a term is a host
+/// term (it implements [`Regularizer::host_value`], whose gradient is in the variable it
+/// names) or a graph term (it overrides [`Regularizer::loss`]).
 pub trait Regularizer: Send {
     fn name(&self) -> &str;
-    fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1>;
+
+    /// The value and its gradient at the host state; `None` for a graph term.
+    fn host_value(&mut self, _state: HostState, _iter: usize) -> Option<(HostInput, HostValue)> {
+        None
+    }
+
+    /// The one-element term. The default enters [`Regularizer::host_value`] as one node on
+    /// the variable it names.
+    ///
+    /// # Panics
+    /// If a term implements neither, or names a variable the state lacks (programming
+    /// errors: the registration builds only the terms of its deformation).
+    fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1> {
+        let name = self.name().to_string();
+        match self.host_value(state.host(), iter) {
+            Some((input, value)) => enter_host_value(state, input, value, &name),
+            None => panic!("the regularizer {name:?} implements neither host_value nor loss"),
+        }
+    }
+}
+
+/// `value` as one graph node on the variable `input` of `state`.
+///
+/// # Panics
+/// If `state` lacks that variable (a Jacobian term in vertex mode).
+pub fn enter_host_value(
+    state: &DeformedState,
+    input: HostInput,
+    value: HostValue,
+    name: &str,
+) -> Tensor<1> {
+    match input {
+        HostInput::Phi => host_term(state.phi, value),
+        HostInput::Jacobians => match state.jacobians {
+            Some(jac) => host_term(jac, value),
+            None => panic!("the {name} term is built for the NJF deformation only"),
+        },
+    }
 }
 
 /// `E = sum_f w_f rho(d_f)` for per-face 3x3 residuals `d_f = J_f - X_f` (row-major `9 F`,
@@ -79,10 +146,10 @@ pub fn area_weights(solver: &PoissonSolver) -> Vec<f64> {
     solver.face_areas().iter().map(|a| a / total).collect()
 }
 
-fn jacobians<'a>(state: &'a DeformedState, what: &str) -> (&'a Tensor<3>, &'a [f64]) {
-    match (state.jacobians, state.jacobians_host) {
-        (Some(t), Some(h)) => (t, h),
-        _ => panic!("the {what} term is built for the NJF deformation only"),
+fn jacobians<'a>(state: HostState<'a>, what: &str) -> &'a [f64] {
+    match state.jacobians {
+        Some(h) => h,
+        None => panic!("the {what} term is built for the NJF deformation only"),
     }
 }
 
@@ -104,10 +171,10 @@ impl Regularizer for IdentityTerm {
     fn name(&self) -> &str {
         "identity"
     }
-    fn loss(&mut self, state: &DeformedState, _iter: usize) -> Tensor<1> {
-        let (jac, host) = jacobians(state, "identity");
+    fn host_value(&mut self, state: HostState, _iter: usize) -> Option<(HostInput, HostValue)> {
+        let host = jacobians(state, "identity");
         let term = area_weighted_norm(host, |_| IDENTITY, &self.area_w, self.norm);
-        host_term(jac, term)
+        Some((HostInput::Jacobians, term))
     }
 }
 
@@ -152,14 +219,15 @@ impl Regularizer for ShearTerm {
     fn name(&self) -> &str {
         "shear"
     }
-    fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1> {
-        let (jac, host) = jacobians(state, "shear");
+    fn host_value(&mut self, state: HostState, iter: usize) -> Option<(HostInput, HostValue)> {
+        let host = jacobians(state, "shear");
         if self.rotations.is_none() || iter.is_multiple_of(self.refresh_every) {
             self.rotations = Some(Self::closest_rotations(host));
         }
         let rot = self.rotations.as_deref().expect("just computed");
         let at = |f: usize| -> [f64; 9] { std::array::from_fn(|k| rot[9 * f + k]) };
-        host_term(jac, area_weighted_norm(host, at, &self.area_w, self.norm))
+        let term = area_weighted_norm(host, at, &self.area_w, self.norm);
+        Some((HostInput::Jacobians, term))
     }
 }
 
@@ -352,9 +420,9 @@ impl Regularizer for RealizedArap {
     fn name(&self) -> &str {
         "arap"
     }
-    fn loss(&mut self, state: &DeformedState, iter: usize) -> Tensor<1> {
+    fn host_value(&mut self, state: HostState, iter: usize) -> Option<(HostInput, HostValue)> {
         let refresh = iter.is_multiple_of(self.refresh_every);
-        host_term(state.phi, self.value(state.phi_host, refresh))
+        Some((HostInput::Phi, self.value(state.phi, refresh)))
     }
 }
 

@@ -256,6 +256,7 @@ fn proxy_metrics(out: &PipelineOutput, report: &mut StageReport) {
     m.insert("proxy_iteration_ms".to_string(), rt.iteration_ms);
     for (k, v) in [
         ("solve", rt.solve_ms),
+        ("host_terms", rt.host_terms_ms),
         ("regularizers", rt.regularizers_ms),
         ("backward", rt.backward_ms),
         ("optimizer", rt.optimizer_ms),
