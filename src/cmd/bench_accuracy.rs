@@ -67,6 +67,8 @@ pub enum Variant {
     /// Semantic flow without the layout prior (the geodesic trilateration pull of the proxy
     /// stage).
     FlowNoPrior,
+    /// Semantic flow started from the source's rest pose (no articulated start).
+    FlowNoArticulated,
     /// Geometry and the ground-truth landmarks, no 2D model (`--guidance landmarks`: the
     /// orientation from the landmarks); runs only with --landmarks N > 0.
     Landmarks,
@@ -190,6 +192,10 @@ fn variant_plan(plan: &Plan, v: Variant) -> Plan {
         Variant::FlowNoPatchFit => p.without(StageKind::PatchFit),
         Variant::FlowNoPrior => {
             p.layout_prior = None;
+            p
+        }
+        Variant::FlowNoArticulated => {
+            p.articulated_start = None;
             p
         }
     }

@@ -85,6 +85,11 @@ pub struct PlanArgs {
     /// matches that agree, so that a limb the 2D model sees poorly goes to the right limb).
     #[arg(long)]
     pub no_layout_prior: bool,
+    /// Start the registration from the source's rest pose (by default, when the poses are
+    /// articulated, e.g. arms down against arms raised, the proxy stage starts from the
+    /// source cut into near-rigid cells, each turned onto the layout prior's placements).
+    #[arg(long)]
+    pub no_articulated_start: bool,
     /// Views of the semantic flow, "azimuth:elevation,..." in degrees, or "default" / "paper".
     #[arg(long)]
     pub views: Option<String>,
@@ -131,6 +136,7 @@ impl PlanArgs {
             no_retry: self.no_retry,
             no_patch_fit: self.no_patch_fit,
             no_layout_prior: self.no_layout_prior,
+            no_articulated_start: self.no_articulated_start,
             views: self.views.clone(),
             strict_landmarks: self.strict_landmarks,
             landmark_weight: self.landmark_weight,

@@ -19,6 +19,7 @@
 //! - [`oracle`]: flows from a ground-truth map (the benchmarks' oracle diagnostic);
 //! - [`outputs`]: the files a registration writes.
 
+pub mod articulated_start;
 pub mod batch_jobs;
 pub mod batch_pairs;
 pub mod consensus;

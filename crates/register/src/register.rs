@@ -223,6 +223,8 @@ pub struct Registrar {
     setup_s: f64,
     /// Where the NJF deformation starts (identity Jacobians, zero translations if `None`).
     initial: Option<JacobianField>,
+    /// What the identity term holds the Jacobians to (row-major `9 F`); `None`: `I`.
+    identity_reference: Option<Arc<Vec<f64>>>,
 }
 
 fn check_mesh(m: &Mesh, what: &str) -> Result<()> {
@@ -381,6 +383,7 @@ impl Registrar {
             cameras,
             setup_s: start.elapsed().as_secs_f64(),
             initial: None,
+            identity_reference: None,
         })
     }
 
@@ -410,6 +413,16 @@ impl Registrar {
             });
         }
         self.initial = Some(field);
+        Ok(())
+    }
+
+    /// [`start_from`](Self::start_from) a posed start (e.g. the articulated start of the
+    /// pipeline) that the identity term then holds the Jacobians to instead of `I`, so that
+    /// it does not pull the posed limbs back to the rest pose.
+    pub fn start_posed(&mut self, field: JacobianField) -> Result<()> {
+        let reference = Arc::new(field.jacobians.clone());
+        self.start_from(field)?;
+        self.identity_reference = Some(reference);
         Ok(())
     }
 
@@ -487,7 +500,10 @@ impl Registrar {
                 let norm = cfg.regularizer_norm;
                 push(
                     Weight::IdentityDecay,
-                    Box::new(IdentityTerm::new(area_w.clone(), norm)),
+                    Box::new(
+                        IdentityTerm::new(area_w.clone(), norm)
+                            .with_reference(self.identity_reference.clone()),
+                    ),
                 );
                 if cfg.lambda_shear > 0.0 {
                     let shear = ShearTerm::new(area_w.clone(), norm, cfg.rotation_refresh_every);

@@ -155,15 +155,28 @@ fn jacobians<'a>(state: HostState<'a>, what: &str) -> &'a [f64] {
 
 const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
 
-/// Identity term `L_id = sum_f |t_f|/A rho(J~_f - I)` (its weight decays over the run).
+/// Identity term `L_id = sum_f |t_f|/A rho(J~_f - X_f)` with `X_f = I`, or the Jacobians
+/// of a posed start (its weight decays over the run).
 pub struct IdentityTerm {
     area_w: Arc<Vec<f64>>,
     norm: RegularizerNorm,
+    /// `X` row-major, `9 F`; `None`: `I`.
+    reference: Option<Arc<Vec<f64>>>,
 }
 
 impl IdentityTerm {
     pub fn new(area_w: Arc<Vec<f64>>, norm: RegularizerNorm) -> Self {
-        Self { area_w, norm }
+        Self {
+            area_w,
+            norm,
+            reference: None,
+        }
+    }
+
+    /// Holds the Jacobians to `reference` (row-major `9 F`) instead of `I`.
+    pub fn with_reference(mut self, reference: Option<Arc<Vec<f64>>>) -> Self {
+        self.reference = reference;
+        self
     }
 }
 
@@ -173,7 +186,13 @@ impl Regularizer for IdentityTerm {
     }
     fn host_value(&mut self, state: HostState, _iter: usize) -> Option<(HostInput, HostValue)> {
         let host = jacobians(state, "identity");
-        let term = area_weighted_norm(host, |_| IDENTITY, &self.area_w, self.norm);
+        let term = match &self.reference {
+            Some(x) if x.len() == host.len() => {
+                let at = |f: usize| -> [f64; 9] { std::array::from_fn(|k| x[9 * f + k]) };
+                area_weighted_norm(host, at, &self.area_w, self.norm)
+            }
+            _ => area_weighted_norm(host, |_| IDENTITY, &self.area_w, self.norm),
+        };
         Some((HostInput::Jacobians, term))
     }
 }
@@ -521,9 +540,24 @@ mod tests {
         let expect = 0.5 * 3.0 + 0.5 * stablescore_mesh::linalg::frobenius(&rd).powi(2);
         let got = id.loss(&state, 0).into_scalar::<f64>();
         assert!((got - expect).abs() < 1e-6, "{got} vs {expect}");
-        let mut shear = ShearTerm::new(w, RegularizerNorm::Frobenius, 4);
+        let mut shear = ShearTerm::new(w.clone(), RegularizerNorm::Frobenius, 4);
         let got = shear.loss(&state, 0).into_scalar::<f64>();
         assert!((got - 0.5 * 3f64.sqrt()).abs() < 1e-5, "{got}");
+        // Held to a posed start X = (I, R) instead: 1/2 ||2I - I||^2 + 0 = 3/2, and its
+        // gradient 2 w_f (J_f - X_f) vanishes on the face at its reference.
+        let mut x: Vec<f64> = DMat3::IDENTITY.transpose().to_cols_array().to_vec();
+        x.extend(r.transpose().to_cols_array());
+        let mut posed =
+            IdentityTerm::new(w, RegularizerNorm::Squared).with_reference(Some(Arc::new(x)));
+        let (input, value) = posed.host_value(state.host(), 0).expect("a host term");
+        assert_eq!(input, HostInput::Jacobians);
+        assert!((value.value - 1.5).abs() < 1e-12, "{}", value.value);
+        assert!(value.gradient[9..].iter().all(|g| g.abs() < 1e-12));
+        assert!(
+            (value.gradient[0] - 1.0).abs() < 1e-12,
+            "{}",
+            value.gradient[0]
+        );
     }
 
     /// Central differences of `f` along a fixed pseudo-random direction against the

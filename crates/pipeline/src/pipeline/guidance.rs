@@ -324,6 +324,7 @@ impl Job<'_> {
             let loss = Corr3dLoss::new(&matches, tv, self.cfg.register.chamfer.eps, &self.device)?
                 .named("layout_prior");
             Some(Prior {
+                matches,
                 loss: Box::new(loss),
                 weight: lp.weight,
                 fade: lp.fade,

@@ -74,6 +74,8 @@ pub(super) struct Guide {
 /// The layout prior's pull: its term, starting weight and the share of the run over which
 /// the weight fades to 0.
 pub(super) struct Prior {
+    /// The placements the pull is made of (the articulated start fits them).
+    pub(super) matches: Vec<crate::corr3d::VertexMatch>,
     pub(super) loss: Box<dyn stablescore_register::Loss>,
     pub(super) weight: f64,
     pub(super) fade: f64,
@@ -363,6 +365,9 @@ impl Job<'_> {
             Some(g) => {
                 reg.add_loss(self.cfg.register.lambda_flow, g.loss);
                 if let Some(p) = g.prior {
+                    if let (None, Some(cfg)) = (carry, &self.cfg.articulated_start) {
+                        self.articulated_start(&mut reg, &p.matches, cfg, &mut timings)?;
+                    }
                     reg.add_fading_loss(p.weight, p.fade, p.loss);
                 }
                 g.record
@@ -408,6 +413,39 @@ impl Job<'_> {
             before_patch_fit: None,
             landmarks: None,
         })
+    }
+
+    /// Starts `reg` from the articulated start of the layout prior's `matches` when it
+    /// applies (`articulated_*` in `timings`).
+    fn articulated_start(
+        &self,
+        reg: &mut Registrar,
+        matches: &[crate::corr3d::VertexMatch],
+        cfg: &crate::articulated_start::ArticulatedStartConfig,
+        timings: &mut BTreeMap<String, f64>,
+    ) -> anyhow::Result<()> {
+        let t = Instant::now();
+        let (field, report) = crate::articulated_start::articulated_start(
+            reg.source_vertices(),
+            reg.source_faces(),
+            reg.solver(),
+            reg.target_vertices(),
+            matches,
+            cfg,
+        )?;
+        if let Some(field) = field {
+            reg.start_posed(field)?;
+        }
+        for (k, v) in [
+            ("used", f64::from(u8::from(report.used))),
+            ("fitted_cells", report.fitted_cells as f64),
+            ("max_turn_deg", report.max_turn_deg),
+            ("cost_ratio", report.cost_ratio),
+            ("s", t.elapsed().as_secs_f64()),
+        ] {
+            timings.insert(format!("articulated_{k}"), v);
+        }
+        Ok(())
     }
 
     /// Renders both meshes (unit frames of `reg`) for the 2D model: normal maps, or colour

@@ -32,6 +32,7 @@ pub struct PlanEdits {
     pub no_retry: bool,
     pub no_patch_fit: bool,
     pub no_layout_prior: bool,
+    pub no_articulated_start: bool,
     /// `"azimuth:elevation,..."` in degrees, or `default` / `paper`.
     pub views: Option<String>,
     /// A landmark found wrong is an error.
@@ -92,6 +93,9 @@ impl PlanEdits {
         }
         if self.no_layout_prior {
             plan.layout_prior = None;
+        }
+        if self.no_articulated_start {
+            plan.articulated_start = None;
         }
         if let Some(v) = &self.views {
             plan.views = stablescore_render::parse_views(v)
@@ -179,5 +183,25 @@ mod tests {
             ..Default::default()
         };
         assert!(views.apply(Plan::shipped(), "t").is_err());
+    }
+
+    #[test]
+    fn the_articulated_start_is_shipped_turned_off_by_its_flag_and_checked() {
+        assert!(Plan::shipped().articulated_start.is_some());
+        let off = PlanEdits {
+            no_articulated_start: true,
+            ..Default::default()
+        };
+        let plan = off.apply(Plan::shipped(), "t").unwrap();
+        assert_eq!(plan.articulated_start, None);
+        let mut bad = Plan::shipped();
+        if let Some(a) = bad.articulated_start.as_mut() {
+            a.cells = 0;
+        }
+        let e = bad.check("my plan").unwrap_err().to_string();
+        assert!(
+            e.contains("my plan") && e.contains("articulated_start"),
+            "{e}"
+        );
     }
 }

@@ -15,6 +15,7 @@ mod toggle;
 pub use edits::PlanEdits;
 pub use settings::*;
 
+use crate::articulated_start::ArticulatedStartConfig;
 use crate::geodesic_filter::GeodesicFilterConfig;
 use crate::landmarks::LandmarkConfig;
 use crate::layout_prior::LayoutPriorConfig;
@@ -50,6 +51,12 @@ pub struct Plan {
     /// filter; applied in the proxy stage and its retry (or the one full stage).
     #[serde(with = "toggle")]
     pub layout_prior: Option<LayoutPriorConfig>,
+    /// Start the proxy stage (and its retry) from a piecewise-rigid pose of the source fitted
+    /// to the layout prior's placements when the poses are articulated
+    /// ([`crate::articulated_start`]; `false`: always from the rest pose). Needs the layout
+    /// prior.
+    #[serde(with = "toggle")]
+    pub articulated_start: Option<ArticulatedStartConfig>,
     /// `corr3d` guidance: keep a vertex match when the cycle source -> target -> source
     /// comes back within this distance (unit frame; `false`: keep all).
     #[serde(with = "toggle")]
@@ -188,6 +195,7 @@ impl Plan {
             max_pixels_per_view: 4000,
             geodesic_filter: Some(GeodesicFilterConfig::default()),
             layout_prior: Some(LayoutPriorConfig::default()),
+            articulated_start: Some(ArticulatedStartConfig::default()),
             corr3d_cycle_tolerance: Some(0.1),
             register: RegisterConfig::default(),
             landmarks: LandmarkConfig::default(),
@@ -308,6 +316,9 @@ impl Plan {
             .validate(what)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         self.landmarks.check(what)?;
+        if let Some(a) = &self.articulated_start {
+            a.check(what)?;
+        }
         Ok(())
     }
 
