@@ -117,7 +117,8 @@ fn row_major(m: DMat3) -> [f64; 9] {
 /// a rotation maps `v1 x v2` to `u1 x u2`). `None` below rank 2.
 fn kabsch_rotation(h: DMat3) -> Option<DMat3> {
     let (vals, vecs) = sym_eigen3(h.transpose() * h);
-    if !(vals[0] > 0.0) || vals[1] <= 1e-18 * vals[0] {
+    // NaN-safe: a NaN eigenvalue fails `is_finite`.
+    if !vals[0].is_finite() || vals[0] <= 0.0 || vals[1] <= 1e-18 * vals[0] {
         return None;
     }
     let (v1, v2) = (vecs.col(0), vecs.col(1));
@@ -276,7 +277,7 @@ pub fn articulated_start(
     let rest = cost(&|i| v[i]);
     let start = cost(&|i| pose[i] + translations[comp[i] as usize]);
     report.cost_ratio = if rest > 0.0 { start / rest } else { 1.0 };
-    if !(report.cost_ratio <= cfg.max_cost_ratio) {
+    if !report.cost_ratio.is_finite() || report.cost_ratio > cfg.max_cost_ratio {
         return Ok((None, report));
     }
     report.used = true;
