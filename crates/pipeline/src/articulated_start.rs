@@ -329,13 +329,7 @@ mod tests {
         let c = DVec3::new(1.2, 0.0, 0.0);
         let fold = |p: DVec3| if p.x <= 1.2 { p } else { c + turn * (p - c) };
         let target: Vec<DVec3> = v.iter().map(|&p| fold(p)).collect();
-        let matches: Vec<VertexMatch> = (0..v.len() as u32)
-            .map(|i| VertexMatch {
-                source: i,
-                target: i,
-                similarity: 1.0,
-            })
-            .collect();
+        let matches = VertexMatch::identity(v.len());
         let solver = PoissonSolver::new(&v, &f, "strip").expect("solver");
         let cfg = ArticulatedStartConfig {
             cells: 24,

@@ -99,6 +99,19 @@ pub struct VertexMatch {
     pub similarity: f32,
 }
 
+impl VertexMatch {
+    /// Vertex `i` to vertex `i` for every `i < n`, similarity 1 (two meshes of one topology).
+    pub fn identity(n: usize) -> Vec<Self> {
+        (0..n as u32)
+            .map(|i| Self {
+                source: i,
+                target: i,
+                similarity: 1.0,
+            })
+            .collect()
+    }
+}
+
 /// Nearest-neighbour matches of the seen source vertices among the seen target vertices.
 /// With `cycle_tolerance = Some(t)`, a match `v -> u` is kept only when the target's own
 /// nearest source vertex lies within `t` (Euclidean, in `source_v`'s units) of `v`.

@@ -216,13 +216,7 @@ pub fn refine_spectral(
             goals.len(),
             r.source_vertices().len()
         );
-        let matches: Vec<VertexMatch> = (0..goals.len() as u32)
-            .map(|i| VertexMatch {
-                source: i,
-                target: i,
-                similarity: 1.0,
-            })
-            .collect();
+        let matches = VertexMatch::identity(goals.len());
         let loss = Corr3dLoss::new(&matches, &goals, reg.chamfer.eps, &device)?;
         r.add_loss(cfg.lambda_corr, Box::new(loss));
         let ctl = RunControl {
