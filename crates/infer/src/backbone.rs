@@ -199,7 +199,8 @@ impl UNetConfig {
 ///
 /// Inference on the CPU (a tensor no autodiff graph tracks, on the Flex device) runs the
 /// separable kernel [`resize_bilinear_planes`]: Burn's kernel recomputes both source
-/// coordinates in f64 for every output element and was a quarter of a 2D model run.
+/// coordinates in f64 for every output element and took a quarter of the CPU time of an
+/// orientation search (`perf`).
 /// Training and the GPU keep Burn's `interpolate` (its backward, the device's own kernel).
 pub fn resize_bilinear(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
     let [b, c, h, w] = x.dims();

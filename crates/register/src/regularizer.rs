@@ -186,13 +186,11 @@ impl Regularizer for IdentityTerm {
     }
     fn host_value(&mut self, state: HostState, _iter: usize) -> Option<(HostInput, HostValue)> {
         let host = jacobians(state, "identity");
-        let term = match &self.reference {
-            Some(x) if x.len() == host.len() => {
-                let at = |f: usize| -> [f64; 9] { std::array::from_fn(|k| x[9 * f + k]) };
-                area_weighted_norm(host, at, &self.area_w, self.norm)
-            }
-            _ => area_weighted_norm(host, |_| IDENTITY, &self.area_w, self.norm),
+        let reference = self.reference.as_deref();
+        let at = |f: usize| -> [f64; 9] {
+            reference.map_or(IDENTITY, |x| std::array::from_fn(|k| x[9 * f + k]))
         };
+        let term = area_weighted_norm(host, at, &self.area_w, self.norm);
         Some((HostInput::Jacobians, term))
     }
 }
