@@ -129,7 +129,7 @@ fn kabsch_rotation(h: DMat3) -> Option<DMat3> {
 
 /// The weighted rigid fit `x -> R x + t` of `p` onto `q` (no scale: both unit frames have
 /// area 1): `R` and the weighted RMS distance after it (`R = I` below rank 2).
-fn rigid_fit(p: &[DVec3], q: &[DVec3], w: &[f64]) -> (DMat3, f64) {
+pub(crate) fn rigid_fit(p: &[DVec3], q: &[DVec3], w: &[f64]) -> (DMat3, f64) {
     let sw: f64 = w.iter().sum::<f64>().max(1e-300);
     let pc = p.iter().zip(w).map(|(a, w)| *a * *w).sum::<DVec3>() / sw;
     let qc = q.iter().zip(w).map(|(a, w)| *a * *w).sum::<DVec3>() / sw;

@@ -59,6 +59,15 @@ pub fn multiview_consensus(
 ) -> Vec<Vec<bool>> {
     let mut keep: Vec<Vec<bool>> = flows.iter().map(|f| vec![false; f.valid.len()]).collect();
     let votes = flow_votes(src, tgt, flows);
+    for (v, ok) in votes.iter().zip(consensus_of_votes(&votes, cfg)) {
+        keep[v.view][v.pixel] = ok;
+    }
+    keep
+}
+
+/// [`multiview_consensus`] on votes: per vote, whether it passes.
+pub fn consensus_of_votes(votes: &[FlowVote], cfg: &ConsensusConfig) -> Vec<bool> {
+    let mut keep = vec![false; votes.len()];
     let key = |p: DVec3| {
         let c = (p / cfg.cell).floor();
         (c.x as i64, c.y as i64, c.z as i64)
@@ -76,7 +85,7 @@ pub fn multiview_consensus(
         let multi_view = members.iter().any(|&i| votes[i].view != first);
         if !multi_view {
             for &i in members {
-                keep[votes[i].view][votes[i].pixel] = true;
+                keep[i] = true;
             }
             continue;
         }
@@ -87,7 +96,7 @@ pub fn multiview_consensus(
         );
         for &i in members {
             if votes[i].x.distance(m) <= cfg.tau {
-                keep[votes[i].view][votes[i].pixel] = true;
+                keep[i] = true;
             }
         }
     }

@@ -18,26 +18,30 @@
 //! 2. **Coarse score** of every candidate on a few low-resolution views.
 //! 3. The best `keep` (more than 30 degrees apart) re-scored with the full view rig; then
 //!    the best turned about its vertical axis by `refine_yaw_deg`, step by step.
+//!
+//! With intrinsic proposals on ([`crate::intrinsic_orientation`], pose-blind rigid fits
+//! of geodesic maps), the proposals join the candidates and get full scores, the choice
+//! is made among candidates within `radius_deg` of one, and the fast path and the
+//! identity prior apply only when the identity is near one.
+//!
 //! 4. The identity prior (a turn must beat the identity by `turn_prior`) and the
 //!    **margin**: best score minus the best score of a candidate more than 30 degrees away
 //!    (full rig); below `thin_margin` the choice is flagged as uncertain.
 
 use burn::prelude::Device;
 use glam::{DMat3, DVec3};
-use rayon::prelude::*;
-use stablescore_infer::ViewImage;
 use stablescore_infer::model::LoadedModel;
 use stablescore_mesh::Mesh;
 use stablescore_mesh::linalg::{rotation_between, sym_eigen3};
-use stablescore_render::{BACKGROUND, Raster};
 
-use stablescore_infer::flow::{embedding_grids, flow_from_matches};
-use stablescore_infer::match_grids_on;
-
-use crate::consensus::{ConsensusConfig, ViewedMesh, multiview_consensus};
+use crate::geodesic_sketch::GeodesicSketch;
+use crate::intrinsic_orientation::intrinsic_proposals;
+use crate::orientation_scorer::Scorer;
 pub use crate::plan::OrientationSearch;
 use crate::plan::{Plan, UpAxis};
-use crate::views::{render_rgb_views, render_views};
+
+/// Samples of each mesh's [`GeodesicSketch`].
+const SKETCH_SAMPLES: usize = 128;
 
 /// One scored candidate.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -50,9 +54,14 @@ pub struct OrientationCandidate {
     pub angle_deg: f64,
     pub coarse_score: Option<f64>,
     pub full_score: Option<f64>,
+    /// Geodesic distortion of the candidate's consensus matches read as a cell map
+    /// ([`crate::geodesic_sketch::cell_map_distortion`]), on each rig.
+    pub coarse_distortion: Option<f64>,
+    pub full_distortion: Option<f64>,
+    /// An intrinsic proposal's map distortion ([`intrinsic_proposals`]).
+    pub proposal_distortion: Option<f64>,
 }
 
-/// The outcome of [`search_orientation`].
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct OrientationChoice {
     pub kind: String,
@@ -157,232 +166,6 @@ pub fn principal_rotations(src: &Mesh, tgt: &Mesh) -> Vec<DMat3> {
     out
 }
 
-/// Scores candidate rotations on one camera rig. The source stays as it is (the
-/// reference, upright); the *target* is turned by `R^T` about its centre, so a right
-/// rotation shows the model two upright meshes. The rig frames a ball holding the target
-/// in every turn, so the source's renders and embeddings are made once.
-struct Scorer<'a> {
-    tgt: &'a Mesh,
-    model: &'a LoadedModel,
-    flow: stablescore_infer::FlowConfig,
-    consensus: &'a ConsensusConfig,
-    device: &'a Device,
-    cameras: Vec<stablescore_render::Camera>,
-    src_rasters: Vec<Raster>,
-    src_grids: Vec<stablescore_infer::EmbeddingMap>,
-    src_views: Vec<ViewImage>,
-    src_v: Vec<DVec3>,
-    src_f: Vec<[u32; 3]>,
-    fg: usize,
-}
-
-/// Largest distance from the origin of a vertex some face uses.
-fn used_radius(m: &Mesh) -> f64 {
-    m.f.iter()
-        .flatten()
-        .map(|&i| m.v[i as usize].length())
-        .fold(0.0, f64::max)
-}
-
-impl<'a> Scorer<'a> {
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        src: &'a Mesh,
-        tgt: &'a Mesh,
-        model: &'a LoadedModel,
-        cfg: &Plan,
-        views: &[(f64, f64)],
-        size: u32,
-        match_size: usize,
-        consensus: &'a ConsensusConfig,
-        device: &'a Device,
-    ) -> anyhow::Result<Self> {
-        let rig_cfg = stablescore_render::RigConfig {
-            width: size,
-            height: size,
-            ..Default::default()
-        };
-        let r = used_radius(src).max(used_radius(tgt));
-        let rig = stablescore_render::ViewRig::orbit(views, DVec3::ZERO, r, &rig_cfg)?;
-        let cameras = rig.cameras.clone();
-        let mut s = render_views(&src.v, &src.f, &cameras);
-        if model.config.image_kind == stablescore_infer::ImageKind::Rgb {
-            for (x, img) in s.iter_mut().zip(render_rgb_views(src, &cameras)) {
-                x.1 = img;
-            }
-        }
-        let flow = stablescore_infer::FlowConfig {
-            match_size,
-            ..cfg.flow
-        };
-        let views_only: Vec<&ViewImage> = s.iter().map(|x| &x.1).collect();
-        let src_grids = embedding_grids(model, &views_only, flow.match_size, flow.batch, device)?;
-        let fg = s
-            .iter()
-            .map(|x| x.0.face.iter().filter(|&&k| k != BACKGROUND).count())
-            .sum();
-        let src_views = s.iter().map(|x| x.1.clone()).collect();
-        Ok(Self {
-            tgt,
-            model,
-            flow,
-            consensus,
-            device,
-            cameras,
-            src_rasters: s.into_iter().map(|x| x.0).collect(),
-            src_grids,
-            src_views,
-            src_v: src.v.clone(),
-            src_f: src.f.clone(),
-            fg,
-        })
-    }
-
-    /// The share of source foreground pixels whose flow onto the target turned by `r^T`
-    /// passes the multi-view consensus.
-    fn score(&self, r: DMat3) -> anyhow::Result<f64> {
-        Ok(self.score_many(&[r])?[0])
-    }
-
-    /// [`Scorer::score`] of every rotation in `rs`. The turned target seen by a camera is
-    /// the target seen by that camera turned back, so a view two candidates share (the
-    /// quarter yaws of a rig at quarter azimuths, the yaw steps about a vertical long axis)
-    /// is rendered and embedded once; the views are embedded in two parallel halves and the
-    /// candidates matched in parallel. (An RGB model's shading is not checked to be
-    /// camera-relative: its candidates render the turned target as they are.)
-    fn score_many(&self, rs: &[DMat3]) -> anyhow::Result<Vec<f64>> {
-        if self.model.config.image_kind == stablescore_infer::ImageKind::Rgb {
-            return rs.par_iter().map(|&r| self.score_turned(r)).collect();
-        }
-        let (unique, slots) = shared_views(&self.cameras, rs);
-        let half = unique.len().div_ceil(2);
-        let embed = |cams: &[stablescore_render::Camera]| -> anyhow::Result<_> {
-            let t = render_views(&self.tgt.v, &self.tgt.f, cams);
-            let grids = self.embed(&t)?;
-            Ok((t, grids))
-        };
-        let (first, second) = rayon::join(|| embed(&unique[..half]), || embed(&unique[half..]));
-        let (mut views, mut grids) = first?;
-        let (v2, g2) = second?;
-        views.extend(v2);
-        grids.extend(g2);
-        rs.par_iter()
-            .zip(&slots)
-            .map(|(r, row)| {
-                let tv: Vec<&(Raster, ViewImage)> = row.iter().map(|&k| &views[k]).collect();
-                let tg: Vec<&stablescore_infer::EmbeddingMap> =
-                    row.iter().map(|&k| &grids[k]).collect();
-                Ok(self.consistency(*r, &tv, &tg))
-            })
-            .collect()
-    }
-
-    /// The 2D model's embeddings of the target views `t`, at the rig's matching size.
-    fn embed(
-        &self,
-        t: &[(Raster, ViewImage)],
-    ) -> anyhow::Result<Vec<stablescore_infer::EmbeddingMap>> {
-        let views_only: Vec<&ViewImage> = t.iter().map(|x| &x.1).collect();
-        embedding_grids(
-            self.model,
-            &views_only,
-            self.flow.match_size,
-            self.flow.batch,
-            self.device,
-        )
-    }
-
-    /// One candidate rendered as the turned target itself (any image kind).
-    fn score_turned(&self, r: DMat3) -> anyhow::Result<f64> {
-        let rt = r.transpose();
-        let turned = Mesh {
-            v: self.tgt.v.iter().map(|p| rt * *p).collect(),
-            ..self.tgt.clone()
-        };
-        let mut t = render_views(&turned.v, &turned.f, &self.cameras);
-        if self.model.config.image_kind == stablescore_infer::ImageKind::Rgb {
-            for (x, img) in t.iter_mut().zip(render_rgb_views(&turned, &self.cameras)) {
-                x.1 = img;
-            }
-        }
-        let tgt_grids = self.embed(&t)?;
-        let tv: Vec<&(Raster, ViewImage)> = t.iter().collect();
-        let tg: Vec<&stablescore_infer::EmbeddingMap> = tgt_grids.iter().collect();
-        Ok(self.consistency(r, &tv, &tg))
-    }
-
-    /// The consensus share of the flows from the source's views onto the turned target's
-    /// (`tv`: its rasters and images, `tg`: their embeddings, one per camera).
-    fn consistency(
-        &self,
-        r: DMat3,
-        tv: &[&(Raster, ViewImage)],
-        tg: &[&stablescore_infer::EmbeddingMap],
-    ) -> f64 {
-        let rt = r.transpose();
-        let turned_v: Vec<DVec3> = self.tgt.v.iter().map(|p| rt * *p).collect();
-        let flows: Vec<_> = self
-            .src_grids
-            .iter()
-            .zip(tg)
-            .zip(self.src_views.iter().zip(tv))
-            .map(|((gs, gt), (s, (_, t)))| {
-                let m = match_grids_on(self.device, gs, gt, &self.flow.filter);
-                flow_from_matches(
-                    &m,
-                    (gt.width, gt.height),
-                    (s.width, s.height, &s.mask),
-                    (t.width, t.height),
-                )
-            })
-            .collect();
-        let tgt_r: Vec<Raster> = tv.iter().map(|x| x.0.clone()).collect();
-        let keep = multiview_consensus(
-            ViewedMesh::new(&self.src_rasters, &self.src_v, &self.src_f),
-            ViewedMesh::new(&tgt_r, &turned_v, &self.tgt.f),
-            &flows,
-            self.consensus,
-        );
-        let kept: usize = keep.iter().flatten().filter(|k| **k).count();
-        kept as f64 / self.fg.max(1) as f64
-    }
-}
-
-/// The cameras that see the target as every rotation of `rs` turns it (`r^T` about the
-/// origin), each once: camera `k` of rotation `r` is `cameras[k]` turned by `r`
-/// (world -> camera `view * r^T`, centre `r * eye`). Returns the distinct cameras and, per
-/// rotation, the index of each of its views among them.
-fn shared_views(
-    cameras: &[stablescore_render::Camera],
-    rs: &[DMat3],
-) -> (Vec<stablescore_render::Camera>, Vec<Vec<usize>>) {
-    let mut unique: Vec<stablescore_render::Camera> = Vec::new();
-    let slots = rs
-        .iter()
-        .map(|r| {
-            let back = glam::DMat4::from_mat3(r.transpose());
-            cameras
-                .iter()
-                .map(|cam| {
-                    let view = cam.view * back;
-                    match unique.iter().position(|c| c.view.abs_diff_eq(view, 1e-9)) {
-                        Some(k) => k,
-                        None => {
-                            unique.push(stablescore_render::Camera {
-                                eye: *r * cam.eye,
-                                view,
-                                ..cam.clone()
-                            });
-                            unique.len() - 1
-                        }
-                    }
-                })
-                .collect()
-        })
-        .collect();
-    (unique, slots)
-}
-
 /// Area-weighted principal variances (decreasing) and axes (columns) of a unit-frame mesh.
 fn principal(m: &Mesh) -> ([f64; 3], DMat3) {
     let mut cov = DMat3::ZERO;
@@ -460,6 +243,33 @@ pub fn search_orientation(
         elongation[k] < search.min_elongation || long_axis_tilt_deg[k] <= search.up_tolerance_deg
     });
 
+    // The geodesic sketches (for the intrinsic proposals and the candidates' distortion)
+    // only when the proposals are asked for: they cost a few hundred Dijkstra runs.
+    let sketches = if search.intrinsic.enabled {
+        let (ss, st) = rayon::join(
+            || GeodesicSketch::new(&src.v, &src.f, SKETCH_SAMPLES),
+            || GeodesicSketch::new(&tgt.v, &tgt.f, SKETCH_SAMPLES),
+        );
+        Some((ss?, st?))
+    } else {
+        None
+    };
+    let all_proposals = match &sketches {
+        Some((ss, st)) => intrinsic_proposals(&src.v, &tgt.v, ss, st, &search.intrinsic),
+        None => Vec::new(),
+    };
+    let proposals: Vec<DMat3> = all_proposals
+        .iter()
+        .take(search.intrinsic.keep)
+        .map(|p| p.rotation)
+        .collect();
+    // Whether `r` is near an intrinsic proposal (any turn is, without proposals).
+    let near_proposal = |r: DMat3| {
+        proposals.is_empty()
+            || proposals
+                .iter()
+                .any(|p| angle_deg(p.transpose() * r) <= search.intrinsic.radius_deg)
+    };
     let coarse = Scorer::new(
         src,
         tgt,
@@ -469,6 +279,7 @@ pub fn search_orientation(
         search.coarse_size,
         search.coarse_match_size,
         &search.consensus,
+        sketches.as_ref(),
         device,
     )?;
     let mut cands: Vec<OrientationCandidate> = Vec::new();
@@ -486,6 +297,9 @@ pub fn search_orientation(
             angle_deg: angle_deg(r),
             coarse_score: None,
             full_score: None,
+            coarse_distortion: None,
+            full_distortion: None,
+            proposal_distortion: None,
         });
         Some(cands.len() - 1)
     };
@@ -496,7 +310,8 @@ pub fn search_orientation(
             .collect();
         let rs: Vec<DMat3> = todo.iter().map(|&i| from_rows(cands[i].rotation)).collect();
         for (i, s) in todo.into_iter().zip(coarse.score_many(&rs)?) {
-            cands[i].coarse_score = Some(s);
+            cands[i].coarse_score = Some(s.share);
+            cands[i].coarse_distortion = s.distortion;
         }
         Ok(())
     };
@@ -542,6 +357,7 @@ pub fn search_orientation(
             cfg.render_size,
             cfg.flow.match_size,
             &search.consensus,
+            sketches.as_ref(),
             device,
         )?;
         Ok(full_rig.get_or_init(|| s))
@@ -549,7 +365,7 @@ pub fn search_orientation(
     add("axis", DMat3::IDENTITY, &mut cands);
 
     // 1. The aligned fast path.
-    if search.quick && upright {
+    if search.quick && upright && near_proposal(DMat3::IDENTITY) {
         let pi = std::f64::consts::PI;
         for r in [
             DMat3::from_rotation_y(pi),
@@ -585,10 +401,12 @@ pub fn search_orientation(
                     .collect();
                 let rs: Vec<DMat3> = rotations.iter().map(|x| x.1).collect();
                 let scores = full()?.score_many(&rs)?;
-                let f0 = scores[0];
+                let f0 = scores[0].share;
                 full_id = Some(f0);
-                for (&(i, _), &f) in rotations.iter().zip(&scores) {
+                for (&(i, _), sc) in rotations.iter().zip(&scores) {
+                    let f = sc.share;
                     cands[i].full_score = Some(f);
+                    cands[i].full_distortion = sc.distortion;
                     if i != 0 {
                         lead = lead.min(f0 - f);
                     }
@@ -639,6 +457,11 @@ pub fn search_orientation(
             add("principal", r, &mut cands);
         }
     }
+    for p in all_proposals.iter().take(search.intrinsic.keep) {
+        if let Some(i) = add("intrinsic", p.rotation, &mut cands) {
+            cands[i].proposal_distortion = Some(p.distortion);
+        }
+    }
     score_coarse(&mut cands)?;
 
     // 3. Refinement about the turned source's up axis, then the full rig for the best.
@@ -650,6 +473,7 @@ pub fn search_orientation(
     let best_by = |cands: &[OrientationCandidate], full: bool| {
         (0..cands.len())
             .filter(|&i| !full || cands[i].full_score.is_some())
+            .filter(|&i| near_proposal(from_rows(cands[i].rotation)))
             .fold(None::<usize>, |acc, i| {
                 let s = |k: usize| {
                     if full {
@@ -682,9 +506,11 @@ pub fn search_orientation(
             let scores = scorer.score_many(&rs)?;
             for (&(i, _), s) in added.iter().zip(scores) {
                 if on_full {
-                    cands[i].full_score = Some(s);
+                    cands[i].full_score = Some(s.share);
+                    cands[i].full_distortion = s.distortion;
                 } else {
-                    cands[i].coarse_score = Some(s);
+                    cands[i].coarse_score = Some(s.share);
+                    cands[i].coarse_distortion = s.distortion;
                 }
             }
         }
@@ -701,17 +527,24 @@ pub fn search_orientation(
             .total_cmp(&cands[a].coarse_score.unwrap_or(0.0))
             .then(a.cmp(&b))
     });
-    // The best `keep` that are more than 30 degrees apart get full scores.
+    // The best `keep` that are more than 30 degrees apart get full scores (among those near
+    // a proposal, and at least one per proposal).
     let mut picked: Vec<usize> = Vec::new();
     for &i in &order {
-        if picked.len() >= search.keep {
+        if picked.len() >= search.keep.max(proposals.len()) {
             break;
         }
         let r = from_rows(cands[i].rotation);
-        if picked
-            .iter()
-            .all(|&j| angle_deg(from_rows(cands[j].rotation).transpose() * r) > 30.0)
+        if near_proposal(r)
+            && picked
+                .iter()
+                .all(|&j| angle_deg(from_rows(cands[j].rotation).transpose() * r) > 30.0)
         {
+            picked.push(i);
+        }
+    }
+    for (i, c) in cands.iter().enumerate() {
+        if c.kind == "intrinsic" && !picked.contains(&i) {
             picked.push(i);
         }
     }
@@ -722,13 +555,15 @@ pub fn search_orientation(
         .collect();
     let rs: Vec<DMat3> = todo.iter().map(|&i| from_rows(cands[i].rotation)).collect();
     for (i, s) in todo.into_iter().zip(full()?.score_many(&rs)?) {
-        cands[i].full_score = Some(s);
+        cands[i].full_score = Some(s.share);
+        cands[i].full_distortion = s.distortion;
     }
     if !search.refine_coarse {
         refine(&mut cands, true)?;
     }
     let best = (0..cands.len())
         .filter(|&i| cands[i].full_score.is_some())
+        .filter(|&i| near_proposal(from_rows(cands[i].rotation)))
         .fold(None::<usize>, |acc, i| match acc {
             Some(a) if cands[a].full_score >= cands[i].full_score => Some(a),
             _ => Some(i),
@@ -737,14 +572,16 @@ pub fn search_orientation(
     let mut best = best;
     let bs = cands[best].full_score.unwrap_or(0.0);
     // The identity prior: a turn must beat the meshes as they are by `turn_prior` on the
-    // full rig (a symmetric shape, or a turn within the noise, stays unturned).
-    if best != 0 {
+    // full rig (a symmetric shape, or a turn within the noise, stays unturned), unless the
+    // identity is far from every intrinsic proposal.
+    if best != 0 && near_proposal(DMat3::IDENTITY) {
         let id = match cands[0].full_score {
             Some(s) => s,
             None => {
                 let s = full()?.score(DMat3::IDENTITY)?;
-                cands[0].full_score = Some(s);
-                s
+                cands[0].full_score = Some(s.share);
+                cands[0].full_distortion = s.distortion;
+                s.share
             }
         };
         if bs - id < search.turn_prior {
@@ -769,6 +606,7 @@ pub fn search_orientation(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::orientation_scorer::shared_views;
 
     #[test]
     fn the_cube_group_has_24_distinct_proper_rotations() {
@@ -851,6 +689,10 @@ mod tests {
         let tgt = shape(DVec3::new(0.45, 1.0, 0.3));
         let cfg = Plan::shipped();
         let search = OrientationSearch::default();
+        let sketches = (
+            GeodesicSketch::new(&src.v, &src.f, 32).unwrap(),
+            GeodesicSketch::new(&tgt.v, &tgt.f, 32).unwrap(),
+        );
         let scorer = Scorer::new(
             &src,
             &tgt,
@@ -860,6 +702,7 @@ mod tests {
             64,
             32,
             &search.consensus,
+            Some(&sketches),
             &device,
         )
         .unwrap();
@@ -874,8 +717,12 @@ mod tests {
         let shared = scorer.score_many(&rs).unwrap();
         for (r, s) in rs.iter().zip(&shared) {
             let own = scorer.score_turned(*r).unwrap();
-            assert!((own - s).abs() < 1e-6, "{own} vs {s}");
+            assert!((own.share - s.share).abs() < 1e-6, "{own:?} vs {s:?}");
         }
-        assert!(shared[0] > 0.0, "identity keeps some pixels: {}", shared[0]);
+        assert!(
+            shared[0].share > 0.0,
+            "identity keeps some pixels: {:?}",
+            shared[0]
+        );
     }
 }

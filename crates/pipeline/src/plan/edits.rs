@@ -204,4 +204,20 @@ mod tests {
             "{e}"
         );
     }
+
+    #[test]
+    fn the_intrinsic_orientation_settings_of_a_plan_file_are_checked() {
+        let text = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/plan.toml");
+        let text = std::fs::read_to_string(text).unwrap();
+        assert!(text.contains("extremities = 5"));
+        let bad = text.replace("extremities = 5", "extremities = 12");
+        let e = Plan::from_toml_str(&bad, "my plan.toml")
+            .and_then(|p| p.check("my plan.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("my plan.toml") && e.contains("extremities"),
+            "{e}"
+        );
+    }
 }

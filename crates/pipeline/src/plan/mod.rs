@@ -319,6 +319,14 @@ impl Plan {
         if let Some(a) = &self.articulated_start {
             a.check(what)?;
         }
+        for stage in &self.stages {
+            if let Stage::Orient(search) = stage {
+                search
+                    .intrinsic
+                    .check()
+                    .map_err(|e| anyhow::anyhow!("{what}: {e}"))?;
+            }
+        }
         Ok(())
     }
 

@@ -228,6 +228,10 @@ pub struct OrientationSearch {
     /// (aligned meshes stay unturned whatever the noise of the scores).
     pub turn_prior: f64,
     pub consensus: ConsensusConfig,
+    /// Pose-blind proposals from geodesics ([`crate::intrinsic_orientation`]): the choice
+    /// is made among turns near one of them, and the fast path is skipped when the
+    /// identity is near none.
+    pub intrinsic: crate::intrinsic_orientation::IntrinsicConfig,
 }
 
 impl Default for OrientationSearch {
@@ -251,6 +255,7 @@ impl Default for OrientationSearch {
             yaw_steps: 8,
             turn_prior: 0.02,
             consensus: ConsensusConfig::default(),
+            intrinsic: Default::default(),
         }
     }
 }

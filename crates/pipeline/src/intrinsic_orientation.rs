@@ -1,0 +1,324 @@
+//! Orientation proposals from the meshes' intrinsic geometry, blind to pose: for a scan
+//! bent over, crouched or lying, the 2D model's matches are poor in every turn, but
+//! geodesic distances do not change with the pose.
+//!
+//! 1. **Extremities**: the first `extremities` samples of each mesh's
+//!    [`GeodesicSketch`] (geodesic farthest points: a body's head, hands and feet).
+//! 2. **Their assignment**: every permutation `p` of the target's extremities, ranked by
+//!    `sum_{i,j} |d_S(e_i, e_j) - d_T(e'_{p(i)}, e'_{p(j)})|`; the best `permutations` go on.
+//!    A body's left-right mirror ties with the right assignment: both go on.
+//! 3. **A map per assignment**: each source vertex goes to the target vertex nearest in
+//!    geodesic coordinates (its distances to the matched extremities), then again with
+//!    `landmarks` source samples and their images as the coordinates (a finer picture).
+//! 4. **The proposal**: the rigid fit (Kabsch) of the source vertices onto their images,
+//!    with the map's [`cell_map_distortion`]: lower is a more nearly isometric map.
+//!
+//! Vertex subsets of at most `max_vertices` per mesh keep the nearest-neighbour searches
+//! brute force and cheap.
+
+use glam::{DMat3, DVec3};
+use rayon::prelude::*;
+
+use crate::articulated_start::rigid_fit;
+use crate::geodesic_sketch::{GeodesicSketch, cell_map_distortion};
+
+/// Settings of [`intrinsic_proposals`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IntrinsicConfig {
+    /// Propose at all (the orientation search then chooses among turns near a proposal).
+    /// Off in the shipped plan: on SCAPE it rights mesh055-mesh061 (51.87 -> 3.32) and the
+    /// dev mean goes 9.10 -> 6.13, but on hard template poses, whose rigid fits are 26-44
+    /// degrees off the truth, it turned a pair wrongly (9393 pair 2, 0.80 -> 66.14;
+    /// docs/benchmarks.md).
+    pub enabled: bool,
+    pub extremities: usize,
+    pub permutations: usize,
+    pub landmarks: usize,
+    pub max_vertices: usize,
+    /// The search keeps the `keep` proposals of lowest distortion ...
+    pub keep: usize,
+    /// ... and chooses among candidates within this angle of one of them, degrees.
+    pub radius_deg: f64,
+}
+
+impl Default for IntrinsicConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            extremities: 5,
+            permutations: 6,
+            landmarks: 24,
+            max_vertices: 1500,
+            keep: 4,
+            radius_deg: 25.0,
+        }
+    }
+}
+
+impl IntrinsicConfig {
+    /// Errors on values a plan file may hold but the method cannot run with.
+    pub fn check(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            (2..=7).contains(&self.extremities),
+            "intrinsic orientation: extremities must be 2..7 (permutations are enumerated), got {}",
+            self.extremities
+        );
+        anyhow::ensure!(
+            (1..=64).contains(&self.permutations),
+            "intrinsic orientation: permutations must be 1..64, got {}",
+            self.permutations
+        );
+        anyhow::ensure!(
+            (3..=256).contains(&self.landmarks),
+            "intrinsic orientation: landmarks must be 3..256, got {}",
+            self.landmarks
+        );
+        anyhow::ensure!(
+            self.keep >= 1 && (0.0..=180.0).contains(&self.radius_deg),
+            "intrinsic orientation: keep must be at least 1 and radius_deg 0..180, got {} and {}",
+            self.keep,
+            self.radius_deg
+        );
+        anyhow::ensure!(
+            (10..=100_000).contains(&self.max_vertices),
+            "intrinsic orientation: max_vertices must be 10..100000, got {}",
+            self.max_vertices
+        );
+        Ok(())
+    }
+}
+
+/// One proposal: the rotation taking the source to face like the target, and the
+/// distortion of the map it was fitted to.
+#[derive(Clone, Copy, Debug)]
+pub struct IntrinsicProposal {
+    pub rotation: DMat3,
+    pub distortion: f64,
+}
+
+/// Every permutation of `0..k` (lexicographic).
+fn permutations(k: usize) -> Vec<Vec<usize>> {
+    if k == 0 {
+        return vec![Vec::new()];
+    }
+    let mut out = Vec::new();
+    for rest in permutations(k - 1) {
+        for pos in 0..=rest.len() {
+            let mut p = rest.clone();
+            p.insert(pos, k - 1);
+            out.push(p);
+        }
+    }
+    out.sort();
+    out
+}
+
+/// Every `ceil(n / max)`-th vertex of `0..n` that `keep` admits.
+fn stride_subset(n: usize, max: usize, keep: impl Fn(usize) -> bool) -> Vec<usize> {
+    let step = n.div_ceil(max.max(1)).max(1);
+    (0..n).step_by(step).filter(|&i| keep(i)).collect()
+}
+
+/// For each row of `a` (source coordinates), the index of the nearest row of `b`
+/// (squared Euclidean distance over the `k` columns; rows are `k` long).
+fn nearest_rows(a: &[Vec<f64>], b: &[Vec<f64>]) -> Vec<usize> {
+    a.par_iter()
+        .map(|x| {
+            let mut best = (f64::INFINITY, 0usize);
+            for (j, y) in b.iter().enumerate() {
+                let mut d = 0.0;
+                for (p, q) in x.iter().zip(y) {
+                    d += (p - q) * (p - q);
+                    if d >= best.0 {
+                        break;
+                    }
+                }
+                if d < best.0 {
+                    best = (d, j);
+                }
+            }
+            best.1
+        })
+        .collect()
+}
+
+/// Geodesic coordinates: per vertex of `subset`, its distances from each of `rows`
+/// (one Dijkstra field per row).
+fn coordinates(fields: &[Vec<f64>], subset: &[usize]) -> Vec<Vec<f64>> {
+    subset
+        .iter()
+        .map(|&i| fields.iter().map(|d| d[i]).collect())
+        .collect()
+}
+
+/// The proposals of the module docs for unit-frame meshes `src_v` and `tgt_v` with their
+/// sketches, lowest distortion first (empty when a mesh has too few samples or the
+/// extremities do not reach each other).
+pub fn intrinsic_proposals(
+    src_v: &[DVec3],
+    tgt_v: &[DVec3],
+    ss: &GeodesicSketch,
+    st: &GeodesicSketch,
+    cfg: &IntrinsicConfig,
+) -> Vec<IntrinsicProposal> {
+    let k = cfg.extremities;
+    if ss.k() < k.max(cfg.landmarks) || st.k() < k || src_v.len() != ss.cell.len() {
+        return Vec::new();
+    }
+    let (es, et) = (&ss.samples[..k], &st.samples[..k]);
+    let (fs, ft): (Vec<Vec<f64>>, Vec<Vec<f64>>) = rayon::join(
+        || es.par_iter().map(|&e| ss.graph.dijkstra(e)).collect(),
+        || et.par_iter().map(|&e| st.graph.dijkstra(e)).collect(),
+    );
+    let ms: Vec<f64> = (0..k * k).map(|x| fs[x / k][es[x % k]]).collect();
+    let mt: Vec<f64> = (0..k * k).map(|x| ft[x / k][et[x % k]]).collect();
+    if ms.iter().chain(&mt).any(|d| !d.is_finite()) {
+        return Vec::new();
+    }
+    let mut ranked: Vec<(f64, Vec<usize>)> = permutations(k)
+        .into_iter()
+        .map(|p| {
+            let c: f64 = (0..k * k)
+                .map(|x| (ms[x] - mt[p[x / k] * k + p[x % k]]).abs())
+                .sum();
+            (c, p)
+        })
+        .collect();
+    ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+    ranked.truncate(cfg.permutations);
+
+    let finite = |fields: &[Vec<f64>], i: usize| fields.iter().all(|d| d[i].is_finite());
+    let sub_s = stride_subset(src_v.len(), cfg.max_vertices, |i| finite(&fs, i));
+    let sub_t = stride_subset(tgt_v.len(), cfg.max_vertices, |i| finite(&ft, i));
+    if sub_s.len() < 3 || sub_t.len() < 3 {
+        return Vec::new();
+    }
+    let cs = coordinates(&fs, &sub_s);
+    let landmarks = &ss.samples[..cfg.landmarks];
+    let fl: Vec<Vec<f64>> = landmarks
+        .par_iter()
+        .map(|&l| ss.graph.dijkstra(l))
+        .collect();
+    let mut out: Vec<IntrinsicProposal> = ranked
+        .par_iter()
+        .filter_map(|(_, p)| {
+            let permuted: Vec<Vec<f64>> = p.iter().map(|&i| ft[i].clone()).collect();
+            let first = nearest_rows(&cs, &coordinates(&permuted, &sub_t));
+            // The landmarks' images: the first map's target of the subset vertex nearest
+            // each landmark in geodesic coordinates.
+            let images: Vec<usize> = landmarks
+                .iter()
+                .map(|&l| {
+                    let c: Vec<f64> = fs.iter().map(|d| d[l]).collect();
+                    sub_t[first[nearest_rows(&[c], &cs)[0]]]
+                })
+                .collect();
+            let gl: Vec<Vec<f64>> = images.iter().map(|&i| st.graph.dijkstra(i)).collect();
+            let keep_s: Vec<usize> = sub_s.iter().copied().filter(|&i| finite(&fl, i)).collect();
+            let keep_t: Vec<usize> = sub_t.iter().copied().filter(|&i| finite(&gl, i)).collect();
+            if keep_s.len() < 3 || keep_t.len() < 3 {
+                return None;
+            }
+            let map = nearest_rows(&coordinates(&fl, &keep_s), &coordinates(&gl, &keep_t));
+            let p: Vec<DVec3> = keep_s.iter().map(|&i| src_v[i]).collect();
+            let q: Vec<DVec3> = map.iter().map(|&j| tgt_v[keep_t[j]]).collect();
+            let (rotation, _) = rigid_fit(&p, &q, &vec![1.0; p.len()]);
+            let (distortion, _) = cell_map_distortion(
+                ss,
+                st,
+                keep_s
+                    .iter()
+                    .zip(&map)
+                    .map(|(&i, &j)| (i as u32, keep_t[j] as u32)),
+            )?;
+            Some(IntrinsicProposal {
+                rotation,
+                distortion,
+            })
+        })
+        .collect();
+    out.sort_by(|a, b| a.distortion.total_cmp(&b.distortion));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn permutations_of_four_are_the_24_distinct_orders() {
+        let p = permutations(4);
+        assert_eq!(p.len(), 24);
+        let mut q = p.clone();
+        q.dedup();
+        assert_eq!(q.len(), 24);
+        assert_eq!(p[0], vec![0, 1, 2, 3]);
+        assert!(p.iter().all(|x| {
+            let mut s = x.clone();
+            s.sort();
+            s == vec![0, 1, 2, 3]
+        }));
+    }
+
+    /// A star of three arms of lengths 1.0, 1.4 and 1.9 (tubes would do; thin strips are
+    /// enough for geodesics) in the XY plane: its extremities are told apart by their
+    /// distances, so the intrinsic map of the star onto a turned copy is the turn.
+    fn star() -> (Vec<DVec3>, Vec<[u32; 3]>) {
+        let mut v = vec![DVec3::ZERO];
+        let mut f = Vec::new();
+        for (arm, len) in [1.0f64, 1.4, 1.9].into_iter().enumerate() {
+            let a = arm as f64 * 2.0 * std::f64::consts::PI / 3.0 + 0.3;
+            let (d, n) = (
+                DVec3::new(a.cos(), a.sin(), 0.0),
+                DVec3::new(-a.sin(), a.cos(), 0.0),
+            );
+            let steps = (len / 0.05) as usize;
+            let base = v.len() as u32;
+            for s in 1..=steps {
+                let t = s as f64 * 0.05;
+                v.push(d * t + n * 0.03);
+                v.push(d * t - n * 0.03);
+            }
+            // The first pair of each arm joins the centre.
+            f.push([0, base, base + 1]);
+            for s in 0..steps as u32 - 1 {
+                let (a0, b0, a1, b1) = (
+                    base + 2 * s,
+                    base + 2 * s + 1,
+                    base + 2 * s + 2,
+                    base + 2 * s + 3,
+                );
+                f.push([a0, b0, b1]);
+                f.push([a0, b1, a1]);
+            }
+        }
+        (v, f)
+    }
+
+    #[test]
+    fn the_best_proposal_undoes_a_turn() {
+        let (v, f) = star();
+        let turn = DMat3::from_axis_angle(DVec3::new(0.3, -0.5, 0.8).normalize(), 2.2);
+        let tv: Vec<DVec3> = v.iter().map(|p| turn * *p).collect();
+        let ss = GeodesicSketch::new(&v, &f, 32).unwrap();
+        let st = GeodesicSketch::new(&tv, &f, 32).unwrap();
+        let cfg = IntrinsicConfig {
+            extremities: 3,
+            landmarks: 8,
+            ..Default::default()
+        };
+        let props = intrinsic_proposals(&v, &tv, &ss, &st, &cfg);
+        assert!(!props.is_empty());
+        let best = props[0];
+        let err = crate::orientation::angle_deg(best.rotation.transpose() * turn);
+        assert!(
+            err < 5.0,
+            "{err} degrees off, distortion {}",
+            best.distortion
+        );
+        assert!(best.distortion < 0.05, "{}", best.distortion);
+        // A wrong assignment of the arms maps them onto arms of other lengths.
+        assert!(props.last().unwrap().distortion > best.distortion + 0.1);
+    }
+}
