@@ -10,8 +10,12 @@
 //! 3. **A map per assignment**: each source vertex goes to the target vertex nearest in
 //!    geodesic coordinates (its distances to the matched extremities), then again with
 //!    `landmarks` source samples and their images as the coordinates (a finer picture).
-//! 4. **The proposal**: the rigid fit (Kabsch) of the source vertices onto their images,
-//!    with the map's [`cell_map_distortion`]: lower is a more nearly isometric map.
+//! 4. **ZoomOut** (`zoomout_k`) smooths each map into a near-isometric one.
+//! 5. **The proposal**: the rigid fit (Kabsch) of the source vertices onto their images,
+//!    with the map's [`cell_map_distortion`] (lower is a more nearly isometric map) and
+//!    [`cell_map_orientation`]: the mirrored twin of a right map is as isometric, but
+//!    reverses the surface's orientation, and its fit faces the body the other way. Maps
+//!    that keep the orientation come first, then by distortion.
 //!
 //! Vertex subsets of at most `max_vertices` per mesh keep the nearest-neighbour searches
 //! brute force and cheap.
@@ -20,22 +24,31 @@ use glam::{DMat3, DVec3};
 use rayon::prelude::*;
 
 use crate::articulated_start::rigid_fit;
-use crate::geodesic_sketch::{GeodesicSketch, cell_map_distortion};
+use stablescore_mesh::Mesh;
+
+use crate::geodesic_sketch::{
+    GeodesicSketch, cell_map, cell_map_distortion, cell_map_orientation, outward_normals,
+};
 
 /// Settings of [`intrinsic_proposals`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IntrinsicConfig {
     /// Propose at all (the orientation search then chooses among turns near a proposal).
-    /// Off in the shipped plan: on SCAPE it rights mesh055-mesh061 (51.87 -> 3.32) and the
-    /// dev mean goes 9.10 -> 6.13, but on hard template poses, whose rigid fits are 26-44
-    /// degrees off the truth, it turned a pair wrongly (9393 pair 2, 0.80 -> 66.14;
+    /// Off in the shipped plan: on SCAPE it rights mesh055-mesh061 (51.87 -> 2.56) and the
+    /// dev mean goes 9.10 -> 6.52, but on hard template poses the proposals are wrong or tens
+    /// of degrees off, and it turned a pair that faced alike (9393 pair 2, 0.80 -> 66.14;
     /// docs/benchmarks.md).
     pub enabled: bool,
     pub extremities: usize,
     pub permutations: usize,
     pub landmarks: usize,
     pub max_vertices: usize,
+    /// Refine each map by ZoomOut (fast, 800 samples, `k` from 8 by 4) up to this many
+    /// eigenfunctions (0: off). The geodesic coordinates' maps are too crude for the
+    /// orientation test (within +-0.5, wrong-signed on some SCAPE pairs); after ZoomOut the
+    /// best proposal is the right turn on 12 of the 15 SCAPE pairs that search.
+    pub zoomout_k: usize,
     /// The search keeps the `keep` proposals of lowest distortion ...
     pub keep: usize,
     /// ... and chooses among candidates within this angle of one of them, degrees.
@@ -50,6 +63,7 @@ impl Default for IntrinsicConfig {
             permutations: 6,
             landmarks: 24,
             max_vertices: 1500,
+            zoomout_k: 40,
             keep: 4,
             radius_deg: 25.0,
         }
@@ -95,6 +109,8 @@ impl IntrinsicConfig {
 pub struct IntrinsicProposal {
     pub rotation: DMat3,
     pub distortion: f64,
+    /// [`cell_map_orientation`] of the map: negative for a mirrored one.
+    pub orientation: Option<f64>,
 }
 
 /// Every permutation of `0..k` (lexicographic).
@@ -156,12 +172,28 @@ fn coordinates(fields: &[Vec<f64>], subset: &[usize]) -> Vec<Vec<f64>> {
 /// sketches, lowest distortion first (empty when a mesh has too few samples or the
 /// extremities do not reach each other).
 pub fn intrinsic_proposals(
-    src_v: &[DVec3],
-    tgt_v: &[DVec3],
+    src: &Mesh,
+    tgt: &Mesh,
     ss: &GeodesicSketch,
     st: &GeodesicSketch,
     cfg: &IntrinsicConfig,
 ) -> Vec<IntrinsicProposal> {
+    let (src_v, tgt_v) = (&src.v[..], &tgt.v[..]);
+    let (src_n, tgt_n) = (
+        outward_normals(&src.v, &src.f),
+        outward_normals(&tgt.v, &tgt.f),
+    );
+    // The spectra for ZoomOut (skipped, with a crude map, when they fail).
+    let spectra = (cfg.zoomout_k > 0)
+        .then(|| {
+            let o = stablescore_mesh::spectral::LbOptions::default();
+            let (a, b) = rayon::join(
+                || stablescore_mesh::spectral::lb_eigen(&src.v, &src.f, cfg.zoomout_k, &o),
+                || stablescore_mesh::spectral::lb_eigen(&tgt.v, &tgt.f, cfg.zoomout_k, &o),
+            );
+            a.ok().zip(b.ok())
+        })
+        .flatten();
     let k = cfg.extremities;
     if ss.k() < k.max(cfg.landmarks) || st.k() < k || src_v.len() != ss.cell.len() {
         return Vec::new();
@@ -221,24 +253,59 @@ pub fn intrinsic_proposals(
                 return None;
             }
             let map = nearest_rows(&coordinates(&fl, &keep_s), &coordinates(&gl, &keep_t));
-            let p: Vec<DVec3> = keep_s.iter().map(|&i| src_v[i]).collect();
-            let q: Vec<DVec3> = map.iter().map(|&j| tgt_v[keep_t[j]]).collect();
+            let mut pairs: Vec<(u32, u32)> = keep_s
+                .iter()
+                .zip(&map)
+                .map(|(&i, &j)| (i as u32, keep_t[j] as u32))
+                .collect();
+            if let Some((sa, sb)) = &spectra {
+                // Every source vertex takes the image of the subset vertex nearest it, and
+                // ZoomOut smooths that into a near-isometric map.
+                let sub_knn = stablescore_mesh::knn::PointKnn::new(
+                    &keep_s.iter().map(|&i| src_v[i]).collect::<Vec<_>>(),
+                )
+                .ok()?;
+                let full: Vec<u32> = sub_knn
+                    .nearest_many(src_v)
+                    .into_iter()
+                    .map(|(j, _)| pairs[j].1)
+                    .collect();
+                let opts = stablescore_mesh::zoomout::ZoomOutOptions {
+                    k0: 8.min(cfg.zoomout_k),
+                    k_max: cfg.zoomout_k,
+                    step: 4,
+                    n_samples: Some(800),
+                    ..Default::default()
+                };
+                if let Ok(z) = stablescore_mesh::zoomout::zoomout(sa, sb, &full, None, &opts) {
+                    pairs = keep_s
+                        .iter()
+                        .map(|&i| (i as u32, z.source_to_target[i]))
+                        .collect();
+                }
+            }
+            let p: Vec<DVec3> = pairs.iter().map(|x| src_v[x.0 as usize]).collect();
+            let q: Vec<DVec3> = pairs.iter().map(|x| tgt_v[x.1 as usize]).collect();
             let (rotation, _) = rigid_fit(&p, &q, &vec![1.0; p.len()]);
-            let (distortion, _) = cell_map_distortion(
-                ss,
-                st,
-                keep_s
-                    .iter()
-                    .zip(&map)
-                    .map(|(&i, &j)| (i as u32, keep_t[j] as u32)),
-            )?;
+            let (distortion, _) = cell_map_distortion(ss, st, pairs.iter().copied())?;
+            let image = cell_map(ss, st, pairs);
+            let orientation =
+                cell_map_orientation((ss, src_v, &src_n), (st, tgt_v, &tgt_n), &image);
             Some(IntrinsicProposal {
                 rotation,
                 distortion,
+                orientation,
             })
         })
         .collect();
-    out.sort_by(|a, b| a.distortion.total_cmp(&b.distortion));
+    // Maps that keep the surface's orientation first (a mirrored map's fit is the body
+    // turned to face the other way), then by distortion.
+    let mirrored = |p: &IntrinsicProposal| p.orientation.is_some_and(|o| o < 0.0);
+    out.sort_by(|a, b| {
+        mirrored(a)
+            .cmp(&mirrored(b))
+            .then(a.distortion.total_cmp(&b.distortion))
+    });
     out
 }
 
@@ -308,7 +375,13 @@ mod tests {
             landmarks: 8,
             ..Default::default()
         };
-        let props = intrinsic_proposals(&v, &tv, &ss, &st, &cfg);
+        let props = intrinsic_proposals(
+            &Mesh::new(v.clone(), f.clone()),
+            &Mesh::new(tv.clone(), f.clone()),
+            &ss,
+            &st,
+            &cfg,
+        );
         assert!(!props.is_empty());
         let best = props[0];
         let err = crate::orientation::angle_deg(best.rotation.transpose() * turn);

@@ -60,6 +60,8 @@ pub struct OrientationCandidate {
     pub full_distortion: Option<f64>,
     /// An intrinsic proposal's map distortion ([`intrinsic_proposals`]).
     pub proposal_distortion: Option<f64>,
+    /// Its map's orientation agreement (negative: mirrored).
+    pub proposal_orientation: Option<f64>,
 }
 
 #[derive(Clone, Debug, serde::Serialize)]
@@ -255,7 +257,7 @@ pub fn search_orientation(
         None
     };
     let all_proposals = match &sketches {
-        Some((ss, st)) => intrinsic_proposals(&src.v, &tgt.v, ss, st, &search.intrinsic),
+        Some((ss, st)) => intrinsic_proposals(src, tgt, ss, st, &search.intrinsic),
         None => Vec::new(),
     };
     let proposals: Vec<DMat3> = all_proposals
@@ -300,6 +302,7 @@ pub fn search_orientation(
             coarse_distortion: None,
             full_distortion: None,
             proposal_distortion: None,
+            proposal_orientation: None,
         });
         Some(cands.len() - 1)
     };
@@ -460,6 +463,7 @@ pub fn search_orientation(
     for p in all_proposals.iter().take(search.intrinsic.keep) {
         if let Some(i) = add("intrinsic", p.rotation, &mut cands) {
             cands[i].proposal_distortion = Some(p.distortion);
+            cands[i].proposal_orientation = p.orientation;
         }
     }
     score_coarse(&mut cands)?;
