@@ -90,6 +90,12 @@ pub struct PlanArgs {
     /// source cut into near-rigid cells, each turned onto the layout prior's placements).
     #[arg(long)]
     pub no_articulated_start: bool,
+    /// Add pose-blind orientation proposals from geodesics (head, hands and feet matched by
+    /// their geodesic distances, a ZoomOut map, its rigid fit; about 4 s more per pair). Measured on real scans of one person lying
+    /// along X (SCAPE: 4 -> 2 wrong turns of 16) but wrong on posed template bodies, so off
+    /// by default (docs/benchmarks.md, "Intrinsic orientation proposals").
+    #[arg(long)]
+    pub intrinsic_orientation: bool,
     /// Views of the semantic flow, "azimuth:elevation,..." in degrees, or "default" / "paper".
     #[arg(long)]
     pub views: Option<String>,
@@ -137,6 +143,7 @@ impl PlanArgs {
             no_patch_fit: self.no_patch_fit,
             no_layout_prior: self.no_layout_prior,
             no_articulated_start: self.no_articulated_start,
+            intrinsic_orientation: self.intrinsic_orientation,
             views: self.views.clone(),
             strict_landmarks: self.strict_landmarks,
             landmark_weight: self.landmark_weight,

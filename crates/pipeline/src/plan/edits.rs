@@ -33,6 +33,8 @@ pub struct PlanEdits {
     pub no_patch_fit: bool,
     pub no_layout_prior: bool,
     pub no_articulated_start: bool,
+    /// Turn on the orientation stage's intrinsic proposals (`[stages.intrinsic]`).
+    pub intrinsic_orientation: bool,
     /// `"azimuth:elevation,..."` in degrees, or `default` / `paper`.
     pub views: Option<String>,
     /// A landmark found wrong is an error.
@@ -96,6 +98,18 @@ impl PlanEdits {
         }
         if self.no_articulated_start {
             plan.articulated_start = None;
+        }
+        if self.intrinsic_orientation {
+            let orient = plan.stages.iter_mut().find_map(|s| match s {
+                Stage::Orient(o) => Some(o),
+                _ => None,
+            });
+            match orient {
+                Some(o) => o.intrinsic.enabled = true,
+                None => bail!(
+                    "{what}: the intrinsic orientation proposals need the orientation stage, which this plan does not run"
+                ),
+            }
         }
         if let Some(v) = &self.views {
             plan.views = stablescore_render::parse_views(v)
@@ -217,6 +231,36 @@ mod tests {
             .to_string();
         assert!(
             e.contains("my plan.toml") && e.contains("extremities"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_intrinsic_orientation_flag_turns_the_proposals_on_and_needs_the_stage() {
+        let on = PlanEdits {
+            intrinsic_orientation: true,
+            ..Default::default()
+        };
+        let plan = on.apply(Plan::shipped(), "t").unwrap();
+        let enabled = |p: &Plan| {
+            p.stages.iter().any(|s| match s {
+                Stage::Orient(o) => o.intrinsic.enabled,
+                _ => false,
+            })
+        };
+        assert!(!enabled(&Plan::shipped()));
+        assert!(enabled(&plan));
+        let off = PlanEdits {
+            intrinsic_orientation: true,
+            orientation: Some("off".into()),
+            ..Default::default()
+        };
+        let e = off
+            .apply(Plan::shipped(), "my line")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("my line") && e.contains("orientation stage"),
             "{e}"
         );
     }
