@@ -105,6 +105,16 @@ pub fn cell_map_distortion(
     pairs: impl IntoIterator<Item = (u32, u32)>,
 ) -> Option<(f64, usize)> {
     let image = cell_map(src, tgt, pairs);
+    Some((image_distortion(src, tgt, &image)?, image.len()))
+}
+
+/// The distortion `E` of a cell map `image` ([`cell_map`]); `None` when no pair of its
+/// cells is reachable on both meshes.
+pub fn image_distortion(
+    src: &GeodesicSketch,
+    tgt: &GeodesicSketch,
+    image: &[(usize, usize)],
+) -> Option<f64> {
     let (mut sum, mut n) = (0.0f64, 0usize);
     for (i, &(a, ma)) in image.iter().enumerate() {
         for &(b, mb) in &image[i + 1..] {
@@ -115,7 +125,7 @@ pub fn cell_map_distortion(
             }
         }
     }
-    (n > 0).then(|| (sum / n as f64, image.len()))
+    (n > 0).then(|| sum / n as f64)
 }
 
 /// A mesh's outward unit vertex normals: [`vertex_normals`] turned over when the signed

@@ -27,7 +27,7 @@ use crate::articulated_start::rigid_fit;
 use stablescore_mesh::Mesh;
 
 use crate::geodesic_sketch::{
-    GeodesicSketch, cell_map, cell_map_distortion, cell_map_orientation, outward_normals,
+    GeodesicSketch, cell_map, cell_map_orientation, image_distortion, outward_normals,
 };
 
 /// Settings of [`intrinsic_proposals`].
@@ -168,9 +168,9 @@ fn coordinates(fields: &[Vec<f64>], subset: &[usize]) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// The proposals of the module docs for unit-frame meshes `src_v` and `tgt_v` with their
-/// sketches, lowest distortion first (empty when a mesh has too few samples or the
-/// extremities do not reach each other).
+/// The proposals of the module docs for unit-frame meshes `src` and `tgt` with their
+/// sketches: those whose map keeps the orientation first, each group by distortion (empty
+/// when a mesh has too few samples or the extremities do not reach each other).
 pub fn intrinsic_proposals(
     src: &Mesh,
     tgt: &Mesh,
@@ -183,17 +183,6 @@ pub fn intrinsic_proposals(
         outward_normals(&src.v, &src.f),
         outward_normals(&tgt.v, &tgt.f),
     );
-    // The spectra for ZoomOut (skipped, with a crude map, when they fail).
-    let spectra = (cfg.zoomout_k > 0)
-        .then(|| {
-            let o = stablescore_mesh::spectral::LbOptions::default();
-            let (a, b) = rayon::join(
-                || stablescore_mesh::spectral::lb_eigen(&src.v, &src.f, cfg.zoomout_k, &o),
-                || stablescore_mesh::spectral::lb_eigen(&tgt.v, &tgt.f, cfg.zoomout_k, &o),
-            );
-            a.ok().zip(b.ok())
-        })
-        .flatten();
     let k = cfg.extremities;
     if ss.k() < k.max(cfg.landmarks) || st.k() < k || src_v.len() != ss.cell.len() {
         return Vec::new();
@@ -232,6 +221,29 @@ pub fn intrinsic_proposals(
         .par_iter()
         .map(|&l| ss.graph.dijkstra(l))
         .collect();
+    // The spectra for ZoomOut (skipped, with a crude map, when they fail).
+    let spectra = (cfg.zoomout_k > 0)
+        .then(|| {
+            let o = stablescore_mesh::spectral::LbOptions::default();
+            let (a, b) = rayon::join(
+                || stablescore_mesh::spectral::lb_eigen(&src.v, &src.f, cfg.zoomout_k, &o),
+                || stablescore_mesh::spectral::lb_eigen(&tgt.v, &tgt.f, cfg.zoomout_k, &o),
+            );
+            a.ok().zip(b.ok())
+        })
+        .flatten();
+    // The source side of the final maps: the same for every assignment.
+    let keep_s: Vec<usize> = sub_s.iter().copied().filter(|&i| finite(&fl, i)).collect();
+    if keep_s.len() < 3 {
+        return Vec::new();
+    }
+    let cl = coordinates(&fl, &keep_s);
+    // Every source vertex starts ZoomOut from the image of its nearest subset vertex.
+    let nearest_kept: Option<Vec<usize>> = spectra.as_ref().and_then(|_| {
+        let points: Vec<DVec3> = keep_s.iter().map(|&i| src_v[i]).collect();
+        let knn = stablescore_mesh::knn::PointKnn::new(&points).ok()?;
+        Some(knn.nearest_many(src_v).into_iter().map(|x| x.0).collect())
+    });
     let mut out: Vec<IntrinsicProposal> = ranked
         .par_iter()
         .filter_map(|(_, p)| {
@@ -247,29 +259,19 @@ pub fn intrinsic_proposals(
                 })
                 .collect();
             let gl: Vec<Vec<f64>> = images.iter().map(|&i| st.graph.dijkstra(i)).collect();
-            let keep_s: Vec<usize> = sub_s.iter().copied().filter(|&i| finite(&fl, i)).collect();
             let keep_t: Vec<usize> = sub_t.iter().copied().filter(|&i| finite(&gl, i)).collect();
-            if keep_s.len() < 3 || keep_t.len() < 3 {
+            if keep_t.len() < 3 {
                 return None;
             }
-            let map = nearest_rows(&coordinates(&fl, &keep_s), &coordinates(&gl, &keep_t));
+            let map = nearest_rows(&cl, &coordinates(&gl, &keep_t));
             let mut pairs: Vec<(u32, u32)> = keep_s
                 .iter()
                 .zip(&map)
                 .map(|(&i, &j)| (i as u32, keep_t[j] as u32))
                 .collect();
-            if let Some((sa, sb)) = &spectra {
-                // Every source vertex takes the image of the subset vertex nearest it, and
-                // ZoomOut smooths that into a near-isometric map.
-                let sub_knn = stablescore_mesh::knn::PointKnn::new(
-                    &keep_s.iter().map(|&i| src_v[i]).collect::<Vec<_>>(),
-                )
-                .ok()?;
-                let full: Vec<u32> = sub_knn
-                    .nearest_many(src_v)
-                    .into_iter()
-                    .map(|(j, _)| pairs[j].1)
-                    .collect();
+            if let (Some((sa, sb)), Some(nearest)) = (&spectra, &nearest_kept) {
+                // ZoomOut smooths the map into a near-isometric one.
+                let full: Vec<u32> = nearest.iter().map(|&j| pairs[j].1).collect();
                 let opts = stablescore_mesh::zoomout::ZoomOutOptions {
                     k0: 8.min(cfg.zoomout_k),
                     k_max: cfg.zoomout_k,
@@ -287,8 +289,8 @@ pub fn intrinsic_proposals(
             let p: Vec<DVec3> = pairs.iter().map(|x| src_v[x.0 as usize]).collect();
             let q: Vec<DVec3> = pairs.iter().map(|x| tgt_v[x.1 as usize]).collect();
             let (rotation, _) = rigid_fit(&p, &q, &vec![1.0; p.len()]);
-            let (distortion, _) = cell_map_distortion(ss, st, pairs.iter().copied())?;
             let image = cell_map(ss, st, pairs);
+            let distortion = image_distortion(ss, st, &image)?;
             let orientation =
                 cell_map_orientation((ss, src_v, &src_n), (st, tgt_v, &tgt_n), &image);
             Some(IntrinsicProposal {

@@ -54,10 +54,6 @@ pub struct OrientationCandidate {
     pub angle_deg: f64,
     pub coarse_score: Option<f64>,
     pub full_score: Option<f64>,
-    /// Geodesic distortion of the candidate's consensus matches read as a cell map
-    /// ([`crate::geodesic_sketch::cell_map_distortion`]), on each rig.
-    pub coarse_distortion: Option<f64>,
-    pub full_distortion: Option<f64>,
     /// An intrinsic proposal's map distortion ([`intrinsic_proposals`]).
     pub proposal_distortion: Option<f64>,
     /// Its map's orientation agreement (negative: mirrored).
@@ -245,8 +241,8 @@ pub fn search_orientation(
         elongation[k] < search.min_elongation || long_axis_tilt_deg[k] <= search.up_tolerance_deg
     });
 
-    // The geodesic sketches (for the intrinsic proposals and the candidates' distortion)
-    // only when the proposals are asked for: they cost a few hundred Dijkstra runs.
+    // The geodesic sketches (for the intrinsic proposals) only when the proposals are
+    // asked for: they cost a few hundred Dijkstra runs.
     let sketches = if search.intrinsic.enabled {
         let (ss, st) = rayon::join(
             || GeodesicSketch::new(&src.v, &src.f, SKETCH_SAMPLES),
@@ -281,7 +277,6 @@ pub fn search_orientation(
         search.coarse_size,
         search.coarse_match_size,
         &search.consensus,
-        sketches.as_ref(),
         device,
     )?;
     let mut cands: Vec<OrientationCandidate> = Vec::new();
@@ -299,8 +294,6 @@ pub fn search_orientation(
             angle_deg: angle_deg(r),
             coarse_score: None,
             full_score: None,
-            coarse_distortion: None,
-            full_distortion: None,
             proposal_distortion: None,
             proposal_orientation: None,
         });
@@ -313,8 +306,7 @@ pub fn search_orientation(
             .collect();
         let rs: Vec<DMat3> = todo.iter().map(|&i| from_rows(cands[i].rotation)).collect();
         for (i, s) in todo.into_iter().zip(coarse.score_many(&rs)?) {
-            cands[i].coarse_score = Some(s.share);
-            cands[i].coarse_distortion = s.distortion;
+            cands[i].coarse_score = Some(s);
         }
         Ok(())
     };
@@ -360,7 +352,6 @@ pub fn search_orientation(
             cfg.render_size,
             cfg.flow.match_size,
             &search.consensus,
-            sketches.as_ref(),
             device,
         )?;
         Ok(full_rig.get_or_init(|| s))
@@ -404,12 +395,10 @@ pub fn search_orientation(
                     .collect();
                 let rs: Vec<DMat3> = rotations.iter().map(|x| x.1).collect();
                 let scores = full()?.score_many(&rs)?;
-                let f0 = scores[0].share;
+                let f0 = scores[0];
                 full_id = Some(f0);
-                for (&(i, _), sc) in rotations.iter().zip(&scores) {
-                    let f = sc.share;
+                for (&(i, _), &f) in rotations.iter().zip(&scores) {
                     cands[i].full_score = Some(f);
-                    cands[i].full_distortion = sc.distortion;
                     if i != 0 {
                         lead = lead.min(f0 - f);
                     }
@@ -510,11 +499,9 @@ pub fn search_orientation(
             let scores = scorer.score_many(&rs)?;
             for (&(i, _), s) in added.iter().zip(scores) {
                 if on_full {
-                    cands[i].full_score = Some(s.share);
-                    cands[i].full_distortion = s.distortion;
+                    cands[i].full_score = Some(s);
                 } else {
-                    cands[i].coarse_score = Some(s.share);
-                    cands[i].coarse_distortion = s.distortion;
+                    cands[i].coarse_score = Some(s);
                 }
             }
         }
@@ -559,8 +546,7 @@ pub fn search_orientation(
         .collect();
     let rs: Vec<DMat3> = todo.iter().map(|&i| from_rows(cands[i].rotation)).collect();
     for (i, s) in todo.into_iter().zip(full()?.score_many(&rs)?) {
-        cands[i].full_score = Some(s.share);
-        cands[i].full_distortion = s.distortion;
+        cands[i].full_score = Some(s);
     }
     if !search.refine_coarse {
         refine(&mut cands, true)?;
@@ -583,9 +569,8 @@ pub fn search_orientation(
             Some(s) => s,
             None => {
                 let s = full()?.score(DMat3::IDENTITY)?;
-                cands[0].full_score = Some(s.share);
-                cands[0].full_distortion = s.distortion;
-                s.share
+                cands[0].full_score = Some(s);
+                s
             }
         };
         if bs - id < search.turn_prior {
@@ -693,10 +678,6 @@ mod tests {
         let tgt = shape(DVec3::new(0.45, 1.0, 0.3));
         let cfg = Plan::shipped();
         let search = OrientationSearch::default();
-        let sketches = (
-            GeodesicSketch::new(&src.v, &src.f, 32).unwrap(),
-            GeodesicSketch::new(&tgt.v, &tgt.f, 32).unwrap(),
-        );
         let scorer = Scorer::new(
             &src,
             &tgt,
@@ -706,7 +687,6 @@ mod tests {
             64,
             32,
             &search.consensus,
-            Some(&sketches),
             &device,
         )
         .unwrap();
@@ -721,12 +701,8 @@ mod tests {
         let shared = scorer.score_many(&rs).unwrap();
         for (r, s) in rs.iter().zip(&shared) {
             let own = scorer.score_turned(*r).unwrap();
-            assert!((own.share - s.share).abs() < 1e-6, "{own:?} vs {s:?}");
+            assert!((own - s).abs() < 1e-6, "{own} vs {s}");
         }
-        assert!(
-            shared[0].share > 0.0,
-            "identity keeps some pixels: {:?}",
-            shared[0]
-        );
+        assert!(shared[0] > 0.0, "identity keeps some pixels: {}", shared[0]);
     }
 }

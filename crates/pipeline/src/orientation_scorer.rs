@@ -1,6 +1,5 @@
 //! Scoring of orientation candidates on one camera rig ([`crate::orientation`]): the
-//! consensus share of the 2D model's flows onto the turned target, and the geodesic
-//! distortion of the matches that pass.
+//! consensus share of the 2D model's flows onto the turned target.
 
 use burn::prelude::Device;
 use glam::{DMat3, DVec3};
@@ -13,19 +12,9 @@ use stablescore_mesh::Mesh;
 use stablescore_render::{BACKGROUND, Raster};
 
 use crate::consensus::{ConsensusConfig, ViewedMesh, consensus_of_votes, flow_votes};
-use crate::geodesic_sketch::{GeodesicSketch, cell_map_distortion};
 use crate::plan::Plan;
 use crate::views::{render_rgb_views, render_views};
 
-/// A candidate's score on one rig: the consensus share and the geodesic distortion of the
-/// matches that passed it (`None` with too few).
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Scored {
-    pub share: f64,
-    pub distortion: Option<f64>,
-}
-
-/// The outcome of [`search_orientation`].
 /// Scores candidate rotations on one camera rig. The source stays as it is (the
 /// reference, upright); the *target* is turned by `R^T` about its centre, so a right
 /// rotation shows the model two upright meshes. The rig frames a ball holding the target
@@ -43,7 +32,6 @@ pub(crate) struct Scorer<'a> {
     src_v: Vec<DVec3>,
     src_f: Vec<[u32; 3]>,
     fg: usize,
-    sketches: Option<&'a (GeodesicSketch, GeodesicSketch)>,
 }
 
 /// Largest distance from the origin of a vertex some face uses.
@@ -65,7 +53,6 @@ impl<'a> Scorer<'a> {
         size: u32,
         match_size: usize,
         consensus: &'a ConsensusConfig,
-        sketches: Option<&'a (GeodesicSketch, GeodesicSketch)>,
         device: &'a Device,
     ) -> anyhow::Result<Self> {
         let rig_cfg = stablescore_render::RigConfig {
@@ -106,13 +93,12 @@ impl<'a> Scorer<'a> {
             src_v: src.v.clone(),
             src_f: src.f.clone(),
             fg,
-            sketches,
         })
     }
 
     /// The share of source foreground pixels whose flow onto the target turned by `r^T`
     /// passes the multi-view consensus.
-    pub(crate) fn score(&self, r: DMat3) -> anyhow::Result<Scored> {
+    pub(crate) fn score(&self, r: DMat3) -> anyhow::Result<f64> {
         Ok(self.score_many(&[r])?[0])
     }
 
@@ -122,7 +108,7 @@ impl<'a> Scorer<'a> {
     /// is rendered and embedded once; the views are embedded in two parallel halves and the
     /// candidates matched in parallel. (An RGB model's shading is not checked to be
     /// camera-relative: its candidates render the turned target as they are.)
-    pub(crate) fn score_many(&self, rs: &[DMat3]) -> anyhow::Result<Vec<Scored>> {
+    pub(crate) fn score_many(&self, rs: &[DMat3]) -> anyhow::Result<Vec<f64>> {
         if self.model.config.image_kind == stablescore_infer::ImageKind::Rgb {
             return rs.par_iter().map(|&r| self.score_turned(r)).collect();
         }
@@ -165,7 +151,7 @@ impl<'a> Scorer<'a> {
     }
 
     /// One candidate rendered as the turned target itself (any image kind).
-    pub(crate) fn score_turned(&self, r: DMat3) -> anyhow::Result<Scored> {
+    pub(crate) fn score_turned(&self, r: DMat3) -> anyhow::Result<f64> {
         let rt = r.transpose();
         let turned = Mesh {
             v: self.tgt.v.iter().map(|p| rt * *p).collect(),
@@ -190,7 +176,7 @@ impl<'a> Scorer<'a> {
         r: DMat3,
         tv: &[&(Raster, ViewImage)],
         tg: &[&stablescore_infer::EmbeddingMap],
-    ) -> Scored {
+    ) -> f64 {
         let rt = r.transpose();
         let turned_v: Vec<DVec3> = self.tgt.v.iter().map(|p| rt * *p).collect();
         let flows: Vec<_> = self
@@ -216,18 +202,7 @@ impl<'a> Scorer<'a> {
         );
         let keep = consensus_of_votes(&votes, self.consensus);
         let kept = keep.iter().filter(|k| **k).count();
-        let distortion = self.sketches.and_then(|(ss, st)| {
-            let kept_pairs = votes
-                .iter()
-                .zip(&keep)
-                .filter(|x| *x.1)
-                .map(|(v, _)| (v.s_vertex, v.t_vertex));
-            cell_map_distortion(ss, st, kept_pairs).map(|x| x.0)
-        });
-        Scored {
-            share: kept as f64 / self.fg.max(1) as f64,
-            distortion,
-        }
+        kept as f64 / self.fg.max(1) as f64
     }
 }
 
