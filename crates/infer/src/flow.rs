@@ -17,6 +17,7 @@ use crate::input::{ViewImage, encode_view, encoded_mask};
 use crate::matcher::{GridMatches, MatchFilter, match_grids_on};
 use crate::model::{CorrespondenceModel, EmbeddingMap, LoadedModel};
 use burn::module::Module;
+use rayon::prelude::*;
 
 /// Semantic flow settings.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -188,7 +189,7 @@ pub fn embedding_grids(
 /// [`embedding_grids`] for any backbone: `views` are encoded as `kind` at `input_size`,
 /// embedded in batches of `batch`, upsampled (bilinear, renormalised) to
 /// `match_size x match_size` (0 = the finest backbone level's resolution).
-pub fn embedding_grids_of<B: Module + Backbone>(
+pub fn embedding_grids_of<B: Module + Backbone + Sync>(
     net: &CorrespondenceModel<B>,
     kind: ImageKind,
     input_size: usize,
@@ -208,8 +209,9 @@ pub fn embedding_grids_of<B: Module + Backbone>(
         match_size
     };
     let s = input_size;
-    let mut out = Vec::with_capacity(views.len());
-    for chunk in views.chunks(batch.max(1)) {
+    // The batches run side by side (each view's embedding is independent of the others in
+    // its batch, so the grids are the same as one after another).
+    let embed_batch = |chunk: &[&ViewImage]| -> Vec<EmbeddingMap> {
         let enc: Vec<Vec<f32>> = chunk.iter().map(|v| encode_view(v, kind, s)).collect();
         let x = Tensor::from_data(
             TensorData::new(enc.concat(), [chunk.len(), 4, s, s]),
@@ -222,22 +224,28 @@ pub fn embedding_grids_of<B: Module + Backbone>(
         }
         let data = crate::host_f32(e.permute([0, 2, 3, 1]));
         let per = size * size * d;
-        for (b, v) in chunk.iter().enumerate().take(n) {
-            let mask = if size == s {
-                encoded_mask(&enc[b], s)
-            } else {
-                encoded_mask(&encode_view(v, kind, size), size)
-            };
-            out.push(EmbeddingMap {
-                width: size,
-                height: size,
-                dim: d,
-                data: data[b * per..(b + 1) * per].to_vec(),
-                mask,
-            });
-        }
-    }
-    Ok(out)
+        chunk
+            .iter()
+            .enumerate()
+            .take(n)
+            .map(|(b, v)| {
+                let mask = if size == s {
+                    encoded_mask(&enc[b], s)
+                } else {
+                    encoded_mask(&encode_view(v, kind, size), size)
+                };
+                EmbeddingMap {
+                    width: size,
+                    height: size,
+                    dim: d,
+                    data: data[b * per..(b + 1) * per].to_vec(),
+                    mask,
+                }
+            })
+            .collect()
+    };
+    let batches: Vec<Vec<EmbeddingMap>> = views.par_chunks(batch.max(1)).map(embed_batch).collect();
+    Ok(batches.into_iter().flatten().collect())
 }
 
 /// Semantic flows of several `(source, target)` view pairs (forward passes batched).
@@ -389,6 +397,44 @@ mod tests {
         let mut bad = t.clone();
         bad.mask.pop();
         assert!(semantic_flow(&model, &s, &bad, &cfg, &device).is_err());
+    }
+
+    #[test]
+    fn batches_side_by_side_keep_the_order_and_values_of_single_views() {
+        use crate::model::ModelConfig;
+        use crate::{AdapterConfig, UNetConfig};
+        let device = Device::flex();
+        let config = ModelConfig::new()
+            .with_input_size(32)
+            .with_unet(
+                UNetConfig::new()
+                    .with_encoder_channels(vec![8, 8, 16])
+                    .with_decoder_channels(vec![8, 8]),
+            )
+            .with_adapter(AdapterConfig::new().with_embed_dim(8));
+        let model = LoadedModel::new(config.clone(), config.init(&device).unwrap());
+        // Five different views in batches of 2 (the last one alone).
+        let views: Vec<ViewImage> = (0..5)
+            .map(|k| disc(64, 20.0 + 6.0 * k as f32, 10.0 + k as f32))
+            .collect();
+        let refs: Vec<&ViewImage> = views.iter().collect();
+        let batched = embedding_grids(&model, &refs, 16, 2, &device).unwrap();
+        assert_eq!(batched.len(), 5);
+        for (k, v) in views.iter().enumerate() {
+            let alone = embedding_grids(&model, &[v], 16, 1, &device).unwrap();
+            let (a, b) = (&alone[0], &batched[k]);
+            assert_eq!((a.width, a.height, a.dim), (b.width, b.height, b.dim));
+            assert_eq!(a.mask, b.mask, "view {k}");
+            let worst = a
+                .data
+                .iter()
+                .zip(&b.data)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-4, "view {k}: {worst}");
+        }
+        // The views differ, so a swapped order would show.
+        assert_ne!(batched[0].mask, batched[4].mask);
     }
 
     #[test]

@@ -95,7 +95,7 @@ impl Job<'_> {
         report
             .metrics
             .insert("proxy_faces".to_string(), prep.proxy.f.len() as f64);
-        proxy_metrics(&out, report);
+        iteration_metrics("proxy", &out, report);
         state.proxy = Some(ProxyRun {
             inlier_distortion: out.guide.inlier_distortion,
             fine_filter: self.cfg.geodesic_filter,
@@ -167,7 +167,7 @@ impl Job<'_> {
         let reused = if second.guide.flows_cached { 1.0 } else { 0.0 };
         m.insert("proxy_retry_flows_reused".to_string(), reused);
         if kept {
-            proxy_metrics(&second, report);
+            iteration_metrics("proxy", &second, report);
             p.out = second;
             p.fine_filter = Some(strict);
         }
@@ -236,24 +236,22 @@ impl Job<'_> {
             full.timings = std::mem::take(&mut out.timings);
             out = full;
         }
-        for (k, v) in &out.timings {
-            m.insert(format!("fine_{k}"), *v);
-        }
+        iteration_metrics("fine", &out, report);
         out.result.iterations_run += p.out.result.iterations_run;
         state.out = Some(out);
         Ok(())
     }
 }
 
-/// The proxy run's figures, `proxy_` before their names: its stage's, and the
+/// A registration stage's figures, `prefix_` before their names: its stage's, and the
 /// registration's time per iteration and per part.
-fn proxy_metrics(out: &PipelineOutput, report: &mut StageReport) {
+fn iteration_metrics(prefix: &str, out: &PipelineOutput, report: &mut StageReport) {
     let m = &mut report.metrics;
     for (k, v) in &out.timings {
-        m.insert(format!("proxy_{k}"), *v);
+        m.insert(format!("{prefix}_{k}"), *v);
     }
     let rt = &out.result.timings;
-    m.insert("proxy_iteration_ms".to_string(), rt.iteration_ms);
+    m.insert(format!("{prefix}_iteration_ms"), rt.iteration_ms);
     for (k, v) in [
         ("solve", rt.solve_ms),
         ("host_terms", rt.host_terms_ms),
@@ -264,6 +262,6 @@ fn proxy_metrics(out: &PipelineOutput, report: &mut StageReport) {
     .into_iter()
     .chain(rt.losses_ms.iter().map(|(k, v)| (k.as_str(), *v)))
     {
-        m.insert(format!("proxy_{k}_ms"), v);
+        m.insert(format!("{prefix}_{k}_ms"), v);
     }
 }
