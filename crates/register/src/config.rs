@@ -135,8 +135,8 @@ pub struct MultiresConfig {
 impl Default for MultiresConfig {
     fn default() -> Self {
         Self {
-            proxy_faces: 5000,
-            fine_iterations: 300,
+            proxy_faces: 3000,
+            fine_iterations: 200,
             fine_lr_scale: 0.3,
             proxy_target_samples: 6000,
             proxy_flow_pixels: 1500,

@@ -267,7 +267,7 @@ impl OrientationSearch {
         Self {
             quick: true,
             up_from_shape: true,
-            refine_coarse: false,
+            refine_coarse: true,
             refine_yaw_deg: vec![-20.0, 20.0, -10.0, 10.0],
             turn_prior: 0.05,
             keep: 2,
