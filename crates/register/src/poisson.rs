@@ -302,16 +302,18 @@ impl PoissonSolver {
                 }
             }
         }
-        // Sequential on purpose: faer's parallel supernodal solve is ~10x slower than the
-        // sequential one for 3 right-hand sides on the 2-core reference machine.
-        let par = Par::Seq;
-        let mut mem = MemBuffer::new(symbolic.solve_in_place_scratch::<f64>(3, par));
-        LltRef::new(symbolic, values).solve_in_place_with_conj(
-            Conj::No,
-            m.as_mut(),
-            par,
-            MemStack::new(&mut mem),
-        );
+        // faer's parallel supernodal solve is ~10x slower than the sequential one for 3
+        // right-hand sides on the 2-core reference machine; instead two sequential solves
+        // run side by side, on the first two columns and on the third (each column's
+        // arithmetic is the same as in one solve of all three).
+        let llt = LltRef::new(symbolic, values);
+        let solve = |cols: faer::MatMut<'_, f64>| {
+            let mut mem =
+                MemBuffer::new(symbolic.solve_in_place_scratch::<f64>(cols.ncols(), Par::Seq));
+            llt.solve_in_place_with_conj(Conj::No, cols, Par::Seq, MemStack::new(&mut mem));
+        };
+        let (first, last) = m.as_mut().split_at_col_mut(2);
+        rayon::join(|| solve(first), || solve(last));
         for v in 0..self.n_vertices {
             let r = self.reduced_index[v];
             if r != PINNED {
