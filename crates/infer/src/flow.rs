@@ -359,11 +359,10 @@ mod tests {
         v
     }
 
-    #[test]
-    fn end_to_end_flow_is_inside_the_mask_and_finite() {
+    /// A small untrained model (32 px input, 8-dimensional embeddings).
+    fn tiny_model(device: &Device) -> LoadedModel {
         use crate::model::ModelConfig;
         use crate::{AdapterConfig, UNetConfig};
-        let device = Device::flex();
         let config = ModelConfig::new()
             .with_input_size(32)
             .with_unet(
@@ -372,7 +371,13 @@ mod tests {
                     .with_decoder_channels(vec![8, 8]),
             )
             .with_adapter(AdapterConfig::new().with_embed_dim(8));
-        let model = LoadedModel::new(config.clone(), config.init(&device).unwrap());
+        LoadedModel::new(config.clone(), config.init(device).unwrap())
+    }
+
+    #[test]
+    fn end_to_end_flow_is_inside_the_mask_and_finite() {
+        let device = Device::flex();
+        let model = tiny_model(&device);
         let (s, t) = (disc(96, 40.0, 20.0), disc(96, 56.0, 20.0));
         let cfg = FlowConfig {
             match_size: 32,
@@ -401,18 +406,8 @@ mod tests {
 
     #[test]
     fn batches_side_by_side_keep_the_order_and_values_of_single_views() {
-        use crate::model::ModelConfig;
-        use crate::{AdapterConfig, UNetConfig};
         let device = Device::flex();
-        let config = ModelConfig::new()
-            .with_input_size(32)
-            .with_unet(
-                UNetConfig::new()
-                    .with_encoder_channels(vec![8, 8, 16])
-                    .with_decoder_channels(vec![8, 8]),
-            )
-            .with_adapter(AdapterConfig::new().with_embed_dim(8));
-        let model = LoadedModel::new(config.clone(), config.init(&device).unwrap());
+        let model = tiny_model(&device);
         // Five different views in batches of 2 (the last one alone).
         let views: Vec<ViewImage> = (0..5)
             .map(|k| disc(64, 20.0 + 6.0 * k as f32, 10.0 + k as f32))
