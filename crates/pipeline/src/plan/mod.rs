@@ -390,6 +390,21 @@ mod tests {
     }
 
     #[test]
+    fn the_quadruped_plan_file_is_the_shipped_plan_with_a_5000_face_proxy() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../configs/plan-quadruped.toml"
+        );
+        let text = std::fs::read_to_string(path).expect("configs/plan-quadruped.toml");
+        let file = Plan::from_toml_str(&text, "plan-quadruped.toml").expect("it loads");
+        let mut expected = Plan::shipped();
+        expected.register.multires.proxy_faces = 5000;
+        expected.register.multires.fine_iterations = 300;
+        assert_eq!(file, expected);
+        assert_ne!(file, Plan::shipped());
+    }
+
+    #[test]
     fn edits_keep_the_stage_order_and_the_schedule_consistent() {
         let p = Plan::shipped()
             .without(StageKind::PatchFit)
