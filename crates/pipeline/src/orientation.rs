@@ -9,7 +9,10 @@
 //!    both meshes' longest principal axes are near the vertical, the identity is scored
 //!    against the quarter and half yaws and the two upside-down turns on the coarse rig (the
 //!    half yaw, which the coarse rig hardly tells from the identity, again on the full rig);
-//!    a clear lead keeps the meshes as they are, about 1-3 s.
+//!    a clear lead keeps the meshes as they are, about 1-3 s. A clear lead of the half yaw
+//!    (over those and the eighth yaws on the coarse rig, and over the identity by
+//!    `turn_prior` on the full rig) keeps the half turn, refined about the vertical
+//!    (`quick_half_turn`), about 1 s.
 //! 1. **Candidates**: with a clear long axis (humans are tall) the turns taking the source's
 //!    long axis onto the target's, either sign, at `yaw_steps` yaws about it; otherwise the
 //!    24 axis-aligned rotations (every up axis x four yaws). Both with the 4 rotations
@@ -357,6 +360,12 @@ pub fn search_orientation(
         Ok(full_rig.get_or_init(|| s))
     };
     add("axis", DMat3::IDENTITY, &mut cands);
+    // The turned source's up axis, about which refinements turn.
+    let up_s = if clear {
+        snap(us, search.up_tolerance_deg).unwrap_or(us)
+    } else {
+        DVec3::Y
+    };
 
     // 1. The aligned fast path.
     if search.quick && upright && near_proposal(DMat3::IDENTITY) {
@@ -409,6 +418,31 @@ pub fn search_orientation(
                 return Ok(choice(cands, 0, score, lead, "aligned"));
             }
         }
+        // The half turn: a body that faces the other way. When the half yaw leads every
+        // rival on the coarse rig by `quick_margin` (the identity, the quarter yaws, the
+        // upside-down turns, and the eighth yaws, scored now), and beats the identity on
+        // the full rig by `turn_prior`, it is kept (refined about the vertical) without the
+        // long-axis search.
+        let lead_of_half = |cands: &[OrientationCandidate]| {
+            let others = (0..cands.len())
+                .filter(|&i| i != 1)
+                .filter_map(|i| cands[i].coarse_score)
+                .fold(f64::NEG_INFINITY, f64::max);
+            cands[1].coarse_score.unwrap_or(0.0) - others
+        };
+        if search.quick_half_turn && lead_of_half(&cands) >= search.quick_margin {
+            for k in [1.0, 3.0, 5.0, 7.0] {
+                add("axis", DMat3::from_rotation_y(k * pi / 4.0), &mut cands);
+            }
+            score_coarse(&mut cands)?;
+        }
+        if search.quick_half_turn
+            && lead_of_half(&cands) >= search.quick_margin
+            && let Some((best, score, margin)) =
+                half_turn(&mut cands, search, &coarse, full()?, up_s)?
+        {
+            return Ok(choice(cands, best, score, margin, "aligned, half turn"));
+        }
     }
 
     // 2. The candidates: about the long axis when it is clear, else the cube group.
@@ -458,11 +492,6 @@ pub fn search_orientation(
     score_coarse(&mut cands)?;
 
     // 3. Refinement about the turned source's up axis, then the full rig for the best.
-    let up_s = if clear {
-        snap(us, search.up_tolerance_deg).unwrap_or(us)
-    } else {
-        DVec3::Y
-    };
     let best_by = |cands: &[OrientationCandidate], full: bool| {
         (0..cands.len())
             .filter(|&i| !full || cands[i].full_score.is_some())
@@ -590,6 +619,69 @@ pub fn search_orientation(
         if rc.is_finite() { bc - rc } else { bs }
     };
     Ok(choice(cands, best, bs, margin, path))
+}
+
+/// The fast path's half turn (`cands[1]`, after the identity `cands[0]`): both get full
+/// scores; unless the half turn beats the identity by `turn_prior` (and scores
+/// `quick_min_score`) it is `None`. Else the half turn is refined by `refine_yaw_deg` about
+/// `up` on the coarse rig (pairs around the best so far), the best refinement gets a full
+/// score, and the better of the two is returned: `(index, full score, lead over the
+/// identity)`.
+fn half_turn(
+    cands: &mut Vec<OrientationCandidate>,
+    search: &OrientationSearch,
+    coarse: &Scorer,
+    full: &Scorer,
+    up: DVec3,
+) -> anyhow::Result<Option<(usize, f64, f64)>> {
+    let todo: Vec<usize> = (0..2).filter(|&i| cands[i].full_score.is_none()).collect();
+    let rs: Vec<DMat3> = todo.iter().map(|&i| from_rows(cands[i].rotation)).collect();
+    for (i, s) in todo.into_iter().zip(full.score_many(&rs)?) {
+        cands[i].full_score = Some(s);
+    }
+    let (f0, fh) = (
+        cands[0].full_score.unwrap_or(0.0),
+        cands[1].full_score.unwrap_or(0.0),
+    );
+    if fh - f0 < search.turn_prior || fh < search.quick_min_score {
+        return Ok(None);
+    }
+    let mut best = 1;
+    for yaws in search.refine_yaw_deg.chunks(2) {
+        let base = from_rows(cands[best].rotation);
+        let rs: Vec<DMat3> = yaws
+            .iter()
+            .map(|y| DMat3::from_axis_angle(base * up, y.to_radians()) * base)
+            .filter(|r| {
+                cands
+                    .iter()
+                    .all(|c| angle_deg(from_rows(c.rotation).transpose() * *r) >= 5.0)
+            })
+            .collect();
+        for (r, s) in rs.iter().zip(coarse.score_many(&rs)?) {
+            cands.push(OrientationCandidate {
+                kind: "refined".to_string(),
+                rotation: rows(*r),
+                angle_deg: angle_deg(*r),
+                coarse_score: Some(s),
+                full_score: None,
+                proposal_distortion: None,
+                proposal_orientation: None,
+            });
+            if s > cands[best].coarse_score.unwrap_or(0.0) {
+                best = cands.len() - 1;
+            }
+        }
+    }
+    if best != 1 {
+        let s = full.score(from_rows(cands[best].rotation))?;
+        cands[best].full_score = Some(s);
+        if s < fh {
+            best = 1;
+        }
+    }
+    let score = cands[best].full_score.unwrap_or(0.0);
+    Ok(Some((best, score, score - f0)))
 }
 
 #[cfg(test)]

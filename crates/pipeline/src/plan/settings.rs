@@ -216,6 +216,10 @@ pub struct OrientationSearch {
     /// Rivals whose coarse score comes within this of the identity's are compared with it
     /// on the full rig.
     pub quick_band: f64,
+    /// The fast path's half turn: when the half yaw leads the quarter yaws and the
+    /// upside-down turns on the coarse rig and beats the identity on the full rig by
+    /// `turn_prior`, keep it (refined) without the long-axis search.
+    pub quick_half_turn: bool,
     /// When the longest principal axes are clear (variance ratio to the second at least
     /// `min_elongation`: humans are tall), only candidates that take the source's long
     /// axis onto the target's (either sign) are searched, at `yaw_steps` turns about it,
@@ -249,6 +253,7 @@ impl Default for OrientationSearch {
             quick_margin: 0.03,
             quick_min_score: 0.5,
             quick_band: 0.1,
+            quick_half_turn: false,
             up_from_shape: false,
             up_tolerance_deg: 25.0,
             min_elongation: 1.5,
@@ -268,6 +273,7 @@ impl OrientationSearch {
             quick: true,
             up_from_shape: true,
             refine_coarse: true,
+            quick_half_turn: true,
             refine_yaw_deg: vec![-20.0, 20.0, -10.0, 10.0],
             turn_prior: 0.05,
             keep: 2,

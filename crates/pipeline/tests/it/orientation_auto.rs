@@ -56,3 +56,43 @@ fn auto_orientation_keeps_an_aligned_pair_and_finds_a_z_up_turn() {
     );
     assert!(choice.margin > 0.0, "{:.3}", choice.margin);
 }
+
+#[test]
+fn a_target_facing_the_other_way_is_turned_by_the_half_turn_check_without_the_search() {
+    let (_, source, target) = template_pair(&Pose::rest(), &Pose::rest(), |s| {
+        s.muscle = 0.8;
+        s.height = 0.3;
+    });
+    let source = unit(&source);
+    let device = Device::flex();
+    let net = load_default_model(&device).unwrap();
+    let cfg = Plan::shipped();
+    let auto = OrientationSearch::auto();
+    // The target turned 175 degrees about the vertical (a body facing the other way, a few
+    // degrees off): the half turn. (At 160 degrees the eighth yaw at 135 comes within
+    // `quick_margin` on the coarse rig, and the long-axis search decides.)
+    let turn = DMat3::from_rotation_y(175f64.to_radians());
+    let back = Mesh::new(
+        unit(&target).v.iter().map(|p| turn * *p).collect(),
+        target.f.clone(),
+    );
+    let choice = search_orientation(&source, &back, &net, &cfg, &auto, &device).unwrap();
+    assert_eq!(choice.path, "aligned, half turn", "{choice:?}");
+    let err = angle_deg(choice.matrix().transpose() * turn);
+    assert!(err < 15.0, "{err:.1} deg from the truth: {choice:?}");
+    assert!(choice.margin >= auto.turn_prior, "{:.3}", choice.margin);
+    // The identity, its 5 rivals, the 4 eighth yaws and at most 4 refinements: no
+    // long-axis search.
+    assert!(choice.candidates.len() <= 14, "{}", choice.candidates.len());
+
+    // Without the check the same turn comes from the long-axis search.
+    let search = OrientationSearch {
+        quick_half_turn: false,
+        ..auto
+    };
+    let searched = search_orientation(&source, &back, &net, &cfg, &search, &device).unwrap();
+    assert_eq!(searched.path, "up-axis search", "{searched:?}");
+    assert!(searched.candidates.len() > 14);
+    let err = angle_deg(searched.matrix().transpose() * turn);
+    assert!(err < 25.0, "{err:.1} deg: {searched:?}");
+}
