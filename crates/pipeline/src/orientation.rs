@@ -449,12 +449,19 @@ pub fn search_orientation(
     let path = if search.up_from_shape && clear {
         // Long axes within `up_tolerance_deg` of a coordinate axis are also tried snapped to
         // it: files from other tools are mostly turned by whole axes, and two bodies' long
-        // axes differ by several degrees.
+        // axes differ by several degrees. The long axes themselves only when one is more
+        // than `raw_axis_min_deg` from its snap: nearer, their turns repeat the snapped ones
+        // within a few degrees, at more than half the search's renders (no view of a tilted
+        // axis's yaws is shared).
         let mut pairs = vec![(us, ut)];
         if let (Some(a), Some(b)) = (
             snap(us, search.up_tolerance_deg),
             snap(ut, search.up_tolerance_deg),
         ) {
+            let off = |u: DVec3, s: DVec3| u.dot(s).clamp(-1.0, 1.0).acos().to_degrees();
+            if off(us, a).max(off(ut, b)) <= search.raw_axis_min_deg {
+                pairs.clear();
+            }
             pairs.insert(0, (a, b));
         }
         for (a, b) in pairs {

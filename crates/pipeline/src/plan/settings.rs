@@ -226,6 +226,9 @@ pub struct OrientationSearch {
     /// instead of the 24 axis-aligned rotations.
     pub up_from_shape: bool,
     pub up_tolerance_deg: f64,
+    /// The unsnapped long axes are searched too only when one of them is more than this
+    /// from its coordinate axis (degrees; 0: always).
+    pub raw_axis_min_deg: f64,
     pub min_elongation: f64,
     pub yaw_steps: usize,
     /// A turn replaces the identity only when its score exceeds the identity's by this
@@ -256,6 +259,7 @@ impl Default for OrientationSearch {
             quick_half_turn: false,
             up_from_shape: false,
             up_tolerance_deg: 25.0,
+            raw_axis_min_deg: 0.0,
             min_elongation: 1.5,
             yaw_steps: 8,
             turn_prior: 0.02,
@@ -274,6 +278,7 @@ impl OrientationSearch {
             up_from_shape: true,
             refine_coarse: true,
             quick_half_turn: true,
+            raw_axis_min_deg: 10.0,
             refine_yaw_deg: vec![-20.0, 20.0, -10.0, 10.0],
             turn_prior: 0.05,
             keep: 2,

@@ -96,3 +96,53 @@ fn a_target_facing_the_other_way_is_turned_by_the_half_turn_check_without_the_se
     let err = angle_deg(searched.matrix().transpose() * turn);
     assert!(err < 25.0, "{err:.1} deg: {searched:?}");
 }
+
+#[test]
+fn long_axes_a_few_degrees_off_their_snap_are_searched_only_snapped() {
+    let (_, source, target) = template_pair(&Pose::rest(), &Pose::rest(), |s| {
+        s.muscle = 0.8;
+        s.height = 0.3;
+    });
+    let source = unit(&source);
+    let device = Device::flex();
+    let net = load_default_model(&device).unwrap();
+    let cfg = Plan::shipped();
+    let auto = OrientationSearch::auto();
+    assert_eq!(auto.raw_axis_min_deg, 10.0);
+    // A Z-up target tilted 7 degrees more: its long axis is 7 degrees off +Z.
+    let turn = DMat3::from_rotation_x(97f64.to_radians());
+    let tilted = Mesh::new(
+        unit(&target).v.iter().map(|p| turn * *p).collect(),
+        target.f.clone(),
+    );
+    // Up-axis candidates that do not take +Y onto +-Z exactly (the unsnapped long axes).
+    let unsnapped = |c: &stablescore_pipeline::orientation::OrientationChoice| {
+        c.candidates
+            .iter()
+            .filter(|k| k.kind == "up-axis")
+            .filter(|k| {
+                let r = DMat3::from_cols_array_2d(&k.rotation).transpose();
+                (r * DVec3::Y).z.abs() < 1.0 - 1e-9
+            })
+            .count()
+    };
+    let snapped = search_orientation(&source, &tilted, &net, &cfg, &auto, &device).unwrap();
+    assert_eq!(snapped.path, "up-axis search", "{snapped:?}");
+    assert_eq!(unsnapped(&snapped), 0);
+    let both = OrientationSearch {
+        raw_axis_min_deg: 0.0,
+        ..auto
+    };
+    let raw = search_orientation(&source, &tilted, &net, &cfg, &both, &device).unwrap();
+    assert!(unsnapped(&raw) >= 8, "{}", unsnapped(&raw));
+    assert!(snapped.candidates.len() + 8 <= raw.candidates.len());
+    for c in [&snapped, &raw] {
+        let err = angle_deg(c.matrix().transpose() * turn);
+        assert!(
+            err < 25.0,
+            "{err:.1} deg from the truth: {} {:.1}",
+            c.kind,
+            c.angle_deg
+        );
+    }
+}
