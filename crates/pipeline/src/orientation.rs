@@ -14,7 +14,9 @@
 //!    `turn_prior` on the full rig) keeps the half turn, refined about the vertical
 //!    (`quick_half_turn`), about 1 s.
 //! 1. **Candidates**: with a clear long axis (humans are tall) the turns taking the source's
-//!    long axis onto the target's, either sign, at `yaw_steps` yaws about it; otherwise the
+//!    long axis onto the target's, either sign, at `yaw_steps` yaws about it (the axes
+//!    snapped to the nearest coordinate axis, and unsnapped when one is more than
+//!    `raw_axis_min_deg` off it); otherwise the
 //!    24 axis-aligned rotations (every up axis x four yaws). Both with the 4 rotations
 //!    aligning the principal axes of the two meshes (area-weighted covariance; they catch
 //!    turns that are not multiples of 90 degrees).

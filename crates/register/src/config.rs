@@ -130,6 +130,11 @@ pub struct MultiresConfig {
     /// deformation is carried to the full source by one Poisson solve (no optimisation at
     /// full resolution), so that a 400k-face source costs about what a template does.
     pub fine_max_faces: usize,
+    /// The Chamfer matches' refresh interval in the fine stage (iterations; 0 = the
+    /// plan's `chamfer.refresh_every`). At the fine stage's lower learning rate the
+    /// matches move less per iteration, and a refresh at full resolution is most of an
+    /// iteration's Chamfer cost.
+    pub fine_chamfer_refresh_every: usize,
 }
 
 impl Default for MultiresConfig {
@@ -141,6 +146,7 @@ impl Default for MultiresConfig {
             proxy_target_samples: 6000,
             proxy_flow_pixels: 1500,
             fine_max_faces: 40_000,
+            fine_chamfer_refresh_every: 8,
         }
     }
 }

@@ -45,6 +45,25 @@ fn proxy_applies(job: &Job<'_>, source: &Mesh) -> bool {
         && total_iterations(job) >= 2 * mr.fine_iterations.max(1)
 }
 
+/// The registration settings of the fine stage: the learning rate scaled by
+/// `fine_lr_scale`, the identity weight from its end value, and the Chamfer matches
+/// refreshed every `fine_chamfer_refresh_every` iterations (0: as in the plan).
+fn fine_register_config(r: &RegisterConfig) -> RegisterConfig {
+    let mr = &r.multires;
+    RegisterConfig {
+        learning_rate: r.learning_rate * mr.fine_lr_scale,
+        lambda_identity_start: r.lambda_identity_end,
+        chamfer: stablescore_register::config::ChamferConfig {
+            refresh_every: match mr.fine_chamfer_refresh_every {
+                0 => r.chamfer.refresh_every,
+                k => k,
+            },
+            ..r.chamfer.clone()
+        },
+        ..r.clone()
+    }
+}
+
 impl Job<'_> {
     /// Every iteration on the source itself (no proxy).
     pub(super) fn full(&self, state: &mut State, report: &mut StageReport) -> anyhow::Result<()> {
@@ -190,11 +209,7 @@ impl Job<'_> {
         // Stopped during the proxy stage: the fine stage sees the stop at once and returns
         // the carried deformation.
         let cfg = Plan {
-            register: RegisterConfig {
-                learning_rate: self.cfg.register.learning_rate * mr.fine_lr_scale,
-                lambda_identity_start: self.cfg.register.lambda_identity_end,
-                ..self.cfg.register.clone()
-            },
+            register: fine_register_config(&self.cfg.register),
             geodesic_filter: p.fine_filter,
             layout_prior: None,
             ..self.cfg.clone()
@@ -263,5 +278,30 @@ fn iteration_metrics(prefix: &str, out: &PipelineOutput, report: &mut StageRepor
     .chain(rt.losses_ms.iter().map(|(k, v)| (k.as_str(), *v)))
     {
         m.insert(format!("{prefix}_{k}_ms"), v);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_fine_stage_scales_the_rate_starts_the_identity_at_its_end_and_refreshes_as_set() {
+        let mut r = RegisterConfig::default();
+        r.learning_rate = 0.002;
+        r.multires.fine_lr_scale = 0.3;
+        r.lambda_identity_start = 0.01;
+        r.lambda_identity_end = 0.0001;
+        r.chamfer.refresh_every = 4;
+        r.multires.fine_chamfer_refresh_every = 0;
+        let f = fine_register_config(&r);
+        assert!((f.learning_rate - 0.0006).abs() < 1e-15);
+        assert_eq!(f.lambda_identity_start, 0.0001);
+        assert_eq!(f.chamfer.refresh_every, 4, "0 keeps the plan's");
+        r.multires.fine_chamfer_refresh_every = 8;
+        let f = fine_register_config(&r);
+        assert_eq!(f.chamfer.refresh_every, 8);
+        assert_eq!(f.chamfer.target_samples, r.chamfer.target_samples);
+        assert_eq!(f.iterations, r.iterations);
     }
 }
