@@ -287,13 +287,22 @@ mod tests {
 
     #[test]
     fn the_fine_stage_scales_the_rate_starts_the_identity_at_its_end_and_refreshes_as_set() {
-        let mut r = RegisterConfig::default();
-        r.learning_rate = 0.002;
-        r.multires.fine_lr_scale = 0.3;
-        r.lambda_identity_start = 0.01;
-        r.lambda_identity_end = 0.0001;
-        r.chamfer.refresh_every = 4;
-        r.multires.fine_chamfer_refresh_every = 0;
+        let base = RegisterConfig::default();
+        let mut r = RegisterConfig {
+            learning_rate: 0.002,
+            lambda_identity_start: 0.01,
+            lambda_identity_end: 0.0001,
+            chamfer: stablescore_register::config::ChamferConfig {
+                refresh_every: 4,
+                ..base.chamfer.clone()
+            },
+            multires: stablescore_register::config::MultiresConfig {
+                fine_lr_scale: 0.3,
+                fine_chamfer_refresh_every: 0,
+                ..base.multires.clone()
+            },
+            ..base
+        };
         let f = fine_register_config(&r);
         assert!((f.learning_rate - 0.0006).abs() < 1e-15);
         assert_eq!(f.lambda_identity_start, 0.0001);
