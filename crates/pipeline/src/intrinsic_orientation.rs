@@ -35,9 +35,9 @@ use crate::geodesic_sketch::{
 #[serde(default, deny_unknown_fields)]
 pub struct IntrinsicConfig {
     /// Propose at all (the orientation search then chooses among turns near a proposal).
-    /// Off in the shipped plan: on SCAPE it rights mesh055-mesh061 (51.87 -> 2.56) and the
-    /// dev mean goes 9.10 -> 6.52, but on hard template poses the proposals are wrong or tens
-    /// of degrees off, and it turned a pair that faced alike (9393 pair 2, 0.80 -> 66.14;
+    /// Off in the shipped plan: on SCAPE it rights mesh055-mesh061 (51.72 -> 2.91) and the
+    /// dev mean goes 9.02 -> 6.83, but on hard template poses the proposals are wrong or tens
+    /// of degrees off, and it turned a pair that faced alike (9393 pair 2, 0.78 -> 66.06;
     /// docs/benchmarks.md).
     pub enabled: bool,
     pub extremities: usize,
