@@ -48,7 +48,8 @@ pub struct PlanArgs {
     pub up: Option<String>,
     /// Orientation of the target relative to the source: `auto` (default): a cheap check
     /// that the meshes are aligned (about 1-2 s), and only when it fails a search about
-    /// the long axis, scored by multi-view flow consistency; `full`: 24 axis-aligned turns
+    /// the long axis, scored by multi-view flow consistency (a --plan file's own
+    /// orientation settings when it has them); `full`: 24 axis-aligned turns
     /// and the principal-axis alignments, coarse to fine, with a finer yaw; `off`: take
     /// the meshes as aligned.
     #[arg(long)]

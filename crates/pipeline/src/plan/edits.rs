@@ -24,7 +24,8 @@ pub struct PlanEdits {
     /// `auto`, or a forced axis `+x`, `-x`, `+y`, `-y`, `+z`, `-z`. A forced axis also takes
     /// the meshes as facing the same way, unless `orientation` asks for a search.
     pub up: Option<String>,
-    /// `auto`, `full` or `off`. Unasked, `guidance = none` drops the orientation stage too.
+    /// `auto` (the plan's orientation stage as it is, the shipped one when it has none),
+    /// `full` or `off`. Unasked, `guidance = none` drops the orientation stage too.
     pub orientation: Option<String>,
     /// ZoomOut refinement in place of the patch fit.
     pub refine_spectral: bool,
@@ -69,6 +70,9 @@ impl PlanEdits {
             plan = plan.with(Stage::Frame(FrameConfig { up, ..frame }));
         }
         match orientation_mode(self.orientation.as_deref())? {
+            // `auto` keeps a plan's own orientation settings (a plan file's, such as the
+            // quadruped plan's); a plan without the stage gets the shipped ones.
+            Some(Some(_)) if self.orientation_is_auto() && plan.orientation().is_some() => {}
             Some(Some(o)) => plan = plan.with(Stage::Orient(o)),
             Some(None) => plan = plan.without(StageKind::Orient),
             // Unasked: a forced up axis takes the meshes as aligned, and the geometry-only
@@ -126,6 +130,14 @@ impl PlanEdits {
     }
 }
 
+impl PlanEdits {
+    fn orientation_is_auto(&self) -> bool {
+        self.orientation
+            .as_deref()
+            .is_some_and(|m| m.trim().eq_ignore_ascii_case("auto"))
+    }
+}
+
 /// `Some(Some(search))` / `Some(None)` (off) when asked; `None` when not.
 fn orientation_mode(mode: Option<&str>) -> anyhow::Result<Option<Option<OrientationSearch>>> {
     let Some(s) = mode else {
@@ -175,6 +187,35 @@ mod tests {
                 .apply(Plan::shipped(), "t")
                 .unwrap()
                 .has(StageKind::Orient)
+        );
+    }
+
+    #[test]
+    fn orientation_auto_keeps_a_plans_own_search_and_adds_the_shipped_one_to_a_plan_without() {
+        let search = OrientationSearch {
+            turn_prior: 0.0,
+            keep: 3,
+            ..OrientationSearch::auto()
+        };
+        let own = Plan::shipped().with(Stage::Orient(search.clone()));
+        let auto = PlanEdits {
+            up: Some("-y".into()),
+            orientation: Some("auto".into()),
+            ..Default::default()
+        };
+        let kept = auto.apply(own.clone(), "t").unwrap();
+        assert_eq!(kept.orientation(), Some(&search));
+        let bare = auto
+            .apply(own.clone().without(StageKind::Orient), "t")
+            .unwrap();
+        assert_eq!(bare.orientation(), Some(&OrientationSearch::auto()));
+        let full = PlanEdits {
+            orientation: Some("full".into()),
+            ..auto
+        };
+        assert_eq!(
+            full.apply(own, "t").unwrap().orientation(),
+            Some(&OrientationSearch::default())
         );
     }
 

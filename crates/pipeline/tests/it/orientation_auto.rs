@@ -10,7 +10,7 @@ use crate::common::template_pair;
 use stablescore_infer::model::load_default_model;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::orientation::angle_deg;
-use stablescore_pipeline::{OrientationSearch, Plan, search_orientation};
+use stablescore_pipeline::{OrientationChoice, OrientationSearch, Plan, search_orientation};
 use stablescore_register::frame::Similarity;
 
 fn unit(m: &Mesh) -> Mesh {
@@ -18,19 +18,59 @@ fn unit(m: &Mesh) -> Mesh {
     Mesh::new(m.v.iter().map(|p| s.to_unit(*p)).collect(), m.f.clone())
 }
 
-#[test]
-fn auto_orientation_keeps_an_aligned_pair_and_finds_a_z_up_turn() {
+/// A rest-pose template pair in unit frames, the shipped model and plan, and the auto search.
+struct Setup {
+    source: Mesh,
+    target: Mesh,
+    device: Device,
+    net: stablescore_infer::model::LoadedModel,
+    cfg: Plan,
+    auto: OrientationSearch,
+}
+
+fn setup() -> Setup {
     let (_, source, target) = template_pair(&Pose::rest(), &Pose::rest(), |s| {
         s.muscle = 0.8;
         s.height = 0.3;
     });
-    let (source, target) = (unit(&source), unit(&target));
     let device = Device::flex();
     let net = load_default_model(&device).unwrap();
-    let cfg = Plan::shipped();
-    let auto = OrientationSearch::auto();
+    Setup {
+        source: unit(&source),
+        target: unit(&target),
+        device,
+        net,
+        cfg: Plan::shipped(),
+        auto: OrientationSearch::auto(),
+    }
+}
 
-    let aligned = search_orientation(&source, &target, &net, &cfg, &auto, &device).unwrap();
+impl Setup {
+    /// The orientation search of `target` against the source.
+    fn search(&self, target: &Mesh, search: &OrientationSearch) -> OrientationChoice {
+        search_orientation(
+            &self.source,
+            target,
+            &self.net,
+            &self.cfg,
+            search,
+            &self.device,
+        )
+        .unwrap()
+    }
+}
+
+/// `mesh` turned by `r` about the origin.
+fn turned(mesh: &Mesh, r: DMat3) -> Mesh {
+    Mesh::new(mesh.v.iter().map(|p| r * *p).collect(), mesh.f.clone())
+}
+
+#[test]
+fn auto_orientation_keeps_an_aligned_pair_and_finds_a_z_up_turn() {
+    let s = setup();
+    let auto = s.auto.clone();
+
+    let aligned = s.search(&s.target, &auto);
     assert_eq!(aligned.path, "aligned", "{aligned:?}");
     assert_eq!(aligned.angle_deg, 0.0, "{aligned:?}");
     assert!(aligned.margin >= auto.quick_margin, "{aligned:?}");
@@ -40,11 +80,8 @@ fn auto_orientation_keeps_an_aligned_pair_and_finds_a_z_up_turn() {
     // +Y up -> +Z up (what a Z-up tool writes): the source must be turned the same way.
     let turn = DMat3::from_rotation_x(std::f64::consts::FRAC_PI_2);
     assert!((turn * DVec3::Y - DVec3::Z).length() < 1e-12);
-    let zup = Mesh::new(
-        target.v.iter().map(|p| turn * *p).collect(),
-        target.f.clone(),
-    );
-    let choice = search_orientation(&source, &zup, &net, &cfg, &auto, &device).unwrap();
+    let zup = turned(&s.target, turn);
+    let choice = s.search(&zup, &auto);
     assert_ne!(choice.path, "aligned", "{choice:?}");
     let err = angle_deg(choice.matrix().transpose() * turn);
     assert!(
@@ -59,24 +96,14 @@ fn auto_orientation_keeps_an_aligned_pair_and_finds_a_z_up_turn() {
 
 #[test]
 fn a_target_facing_the_other_way_is_turned_by_the_half_turn_check_without_the_search() {
-    let (_, source, target) = template_pair(&Pose::rest(), &Pose::rest(), |s| {
-        s.muscle = 0.8;
-        s.height = 0.3;
-    });
-    let source = unit(&source);
-    let device = Device::flex();
-    let net = load_default_model(&device).unwrap();
-    let cfg = Plan::shipped();
-    let auto = OrientationSearch::auto();
+    let s = setup();
+    let auto = s.auto.clone();
     // The target turned 175 degrees about the vertical (a body facing the other way, a few
     // degrees off): the half turn. (At 160 degrees the eighth yaw at 135 comes within
     // `quick_margin` on the coarse rig, and the long-axis search decides.)
     let turn = DMat3::from_rotation_y(175f64.to_radians());
-    let back = Mesh::new(
-        unit(&target).v.iter().map(|p| turn * *p).collect(),
-        target.f.clone(),
-    );
-    let choice = search_orientation(&source, &back, &net, &cfg, &auto, &device).unwrap();
+    let back = turned(&s.target, turn);
+    let choice = s.search(&back, &auto);
     assert_eq!(choice.path, "aligned, half turn", "{choice:?}");
     let err = angle_deg(choice.matrix().transpose() * turn);
     assert!(err < 15.0, "{err:.1} deg from the truth: {choice:?}");
@@ -90,7 +117,7 @@ fn a_target_facing_the_other_way_is_turned_by_the_half_turn_check_without_the_se
         quick_half_turn: false,
         ..auto
     };
-    let searched = search_orientation(&source, &back, &net, &cfg, &search, &device).unwrap();
+    let searched = s.search(&back, &search);
     assert_eq!(searched.path, "up-axis search", "{searched:?}");
     assert!(searched.candidates.len() > 14);
     let err = angle_deg(searched.matrix().transpose() * turn);
@@ -99,24 +126,14 @@ fn a_target_facing_the_other_way_is_turned_by_the_half_turn_check_without_the_se
 
 #[test]
 fn long_axes_a_few_degrees_off_their_snap_are_searched_only_snapped() {
-    let (_, source, target) = template_pair(&Pose::rest(), &Pose::rest(), |s| {
-        s.muscle = 0.8;
-        s.height = 0.3;
-    });
-    let source = unit(&source);
-    let device = Device::flex();
-    let net = load_default_model(&device).unwrap();
-    let cfg = Plan::shipped();
-    let auto = OrientationSearch::auto();
+    let s = setup();
+    let auto = s.auto.clone();
     assert_eq!(auto.raw_axis_min_deg, 10.0);
     // A Z-up target tilted 7 degrees more: its long axis is 7 degrees off +Z.
     let turn = DMat3::from_rotation_x(97f64.to_radians());
-    let tilted = Mesh::new(
-        unit(&target).v.iter().map(|p| turn * *p).collect(),
-        target.f.clone(),
-    );
+    let tilted = turned(&s.target, turn);
     // Up-axis candidates that do not take +Y onto +-Z exactly (the unsnapped long axes).
-    let unsnapped = |c: &stablescore_pipeline::orientation::OrientationChoice| {
+    let unsnapped = |c: &OrientationChoice| {
         c.candidates
             .iter()
             .filter(|k| k.kind == "up-axis")
@@ -126,14 +143,14 @@ fn long_axes_a_few_degrees_off_their_snap_are_searched_only_snapped() {
             })
             .count()
     };
-    let snapped = search_orientation(&source, &tilted, &net, &cfg, &auto, &device).unwrap();
+    let snapped = s.search(&tilted, &auto);
     assert_eq!(snapped.path, "up-axis search", "{snapped:?}");
     assert_eq!(unsnapped(&snapped), 0);
     let both = OrientationSearch {
         raw_axis_min_deg: 0.0,
         ..auto
     };
-    let raw = search_orientation(&source, &tilted, &net, &cfg, &both, &device).unwrap();
+    let raw = s.search(&tilted, &both);
     assert!(unsnapped(&raw) >= 8, "{}", unsnapped(&raw));
     assert!(snapped.candidates.len() + 8 <= raw.candidates.len());
     for c in [&snapped, &raw] {

@@ -57,3 +57,25 @@ fn fuzz_train_config() {
         "no mutated config was accepted: the mutations are too coarse"
     );
 }
+
+/// Every shipped training config but the DINOv2 one (its weights' path must exist) loads
+/// as it is: the commands of docs/model.md and docs/train-your-domain.md name them.
+#[test]
+fn every_shipped_training_config_loads() {
+    let root = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs"));
+    let mut names: Vec<String> = std::fs::read_dir(root)
+        .expect("configs")
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.starts_with("train") && n.ends_with(".toml") && !n.contains("dinov2"))
+        .collect();
+    names.sort();
+    assert!(
+        names.iter().any(|n| n == "train-quadruped-continue.toml"),
+        "{names:?}"
+    );
+    for name in &names {
+        if let Err(e) = TrainConfig::load(&root.join(name)) {
+            panic!("{name}: {e:#}");
+        }
+    }
+}
