@@ -69,10 +69,7 @@ impl PlanEdits {
             let frame = plan.frame().copied().unwrap_or_default();
             plan = plan.with(Stage::Frame(FrameConfig { up, ..frame }));
         }
-        match orientation_mode(self.orientation.as_deref())? {
-            // `auto` keeps a plan's own orientation settings (a plan file's, such as the
-            // quadruped plan's); a plan without the stage gets the shipped ones.
-            Some(Some(_)) if self.orientation_is_auto() && plan.orientation().is_some() => {}
+        match orientation_mode(self.orientation.as_deref(), plan.orientation())? {
             Some(Some(o)) => plan = plan.with(Stage::Orient(o)),
             Some(None) => plan = plan.without(StageKind::Orient),
             // Unasked: a forced up axis takes the meshes as aligned, and the geometry-only
@@ -130,21 +127,18 @@ impl PlanEdits {
     }
 }
 
-impl PlanEdits {
-    fn orientation_is_auto(&self) -> bool {
-        self.orientation
-            .as_deref()
-            .is_some_and(|m| m.trim().eq_ignore_ascii_case("auto"))
-    }
-}
-
-/// `Some(Some(search))` / `Some(None)` (off) when asked; `None` when not.
-fn orientation_mode(mode: Option<&str>) -> anyhow::Result<Option<Option<OrientationSearch>>> {
+/// `Some(Some(search))` / `Some(None)` (off) when asked; `None` when not. `auto` keeps the
+/// plan's own search (`current`: a plan file's, such as the quadruped plan's), and gives a
+/// plan without the stage the shipped one.
+fn orientation_mode(
+    mode: Option<&str>,
+    current: Option<&OrientationSearch>,
+) -> anyhow::Result<Option<Option<OrientationSearch>>> {
     let Some(s) = mode else {
         return Ok(None);
     };
     Ok(Some(match s.trim().to_ascii_lowercase().as_str() {
-        "auto" => Some(OrientationSearch::auto()),
+        "auto" => Some(current.cloned().unwrap_or_else(OrientationSearch::auto)),
         "full" => Some(OrientationSearch::default()),
         "off" | "none" => None,
         other => bail!("unknown orientation {other:?} (use auto, full or off)"),

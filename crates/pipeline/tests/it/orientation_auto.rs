@@ -18,14 +18,13 @@ fn unit(m: &Mesh) -> Mesh {
     Mesh::new(m.v.iter().map(|p| s.to_unit(*p)).collect(), m.f.clone())
 }
 
-/// A rest-pose template pair in unit frames, the shipped model and plan, and the auto search.
+/// A rest-pose template pair in unit frames, the shipped model and plan.
 struct Setup {
     source: Mesh,
     target: Mesh,
     device: Device,
     net: stablescore_infer::model::LoadedModel,
     cfg: Plan,
-    auto: OrientationSearch,
 }
 
 fn setup() -> Setup {
@@ -41,7 +40,6 @@ fn setup() -> Setup {
         device,
         net,
         cfg: Plan::shipped(),
-        auto: OrientationSearch::auto(),
     }
 }
 
@@ -68,7 +66,7 @@ fn turned(mesh: &Mesh, r: DMat3) -> Mesh {
 #[test]
 fn auto_orientation_keeps_an_aligned_pair_and_finds_a_z_up_turn() {
     let s = setup();
-    let auto = s.auto.clone();
+    let auto = OrientationSearch::auto();
 
     let aligned = s.search(&s.target, &auto);
     assert_eq!(aligned.path, "aligned", "{aligned:?}");
@@ -97,7 +95,7 @@ fn auto_orientation_keeps_an_aligned_pair_and_finds_a_z_up_turn() {
 #[test]
 fn a_target_facing_the_other_way_is_turned_by_the_half_turn_check_without_the_search() {
     let s = setup();
-    let auto = s.auto.clone();
+    let auto = OrientationSearch::auto();
     // The target turned 175 degrees about the vertical (a body facing the other way, a few
     // degrees off): the half turn. (At 160 degrees the eighth yaw at 135 comes within
     // `quick_margin` on the coarse rig, and the long-axis search decides.)
@@ -127,7 +125,7 @@ fn a_target_facing_the_other_way_is_turned_by_the_half_turn_check_without_the_se
 #[test]
 fn long_axes_a_few_degrees_off_their_snap_are_searched_only_snapped() {
     let s = setup();
-    let auto = s.auto.clone();
+    let auto = OrientationSearch::auto();
     assert_eq!(auto.raw_axis_min_deg, 10.0);
     // A Z-up target tilted 7 degrees more: its long axis is 7 degrees off +Z.
     let turn = DMat3::from_rotation_x(97f64.to_radians());
