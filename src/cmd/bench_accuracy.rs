@@ -1,6 +1,7 @@
 //! `stablescore bench-accuracy --pairs DIR`: runs the pipeline and its ablation variants on
 //! a folder written by `gen-pairs` and prints a markdown table: variant x tier -> mean
-//! geodesic error x100 (the paper's metric), PCK@5, seconds per pair.
+//! geodesic error x100 (the paper's metric), worst pair, PCK@5, opposed faces, the turns
+//! more than 60 degrees off the truth's rigid fit, seconds per pair.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -12,10 +13,11 @@ use stablescore_mesh::Mesh;
 use stablescore_mesh::geodesic::SurfacePoint;
 use stablescore_pipeline::batch_jobs::read_pair_ground_truth;
 use stablescore_pipeline::landmarks::Landmarks;
-use stablescore_pipeline::plan::{OrientationSearch, Plan, Stage, StageKind};
+use stablescore_pipeline::orientation::angle_deg;
+use stablescore_pipeline::plan::{OrientationSearch, Plan, Stage, StageKind, UpAxis};
 use stablescore_pipeline::{
-    Diagnostics, GeodesicFilterConfig, Guidance, OracleMap, PairInput, PairRunner, RunContext,
-    SpectralConfig,
+    Diagnostics, GeodesicFilterConfig, Guidance, OracleMap, PairInput, PairRunner, PipelineOutput,
+    RunContext, SpectralConfig,
 };
 use stablescore_register::correspond::{project_onto, read_vts};
 use stablescore_register::eval::{EvalSummary, geodesic_errors, opposed_face_fraction, summarize};
@@ -398,11 +400,10 @@ fn truth_landmarks(
     Ok((l, wrong_name))
 }
 
-/// The target turned about its centroid of the true points by the rotation that best
-/// carries them onto their source points (Kabsch: the closest rotation to
-/// `sum (s_i - s) (t_i - t)^T`), so that it faces like the source. Geodesic distances, and
-/// so the score, are unchanged.
-fn target_facing_source(source: &Mesh, target: &Mesh, truth: &Truth) -> Mesh {
+/// The rigid fit of the truth: the rotation that best carries the source's true points onto
+/// their target points (Kabsch: the closest rotation to `sum (t_i - t) (s_i - s)^T`), with
+/// the centroids of both point sets.
+fn true_turn(source: &Mesh, target: &Mesh, truth: &Truth) -> (DMat3, DVec3, DVec3) {
     let pairs: Vec<(DVec3, DVec3)> = match truth {
         Truth::Dense(gt) => gt
             .iter()
@@ -419,13 +420,46 @@ fn target_facing_source(source: &Mesh, target: &Mesh, truth: &Truth) -> Mesh {
     let ct = pairs.iter().map(|p| p.1).sum::<DVec3>() / n;
     let h = pairs.iter().fold(DMat3::ZERO, |h, (s, t)| {
         let (a, b) = (*s - cs, *t - ct);
-        h + DMat3::from_cols(a * b.x, a * b.y, a * b.z)
+        h + DMat3::from_cols(b * a.x, b * a.y, b * a.z)
     });
-    let r = stablescore_mesh::linalg::closest_rotation(h);
+    (stablescore_mesh::linalg::closest_rotation(h), cs, ct)
+}
+
+/// The target turned about the centroid of its true points by the inverse of
+/// [`true_turn`], so that it faces like the source. Geodesic distances, and so the score,
+/// are unchanged.
+fn target_facing_source(source: &Mesh, target: &Mesh, truth: &Truth) -> Mesh {
+    let (q, _, ct) = true_turn(source, target, truth);
     Mesh {
-        v: target.v.iter().map(|p| ct + r * (*p - ct)).collect(),
+        v: target
+            .v
+            .iter()
+            .map(|p| ct + q.transpose() * (*p - ct))
+            .collect(),
         ..target.clone()
     }
+}
+
+/// A chosen turn this far from the true one counts as a wrong turn in the table.
+const WRONG_TURN_DEG: f64 = 60.0;
+
+/// Degrees between the turn the job chose and the true one ([`true_turn`]). The job turned
+/// both meshes by its frame's `U` (up onto +Y) and then the target by `R^T`, so that it faces
+/// like the source: in the input frames the source is taken onto the target by `U^T R U`
+/// (the identity without an orientation stage).
+fn orientation_error_deg(out: &PipelineOutput, q: DMat3) -> anyhow::Result<f64> {
+    let up = UpAxis::parse(&out.frame.up)?;
+    let r = out
+        .orientation
+        .as_ref()
+        .map_or(DMat3::IDENTITY, |o| o.matrix());
+    Ok(angle_deg(chosen_turn(up, r).transpose() * q))
+}
+
+/// The input-frame turn `U^T R U` of a working-frame orientation `r` ([`orientation_error_deg`]).
+fn chosen_turn(up: UpAxis, r: DMat3) -> DMat3 {
+    let u = up.to_y_up();
+    u.transpose() * r * u
 }
 
 /// The error of a forward map against the truth.
@@ -619,12 +653,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         "patch_fit_",
                         "prior_",
                         "landmarks_",
+                        "reorient_",
                     ]
                     .iter()
                     .any(|p| k.contains(p))
                 })
                 .map(|(k, v)| (k.clone(), *v))
                 .collect();
+            let (q, _, _) = true_turn(&source, &target, &truth);
+            let turn_error = orientation_error_deg(out, q)?;
+            matches.insert("orientation_error_deg".to_string(), turn_error);
             // The same registration before the patch fit (one run gives both figures).
             let before = match &out.before_patch_fit {
                 Some(v) => {
@@ -680,7 +718,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             };
             let line = format!(
                 "{} {name} [{tier}]: mean {:.2}{before}, PCK@5 {:.1}%, opposed faces {:.2}%, {seconds:.1} s, \
-                     wrong matches {} (unfiltered {}){landmark_note}",
+                     turn {turn_error:.0} deg off the truth's, wrong matches {} (unfiltered {}){landmark_note}",
                 pair.name,
                 s.mean,
                 100.0 * s.pck5,
@@ -722,9 +760,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .push(r);
     }
     println!(
-        "| variant | tier | pairs | mean geodesic error x100 | PCK@5 | opposed faces | s / pair |"
+        "| variant | tier | pairs | mean geodesic error x100 | worst pair | PCK@5 | opposed faces | turns > {WRONG_TURN_DEG} deg off | s / pair |"
     );
-    println!("|---|---|---:|---:|---:|---:|---:|");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|");
     let mut table = Vec::new();
     for ((variant, tier), rs) in &groups {
         let k = rs.len() as f64;
@@ -732,15 +770,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let pck5 = rs.iter().map(|r| r.pck5).sum::<f64>() / k;
         let secs = rs.iter().map(|r| r.seconds).sum::<f64>() / k;
         let opposed = rs.iter().map(|r| r.opposed).sum::<f64>() / k;
+        let worst = rs.iter().map(|r| r.mean).fold(0.0, f64::max);
+        let wrong_turns = rs
+            .iter()
+            .filter(|r| {
+                r.matches
+                    .get("orientation_error_deg")
+                    .is_some_and(|&e| e > WRONG_TURN_DEG)
+            })
+            .count();
         println!(
-            "| {variant} | {tier} | {} | {mean:.2} | {:.1}% | {:.2}% | {secs:.1} |",
+            "| {variant} | {tier} | {} | {mean:.2} | {worst:.2} | {:.1}% | {:.2}% | {wrong_turns} | {secs:.1} |",
             rs.len(),
             100.0 * pck5,
             100.0 * opposed
         );
         table.push(
             serde_json::json!({"variant": variant, "tier": tier, "pairs": rs.len(),
-            "mean": mean, "pck5": pck5, "opposed_faces": opposed, "seconds": secs}),
+            "mean": mean, "worst": worst, "pck5": pck5, "opposed_faces": opposed,
+            "wrong_turns": wrong_turns, "seconds": secs}),
         );
     }
     if let Some(p) = &args.json {
@@ -785,6 +833,19 @@ mod tests {
                 .map(|(b, s)| ((*b - ct) - (*s - c)).length())
                 .fold(0.0, f64::max);
             assert!(worst < 1e-9, "largest offset {worst}");
+            // The working-frame turn that makes the framed target, turned back by its
+            // transpose, face like the framed source is the true turn in the input frame.
+            let (q, _, _) = true_turn(&source, &target, &truth);
+            assert!(angle_deg(q.transpose() * r) < 1e-6);
+            for up in [UpAxis::PosX, UpAxis::NegY, UpAxis::PosZ] {
+                let u = up.to_y_up();
+                let working = u * r * u.transpose();
+                let p = source.v[5];
+                let back = working.transpose() * (u * (r * p));
+                assert!((back - u * p).length() < 1e-9);
+                assert!(angle_deg(chosen_turn(up, working).transpose() * q) < 1e-6);
+                assert!(angle_deg(chosen_turn(up, DMat3::IDENTITY).transpose() * q) > 129.0);
+            }
         }
     }
 }
