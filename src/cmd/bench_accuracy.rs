@@ -401,9 +401,9 @@ fn truth_landmarks(
 }
 
 /// The rigid fit of the truth: the rotation that best carries the source's true points onto
-/// their target points (Kabsch: the closest rotation to `sum (t_i - t) (s_i - s)^T`), with
-/// the centroids of both point sets.
-fn true_turn(source: &Mesh, target: &Mesh, truth: &Truth) -> (DMat3, DVec3, DVec3) {
+/// their target points (Kabsch: the closest rotation to `sum (t_i - t) (s_i - s)^T`), and
+/// the centroid `t` of the target's.
+fn true_turn(source: &Mesh, target: &Mesh, truth: &Truth) -> (DMat3, DVec3) {
     let pairs: Vec<(DVec3, DVec3)> = match truth {
         Truth::Dense(gt) => gt
             .iter()
@@ -422,14 +422,14 @@ fn true_turn(source: &Mesh, target: &Mesh, truth: &Truth) -> (DMat3, DVec3, DVec
         let (a, b) = (*s - cs, *t - ct);
         h + DMat3::from_cols(b * a.x, b * a.y, b * a.z)
     });
-    (stablescore_mesh::linalg::closest_rotation(h), cs, ct)
+    (stablescore_mesh::linalg::closest_rotation(h), ct)
 }
 
 /// The target turned about the centroid of its true points by the inverse of
 /// [`true_turn`], so that it faces like the source. Geodesic distances, and so the score,
 /// are unchanged.
 fn target_facing_source(source: &Mesh, target: &Mesh, truth: &Truth) -> Mesh {
-    let (q, _, ct) = true_turn(source, target, truth);
+    let (q, ct) = true_turn(source, target, truth);
     Mesh {
         v: target
             .v
@@ -653,14 +653,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         "patch_fit_",
                         "prior_",
                         "landmarks_",
-                        "reorient_",
                     ]
                     .iter()
                     .any(|p| k.contains(p))
                 })
                 .map(|(k, v)| (k.clone(), *v))
                 .collect();
-            let (q, _, _) = true_turn(&source, &target, &truth);
+            let (q, _) = true_turn(&source, &target, &truth);
             let turn_error = orientation_error_deg(out, q)?;
             matches.insert("orientation_error_deg".to_string(), turn_error);
             // The same registration before the patch fit (one run gives both figures).
@@ -833,16 +832,13 @@ mod tests {
                 .map(|(b, s)| ((*b - ct) - (*s - c)).length())
                 .fold(0.0, f64::max);
             assert!(worst < 1e-9, "largest offset {worst}");
-            // The working-frame turn that makes the framed target, turned back by its
-            // transpose, face like the framed source is the true turn in the input frame.
-            let (q, _, _) = true_turn(&source, &target, &truth);
+            // The working-frame turn of the true one (both meshes framed by `u`) is read
+            // back as the true turn in the input frame; no turn is 130 degrees off it.
+            let (q, _) = true_turn(&source, &target, &truth);
             assert!(angle_deg(q.transpose() * r) < 1e-6);
             for up in [UpAxis::PosX, UpAxis::NegY, UpAxis::PosZ] {
                 let u = up.to_y_up();
                 let working = u * r * u.transpose();
-                let p = source.v[5];
-                let back = working.transpose() * (u * (r * p));
-                assert!((back - u * p).length() < 1e-9);
                 assert!(angle_deg(chosen_turn(up, working).transpose() * q) < 1e-6);
                 assert!(angle_deg(chosen_turn(up, DMat3::IDENTITY).transpose() * q) > 129.0);
             }
