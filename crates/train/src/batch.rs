@@ -5,6 +5,7 @@ use stablescore_infer::ImageKind;
 use stablescore_infer::model::input_tensor;
 
 use crate::data::{PairSource, PixelMatch, TrainPair};
+use stablescore_infer::ViewImage;
 
 /// Host-side batch: everything but the images is small.
 #[derive(Clone, Debug)]
@@ -51,38 +52,78 @@ pub fn unique_cell_matches(pair: &TrainPair, grid: usize) -> Vec<(u32, u32, Pixe
     out
 }
 
-/// Picks `n` points per pair (a deterministic shuffle by `seed`, padded when fewer) and the
-/// far-pair mask `G(v_i, v_j) > threshold`.
+/// Picks `n` matched points per pair (a deterministic shuffle by `seed`, padded when fewer),
+/// then `unmatched` more per view, and the far-pair mask `G(v_i, v_j) > threshold`.
+///
+/// The `unmatched` points are foreground cells of each render drawn at random, whether or not
+/// the other render shows their vertex: slots `n..n + unmatched` hold a source cell and a
+/// target cell that do not match each other, so they are padding for the contrastive loss
+/// (`valid` 0) and enter only the negative loss, against every point of the other view. A
+/// view from behind then learns that the far points of a view from the front are not its
+/// matches, which matched points alone never show (a back seen by one camera is not seen by
+/// the other).
 pub fn point_batch(
     pairs: &[TrainPair],
     source: &dyn PairSource,
     grid: usize,
     n: usize,
+    unmatched: usize,
     threshold: f32,
     seed: u64,
 ) -> PointBatch {
+    let total = n + unmatched;
     let mut b = PointBatch {
         pairs: pairs.len(),
-        points: n,
+        points: total,
         src_cells: Vec::with_capacity(pairs.len()),
         tgt_cells: Vec::with_capacity(pairs.len()),
-        valid: Vec::with_capacity(pairs.len() * n),
-        far: Vec::with_capacity(pairs.len() * n * n),
+        valid: Vec::with_capacity(pairs.len() * total),
+        far: Vec::with_capacity(pairs.len() * total * total),
     };
     for (k, pair) in pairs.iter().enumerate() {
+        let pair_seed = seed.wrapping_add(k as u64 * 7919);
         let mut ms = unique_cell_matches(pair, grid);
-        shuffle(&mut ms, seed.wrapping_add(k as u64 * 7919));
+        shuffle(&mut ms, pair_seed);
         ms.truncate(n);
         let real = ms.len();
         let mut sc: Vec<u32> = ms.iter().map(|m| m.0).collect();
         let mut tc: Vec<u32> = ms.iter().map(|m| m.1).collect();
-        let verts: Vec<u32> = ms.iter().map(|m| m.2.vertex).collect();
+        // Vertex per slot and view (`None`: padding).
+        let mut sv: Vec<Option<u32>> = ms.iter().map(|m| Some(m.2.vertex)).collect();
+        let mut tv = sv.clone();
         sc.resize(n, 0);
         tc.resize(n, 0);
-        b.valid.extend((0..n).map(|i| (i < real) as u8 as f32));
-        for i in 0..n {
-            for j in 0..n {
-                let far = i < real && j < real && source.geodesic(verts[i], verts[j]) > threshold;
+        sv.resize(n, None);
+        tv.resize(n, None);
+        let one_sided = |view: &ViewImage, vertex: &[u32], salt: u64| {
+            let mut cells = labelled_cells(view, vertex, grid);
+            shuffle(&mut cells, pair_seed ^ salt);
+            cells.truncate(unmatched);
+            cells
+        };
+        for (cells, vs, list) in [
+            (
+                &mut sc,
+                &mut sv,
+                one_sided(&pair.src, &pair.src_vertex, 0x5A),
+            ),
+            (
+                &mut tc,
+                &mut tv,
+                one_sided(&pair.tgt, &pair.tgt_vertex, 0xA5),
+            ),
+        ] {
+            for i in 0..unmatched {
+                let c = list.get(i).copied();
+                cells.push(c.map_or(0, |c| c.0));
+                vs.push(c.map(|c| c.1));
+            }
+        }
+        b.valid.extend((0..total).map(|i| (i < real) as u8 as f32));
+        for s in &sv {
+            for t in &tv {
+                let far =
+                    matches!((s, t), (Some(s), Some(t)) if source.geodesic(*s, *t) > threshold);
                 b.far.push(far as u8 as f32);
             }
         }
@@ -90,6 +131,22 @@ pub fn point_batch(
         b.tgt_cells.push(tc);
     }
     b
+}
+
+/// Every `grid x grid` cell whose centre pixel shows a template vertex, with that vertex.
+fn labelled_cells(view: &ViewImage, vertex: &[u32], grid: usize) -> Vec<(u32, u32)> {
+    let mut out = Vec::new();
+    for cy in 0..grid {
+        for cx in 0..grid {
+            let x = ((cx as f32 + 0.5) * view.width as f32 / grid as f32) as usize;
+            let y = ((cy as f32 + 0.5) * view.height as f32 / grid as f32) as usize;
+            let p = y.min(view.height - 1) * view.width + x.min(view.width - 1);
+            if let Some(&v) = vertex.get(p).filter(|&&v| v != u32::MAX) {
+                out.push(((cy * grid + cx) as u32, v));
+            }
+        }
+    }
+    out
 }
 
 /// Fisher-Yates shuffle with a small LCG (deterministic, no global RNG).
@@ -140,7 +197,7 @@ mod tests {
         let src = SyntheticPairs::new(64);
         let pairs = vec![src.sample(1).unwrap(), src.sample(2).unwrap()];
         let grid = 32;
-        let b = point_batch(&pairs, &src, grid, 4000, 0.3, 9);
+        let b = point_batch(&pairs, &src, grid, 4000, 0, 0.3, 9);
         assert_eq!(b.src_cells.len(), 2);
         for k in 0..2 {
             let real = (0..b.points)
@@ -174,7 +231,62 @@ mod tests {
             );
         }
         // Same seed, same batch.
-        let c = point_batch(&pairs, &src, grid, 4000, 0.3, 9);
+        let c = point_batch(&pairs, &src, grid, 4000, 0, 0.3, 9);
         assert_eq!(c.src_cells, b.src_cells);
+    }
+
+    #[test]
+    fn unmatched_points_are_one_sided_negatives_only() {
+        let src = SyntheticPairs::new(64);
+        let pairs = vec![src.sample(3).unwrap()];
+        let (grid, n, e) = (32, 40, 30);
+        let b = point_batch(&pairs, &src, grid, n, e, 0.3, 5);
+        let total = n + e;
+        assert_eq!(b.points, total);
+        assert_eq!(b.src_cells[0].len(), total);
+        assert_eq!(b.valid.len(), total);
+        // The matched slots are real, the one-sided ones padding for the contrastive loss.
+        assert!(b.valid[..n].iter().all(|&v| v == 1.0));
+        assert!(b.valid[n..].iter().all(|&v| v == 0.0));
+        // Each one-sided cell shows the vertex its far entries were computed from: a source
+        // cell's far row against a matched target point agrees with the geodesic table.
+        let pair = &pairs[0];
+        let labels = |view: &ViewImage, vertex: &[u32]| labelled_cells(view, vertex, grid);
+        let src_labels = labels(&pair.src, &pair.src_vertex);
+        let tgt_labels = labels(&pair.tgt, &pair.tgt_vertex);
+        let matched = unique_cell_matches(pair, grid);
+        let mut checked = 0;
+        for i in n..total {
+            let cell = b.src_cells[0][i];
+            let v = src_labels
+                .iter()
+                .find(|c| c.0 == cell)
+                .expect("a foreground cell")
+                .1;
+            for j in 0..n {
+                let tcell = b.tgt_cells[0][j];
+                let tv = matched
+                    .iter()
+                    .find(|m| m.1 == tcell)
+                    .expect("a matched cell")
+                    .2
+                    .vertex;
+                let far = (src.geodesic(v, tv) > 0.3) as u8 as f32;
+                assert_eq!(b.far[i * total + j], far, "slot {i} against {j}");
+                checked += 1;
+            }
+            let tcell = b.tgt_cells[0][i];
+            assert!(tgt_labels.iter().any(|c| c.0 == tcell), "target slot {i}");
+        }
+        assert_eq!(checked, e * n);
+        // Some one-sided pairs are far, so they do enter the negative loss.
+        let far_extra: f32 = (n..total)
+            .flat_map(|i| (n..total).map(move |j| (i, j)))
+            .map(|(i, j)| b.far[i * total + j])
+            .sum();
+        assert!(far_extra > 0.0);
+        // Without one-sided points the batch is the matched one.
+        let m = point_batch(&pairs, &src, grid, n, 0, 0.3, 5);
+        assert_eq!(m.src_cells[0][..], b.src_cells[0][..n]);
     }
 }

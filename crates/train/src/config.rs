@@ -124,6 +124,10 @@ pub struct OptimSection {
     pub batch_pairs: usize,
     /// Matched points sampled per pair.
     pub points_per_pair: usize,
+    /// Points per view of a pair drawn from anywhere on its render, matched or not, that
+    /// enter only the negative loss (`point_batch`): far points of a view from the other
+    /// side must not look alike either. 0 (the shipped model's training): matched points only.
+    pub unmatched_points: usize,
     /// Peak learning rate (AdamW), after a linear warm-up, then cosine decay to `lr_min`.
     pub lr: f64,
     pub lr_min: f64,
@@ -146,6 +150,7 @@ impl Default for OptimSection {
             steps: 3000,
             batch_pairs: 8,
             points_per_pair: 256,
+            unmatched_points: 0,
             lr: 1e-3,
             lr_min: 2e-5,
             warmup_steps: 100,
@@ -405,6 +410,12 @@ impl TrainConfig {
         anyhow::ensure!(
             t.points_per_pair >= 2,
             "train.points_per_pair must be at least 2"
+        );
+        // The far mask is (points + unmatched)^2 per pair; a 64 x 64 grid has 4096 cells.
+        anyhow::ensure!(
+            t.unmatched_points <= 4096,
+            "train.unmatched_points {} is more than a 64 x 64 grid's cells (4096)",
+            t.unmatched_points
         );
         anyhow::ensure!(
             t.lr > 0.0 && t.lr_min >= 0.0,

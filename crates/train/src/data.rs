@@ -15,8 +15,12 @@ pub struct TrainPair {
     pub src: ViewImage,
     pub tgt: ViewImage,
     pub matches: Vec<PixelMatch>,
+    /// Template vertex seen at every source pixel (`u32::MAX` off the mask or where the
+    /// mesh has no template point), for the one-sided negatives of
+    /// [`crate::batch::point_batch`].
+    pub src_vertex: Vec<u32>,
     /// Template vertex seen at every target pixel (`u32::MAX` off the mask), for the
-    /// symmetry-flip metric.
+    /// symmetry-flip metric and the one-sided negatives.
     pub tgt_vertex: Vec<u32>,
     /// Whether both views share the camera (`None` when the source does not say).
     pub same_camera: Option<bool>,
@@ -111,11 +115,13 @@ impl PairSource for TemplatePairs {
         let sampler =
             stablescore_data_gen::sampler2d::TrainingSampler::new(&self.model, self.config.clone());
         let s = sampler.sample(seed);
+        let src_vertex = pixel_vertices(&s.a, &self.model.faces, |v| v);
         let tgt_vertex = pixel_vertices(&s.b, &self.model.faces, |v| v);
         Ok(TrainPair {
             src: normal_image(&s.a),
             tgt: normal_image(&s.b),
             matches: s.matches.clone(),
+            src_vertex,
             tgt_vertex,
             same_camera: Some(s.same_camera),
         })
@@ -309,12 +315,15 @@ impl PairSource for CollectionPairs {
             self.train.clone()
         };
         let s = sampler.sample(seed);
+        let ma = &self.collection.meshes[s.mesh_a];
         let mb = &self.collection.meshes[s.mesh_b];
+        let src_vertex = pixel_vertices(&s.a, &ma.f, |v| ma.vertex_point[v as usize]);
         let tgt_vertex = pixel_vertices(&s.b, &mb.f, |v| mb.vertex_point[v as usize]);
         Ok(TrainPair {
             src: normal_image(&s.a),
             tgt: normal_image(&s.b),
             matches: s.matches,
+            src_vertex,
             tgt_vertex,
             same_camera: Some(s.same_camera),
         })
@@ -594,6 +603,7 @@ impl PairSource for SyntheticPairs {
             src,
             tgt,
             matches,
+            src_vertex: va,
             tgt_vertex: vb,
             same_camera: Some(true),
         })

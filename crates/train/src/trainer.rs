@@ -651,6 +651,7 @@ pub fn train_with<K: NetKind>(
             source.as_ref(),
             grid,
             cfg.train.points_per_pair,
+            cfg.train.unmatched_points,
             cfg.train.neg_threshold,
             mix_seed(cfg.train.seed ^ 0xABCD, step as u64),
         );
