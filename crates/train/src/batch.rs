@@ -5,6 +5,7 @@ use stablescore_infer::ImageKind;
 use stablescore_infer::model::input_tensor;
 
 use crate::data::{PairSource, PixelMatch, TrainPair};
+use crate::validate::cell_centre_pixel;
 use stablescore_infer::ViewImage;
 
 /// Host-side batch: everything but the images is small.
@@ -113,11 +114,10 @@ pub fn point_batch(
                 one_sided(&pair.tgt, &pair.tgt_vertex, 0xA5),
             ),
         ] {
-            for i in 0..unmatched {
-                let c = list.get(i).copied();
-                cells.push(c.map_or(0, |c| c.0));
-                vs.push(c.map(|c| c.1));
-            }
+            cells.extend(list.iter().map(|c| c.0));
+            cells.resize(total, 0);
+            vs.extend(list.iter().map(|c| Some(c.1)));
+            vs.resize(total, None);
         }
         b.valid.extend((0..total).map(|i| (i < real) as u8 as f32));
         for s in &sv {
@@ -135,18 +135,13 @@ pub fn point_batch(
 
 /// Every `grid x grid` cell whose centre pixel shows a template vertex, with that vertex.
 fn labelled_cells(view: &ViewImage, vertex: &[u32], grid: usize) -> Vec<(u32, u32)> {
-    let mut out = Vec::new();
-    for cy in 0..grid {
-        for cx in 0..grid {
-            let x = ((cx as f32 + 0.5) * view.width as f32 / grid as f32) as usize;
-            let y = ((cy as f32 + 0.5) * view.height as f32 / grid as f32) as usize;
-            let p = y.min(view.height - 1) * view.width + x.min(view.width - 1);
-            if let Some(&v) = vertex.get(p).filter(|&&v| v != u32::MAX) {
-                out.push(((cy * grid + cx) as u32, v));
-            }
-        }
-    }
-    out
+    (0..grid * grid)
+        .filter_map(|c| {
+            let p = cell_centre_pixel((view.width, view.height), c, grid);
+            let v = *vertex.get(p)?;
+            (v != u32::MAX).then_some((c as u32, v))
+        })
+        .collect()
 }
 
 /// Fisher-Yates shuffle with a small LCG (deterministic, no global RNG).

@@ -47,13 +47,11 @@ pub fn mask_height(v: &ViewImage) -> f32 {
 /// first foreground pixel of the cell.
 fn cell_vertex(pair: &TrainPair, c: usize, grid: usize) -> u32 {
     let (w, h) = (pair.tgt.width, pair.tgt.height);
-    let (cx, cy) = (c % grid, c / grid);
-    let (x0, x1) = (cx * w / grid, ((cx + 1) * w / grid).max(cx * w / grid + 1));
-    let (y0, y1) = (cy * h / grid, ((cy + 1) * h / grid).max(cy * h / grid + 1));
-    let centre = ((y0 + y1) / 2).min(h - 1) * w + ((x0 + x1) / 2).min(w - 1);
+    let centre = cell_centre_pixel((w, h), c, grid);
     if pair.tgt_vertex[centre] != u32::MAX {
         return pair.tgt_vertex[centre];
     }
+    let (x0, x1, y0, y1) = cell_pixels((w, h), c, grid);
     for y in y0..y1.min(h) {
         for x in x0..x1.min(w) {
             let v = pair.tgt_vertex[y * w + x];
@@ -63,6 +61,23 @@ fn cell_vertex(pair: &TrainPair, c: usize, grid: usize) -> u32 {
         }
     }
     u32::MAX
+}
+
+/// The pixel ranges `x0..x1`, `y0..y1` of grid cell `c` in an image of `image_px` pixels
+/// (at least one pixel each way).
+fn cell_pixels(image_px: (usize, usize), c: usize, grid: usize) -> (usize, usize, usize, usize) {
+    let (w, h) = image_px;
+    let (cx, cy) = (c % grid, c / grid);
+    let (x0, x1) = (cx * w / grid, ((cx + 1) * w / grid).max(cx * w / grid + 1));
+    let (y0, y1) = (cy * h / grid, ((cy + 1) * h / grid).max(cy * h / grid + 1));
+    (x0, x1, y0, y1)
+}
+
+/// Row-major index of the pixel at the centre of grid cell `c` ([`cell_pixels`]).
+pub(crate) fn cell_centre_pixel(image_px: (usize, usize), c: usize, grid: usize) -> usize {
+    let (w, h) = image_px;
+    let (x0, x1, y0, y1) = cell_pixels(image_px, c, grid);
+    ((y0 + y1) / 2).min(h - 1) * w + ((x0 + x1) / 2).min(w - 1)
 }
 
 /// Evaluates embeddings (`maps[2k]` source, `maps[2k + 1]` target of pair `k`, all on one
