@@ -92,9 +92,10 @@ pub struct PlanArgs {
     #[arg(long)]
     pub no_articulated_start: bool,
     /// Add pose-blind orientation proposals from geodesics (head, hands and feet matched by
-    /// their geodesic distances, a ZoomOut map, its rigid fit; about 4 s more per pair). Measured on real scans of one person lying
-    /// along X (SCAPE: 4 -> 2 wrong turns of 16) but wrong on posed template bodies, so off
-    /// by default (docs/benchmarks.md, "Intrinsic orientation proposals").
+    /// their geodesic distances, a ZoomOut map, its rigid fit; about 1.5 s per pair) on every
+    /// pair. The shipped plan adds them only where the up axis was detected (files lying
+    /// along another axis, as the SCAPE scans do): on standing posed template bodies they are
+    /// wrong or tens of degrees off (docs/benchmarks.md, "Intrinsic orientation proposals").
     #[arg(long)]
     pub intrinsic_orientation: bool,
     /// Views of the semantic flow, "azimuth:elevation,..." in degrees, or "default" / "paper".

@@ -356,6 +356,24 @@ fn nearest_rows_unchecked(database: MatRef<'_, f64>, queries: MatRef<'_, f64>) -
     out
 }
 
+/// The checks every ZoomOut entry point makes: a valid schedule, `k_max` eigenpairs on both
+/// sides, and a source-to-target map of the right length and range.
+fn check_inputs(
+    source: &LbSpectrum,
+    target: &LbSpectrum,
+    source_to_target: &[u32],
+    opts: &ZoomOutOptions,
+) -> Result<()> {
+    if opts.k0 == 0 || opts.step == 0 || opts.k0 > opts.k_max {
+        return invalid(format!(
+            "ZoomOut schedule k0 = {}, step = {}, k_max = {}: need 1 <= k0 <= k_max, step >= 1",
+            opts.k0, opts.step, opts.k_max
+        ));
+    }
+    check_k(opts.k_max, source, target)?;
+    check_map(source_to_target, source.n(), target.n(), "source_to_target")
+}
+
 /// The sizes `k0, k0 + step, ..., k_max` (always ending at `k_max`).
 fn schedule(opts: &ZoomOutOptions) -> Vec<usize> {
     let mut ks: Vec<usize> = (opts.k0..opts.k_max).step_by(opts.step).collect();
@@ -363,11 +381,14 @@ fn schedule(opts: &ZoomOutOptions) -> Vec<usize> {
     ks
 }
 
-/// One direction of ZoomOut on `a -> b`; returns the map and the `C` it came from.
+/// One direction of ZoomOut on `a -> b`; returns the map (of the vertices `rows` of `a`
+/// when given, in their order; the iterations still use every vertex or sample) and the
+/// `C` it came from.
 fn refine(
     a: &LbSpectrum,
     b: &LbSpectrum,
     mut map: Vec<u32>,
+    rows: Option<&[u32]>,
     opts: &ZoomOutOptions,
 ) -> Result<(Vec<u32>, Mat<f64>)> {
     let mut c = Mat::<f64>::zeros(0, 0);
@@ -382,8 +403,9 @@ fn refine(
                 let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, Some(&s));
                 map_s = nearest_rows_unchecked(d.as_ref(), q.as_ref());
             }
-            let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, None);
-            map = nearest_rows_unchecked(d.as_ref(), q.as_ref());
+            // The full map once, at `k_max`: only where it is asked for.
+            let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, rows);
+            return Ok((nearest_rows_unchecked(d.as_ref(), q.as_ref()), c));
         }
         _ => {
             for k in schedule(opts) {
@@ -392,6 +414,9 @@ fn refine(
                 map = nearest_rows_unchecked(d.as_ref(), q.as_ref());
             }
         }
+    }
+    if let Some(r) = rows {
+        map = r.iter().map(|&i| map[i as usize]).collect();
     }
     Ok((map, c))
 }
@@ -411,14 +436,7 @@ pub fn zoomout(
     target_to_source: Option<&[u32]>,
     opts: &ZoomOutOptions,
 ) -> Result<ZoomOutResult> {
-    if opts.k0 == 0 || opts.step == 0 || opts.k0 > opts.k_max {
-        return invalid(format!(
-            "ZoomOut schedule k0 = {}, step = {}, k_max = {}: need 1 <= k0 <= k_max, step >= 1",
-            opts.k0, opts.step, opts.k_max
-        ));
-    }
-    check_k(opts.k_max, source, target)?;
-    check_map(source_to_target, source.n(), target.n(), "source_to_target")?;
+    check_inputs(source, target, source_to_target, opts)?;
     let t2s = match target_to_source {
         Some(m) => {
             check_map(m, target.n(), source.n(), "target_to_source")?;
@@ -432,8 +450,8 @@ pub fn zoomout(
         }
     };
     let (fwd, back) = rayon::join(
-        || refine(source, target, source_to_target.to_vec(), opts),
-        || refine(target, source, t2s, opts),
+        || refine(source, target, source_to_target.to_vec(), None, opts),
+        || refine(target, source, t2s, None, opts),
     );
     let ((s2t, fmap_s2t), (t2s, fmap_t2s)) = (fwd?, back?);
     Ok(ZoomOutResult {
@@ -442,6 +460,36 @@ pub fn zoomout(
         fmap_s2t,
         fmap_t2s,
     })
+}
+
+/// ZoomOut in one direction only, from `source_to_target`: the refined target vertex of
+/// each source vertex in `rows` (every source vertex when `None`), equal to
+/// [`zoomout`]'s `source_to_target` at those vertices. With `n_samples` the iterations run
+/// on the samples and the final map is computed for `rows` alone: the cheap form for a
+/// caller that needs the map at a subset (the orientation proposals use 1500 of the
+/// vertices).
+///
+/// Errors as [`zoomout`] does, and on a row out of range.
+pub fn zoomout_forward(
+    source: &LbSpectrum,
+    target: &LbSpectrum,
+    source_to_target: &[u32],
+    rows: Option<&[u32]>,
+    opts: &ZoomOutOptions,
+) -> Result<Vec<u32>> {
+    check_inputs(source, target, source_to_target, opts)?;
+    if let Some((i, &j)) = rows
+        .unwrap_or(&[])
+        .iter()
+        .enumerate()
+        .find(|(_, j)| **j as usize >= source.n())
+    {
+        return invalid(format!(
+            "rows: entry {i} is vertex {j}, but the source has only {} vertices",
+            source.n()
+        ));
+    }
+    Ok(refine(source, target, source_to_target.to_vec(), rows, opts)?.0)
 }
 
 /// Closest point to `p` on the triangle `(a, b, c)` in `R^k`, as barycentrics, and the

@@ -34,12 +34,19 @@ use crate::geodesic_sketch::{
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IntrinsicConfig {
-    /// Propose at all (the orientation search then chooses among turns near a proposal).
-    /// Off in the shipped plan: on SCAPE it rights mesh055-mesh061 (51.72 -> 2.91) and the
-    /// dev mean goes 9.02 -> 6.83, but on hard template poses the proposals are wrong or tens
-    /// of degrees off, and it turned a pair that faced alike (9393 pair 2, 0.78 -> 66.06;
-    /// docs/benchmarks.md).
+    /// Propose on every pair (the orientation search then chooses among turns near a
+    /// proposal). Off in the shipped plan: on hard template poses the proposals are wrong or
+    /// tens of degrees off, and it turned a pair that faced alike (9393 pair 2, 0.78 ->
+    /// 66.06; docs/benchmarks.md).
     pub enabled: bool,
+    /// Propose when the frame stage detected an up axis other than the files' +Y and no
+    /// landmarks are given (on in the shipped plan): files that lie along another axis follow
+    /// no convention, so the way they face says nothing either, and the identity prior has
+    /// nothing to stand on. The SCAPE scans lie along X, turned by 3 to 177 degrees about it:
+    /// all 16 pairs 11.84 -> 6.93, wrong turns 4 -> 1; standing files (the template tiers)
+    /// never reach it. Landmarks settle the facing better (their turn overrides the search
+    /// beyond `landmarks.override_deg`, which a proposal tens of degrees off escapes).
+    pub when_up_detected: bool,
     pub extremities: usize,
     pub permutations: usize,
     pub landmarks: usize,
@@ -53,12 +60,18 @@ pub struct IntrinsicConfig {
     pub keep: usize,
     /// ... and chooses among candidates within this angle of one of them, degrees.
     pub radius_deg: f64,
+    /// The proposals are set aside when even the best map moves the geodesic distances by
+    /// more than this on average (`E` of [`crate::geodesic_sketch`], unit-area frame). Two
+    /// scans of one person give 0.043-0.080 for their best (the 16 SCAPE pairs); a human's
+    /// five extremities matched on a quadruped's six give maps that keep them far worse.
+    pub max_distortion: f64,
 }
 
 impl Default for IntrinsicConfig {
     fn default() -> Self {
         Self {
             enabled: false,
+            when_up_detected: true,
             extremities: 5,
             permutations: 6,
             landmarks: 24,
@@ -66,6 +79,7 @@ impl Default for IntrinsicConfig {
             zoomout_k: 40,
             keep: 4,
             radius_deg: 25.0,
+            max_distortion: 0.1,
         }
     }
 }
@@ -93,6 +107,11 @@ impl IntrinsicConfig {
             "intrinsic orientation: keep must be at least 1 and radius_deg 0..180, got {} and {}",
             self.keep,
             self.radius_deg
+        );
+        anyhow::ensure!(
+            self.max_distortion.is_finite() && self.max_distortion > 0.0,
+            "intrinsic orientation: max_distortion must be a positive number, got {}",
+            self.max_distortion
         );
         anyhow::ensure!(
             (10..=100_000).contains(&self.max_vertices),
@@ -279,11 +298,12 @@ pub fn intrinsic_proposals(
                     n_samples: Some(800),
                     ..Default::default()
                 };
-                if let Ok(z) = stablescore_mesh::zoomout::zoomout(sa, sb, &full, None, &opts) {
-                    pairs = keep_s
-                        .iter()
-                        .map(|&i| (i as u32, z.source_to_target[i]))
-                        .collect();
+                // One direction, at the kept vertices only (the proposals read no more).
+                let rows: Vec<u32> = keep_s.iter().map(|&i| i as u32).collect();
+                if let Ok(z) =
+                    stablescore_mesh::zoomout::zoomout_forward(sa, sb, &full, Some(&rows), &opts)
+                {
+                    pairs = rows.into_iter().zip(z).collect();
                 }
             }
             let p: Vec<DVec3> = pairs.iter().map(|x| src_v[x.0 as usize]).collect();

@@ -25,9 +25,11 @@
 //!    the best turned about its vertical axis by `refine_yaw_deg`, step by step.
 //!
 //! With intrinsic proposals on ([`crate::intrinsic_orientation`], pose-blind rigid fits
-//! of geodesic maps), the proposals join the candidates and get full scores, the choice
-//! is made among candidates within `radius_deg` of one, and the fast path and the
-//! identity prior apply only when the identity is near one.
+//! of geodesic maps; the plan turns them on for files whose up axis had to be detected),
+//! the proposals join the candidates, only candidates within `radius_deg` of one are
+//! scored, the best near each proposal gets a full score and the choice is made among
+//! them, and the fast path and the identity prior apply only when the identity is near
+//! one.
 //!
 //! 4. The identity prior (a turn must beat the identity by `turn_prior`) and the
 //!    **margin**: best score minus the best score of a candidate more than 30 degrees away
@@ -87,6 +89,10 @@ pub struct OrientationChoice {
     /// "+x" when the source's long axis lies along that axis, see [`long_axis_up`]).
     pub source_up: String,
     pub candidates: Vec<OrientationCandidate>,
+    /// The lowest map distortion of the intrinsic proposals, when they were made; above
+    /// `intrinsic.max_distortion` the search went without them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub proposals_best_distortion: Option<f64>,
 }
 
 impl OrientationChoice {
@@ -257,10 +263,15 @@ pub fn search_orientation(
     } else {
         None
     };
-    let all_proposals = match &sketches {
+    let mut all_proposals = match &sketches {
         Some((ss, st)) => intrinsic_proposals(src, tgt, ss, st, &search.intrinsic),
         None => Vec::new(),
     };
+    // Maps that keep no geodesic distances well say nothing of the turn.
+    let proposals_best_distortion = all_proposals.iter().map(|p| p.distortion).reduce(f64::min);
+    if proposals_best_distortion.is_some_and(|d| d > search.intrinsic.max_distortion) {
+        all_proposals.clear();
+    }
     let proposals: Vec<DMat3> = all_proposals
         .iter()
         .take(search.intrinsic.keep)
@@ -339,6 +350,7 @@ pub fn search_orientation(
                 long_axis_tilt_deg,
                 source_up: "+y".to_string(),
                 candidates: cands,
+                proposals_best_distortion,
             }
         };
     // The full rig's source renders and embeddings are made on first use: the fast path
@@ -447,7 +459,16 @@ pub fn search_orientation(
         }
     }
 
-    // 2. The candidates: about the long axis when it is clear, else the cube group.
+    // 2. The candidates: about the long axis when it is clear, else the cube group. With
+    // proposals, only those near one: the choice is made among them, so the others would
+    // be rendered and scored for nothing.
+    let add = |kind: &str, r: DMat3, cands: &mut Vec<OrientationCandidate>| {
+        if near_proposal(r) {
+            add(kind, r, cands)
+        } else {
+            None
+        }
+    };
     let path = if search.up_from_shape && clear {
         // Long axes within `up_tolerance_deg` of a coordinate axis are also tried snapped to
         // it: files from other tools are mostly turned by whole axes, and two bodies' long
@@ -556,25 +577,35 @@ pub fn search_orientation(
             .total_cmp(&cands[a].coarse_score.unwrap_or(0.0))
             .then(a.cmp(&b))
     });
-    // The best `keep` that are more than 30 degrees apart get full scores (among those near
-    // a proposal, and at least one per proposal).
+    // The best `keep` that are more than 30 degrees apart get full scores; with proposals,
+    // the best near each proposal instead (more than 30 degrees from those picked before).
     let mut picked: Vec<usize> = Vec::new();
-    for &i in &order {
-        if picked.len() >= search.keep.max(proposals.len()) {
-            break;
+    let apart = |picked: &[usize], r: DMat3| {
+        picked
+            .iter()
+            .all(|&j| angle_deg(from_rows(cands[j].rotation).transpose() * r) > 30.0)
+    };
+    if proposals.is_empty() {
+        for &i in &order {
+            if picked.len() >= search.keep {
+                break;
+            }
+            if apart(&picked, from_rows(cands[i].rotation)) {
+                picked.push(i);
+            }
         }
-        let r = from_rows(cands[i].rotation);
-        if near_proposal(r)
-            && picked
-                .iter()
-                .all(|&j| angle_deg(from_rows(cands[j].rotation).transpose() * r) > 30.0)
-        {
-            picked.push(i);
-        }
-    }
-    for (i, c) in cands.iter().enumerate() {
-        if c.kind == "intrinsic" && !picked.contains(&i) {
-            picked.push(i);
+    } else {
+        for p in &proposals {
+            let near = |i: usize| {
+                angle_deg(p.transpose() * from_rows(cands[i].rotation))
+                    <= search.intrinsic.radius_deg
+            };
+            if let Some(&i) = order.iter().find(|&&i| near(i)) {
+                let r = from_rows(cands[i].rotation);
+                if apart(&picked, r) {
+                    picked.push(i);
+                }
+            }
         }
     }
     let todo: Vec<usize> = picked

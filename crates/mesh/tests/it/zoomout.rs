@@ -10,6 +10,7 @@ use stablescore_mesh::sample::{self, SplitMix64};
 use stablescore_mesh::spectral::{LbOptions, LbSpectrum, lb_eigen};
 use stablescore_mesh::zoomout::{
     ZoomOutOptions, functional_map, nearest_rows, pointwise_map, surface_points, zoomout,
+    zoomout_forward,
 };
 
 type Tri = (Vec<DVec3>, Vec<[u32; 3]>);
@@ -106,6 +107,35 @@ fn opts() -> ZoomOutOptions {
         adjoint: false,
         n_samples: None,
     }
+}
+
+#[test]
+fn the_forward_form_gives_zoomout_s_map_at_the_rows_asked_for() {
+    // One direction at a subset of the vertices: the same targets as the two-way
+    // ZoomOut's forward map there, exact and sub-sampled; a row out of range is an error.
+    let (src, tgt, perm) = pair();
+    let (ss, st) = (spectrum(&src, 50), spectrum(&tgt, 50));
+    let init = noisy(&perm, &tgt.0, 0.3, 0.12, 11);
+    let rows: Vec<u32> = (0..perm.len() as u32).step_by(7).rev().collect();
+    for (adjoint, n_samples) in [(false, None), (true, None), (true, Some(300))] {
+        let o = ZoomOutOptions {
+            adjoint,
+            n_samples,
+            ..opts()
+        };
+        let both = zoomout(&ss, &st, &init, None, &o).unwrap();
+        let at = zoomout_forward(&ss, &st, &init, Some(&rows), &o).unwrap();
+        let want: Vec<u32> = rows
+            .iter()
+            .map(|&i| both.source_to_target[i as usize])
+            .collect();
+        assert_eq!(at, want, "adjoint {adjoint}, samples {n_samples:?}");
+        let all = zoomout_forward(&ss, &st, &init, None, &o).unwrap();
+        assert_eq!(all, both.source_to_target);
+    }
+    let bad = [0u32, perm.len() as u32];
+    let err = zoomout_forward(&ss, &st, &init, Some(&bad), &opts()).unwrap_err();
+    assert!(err.to_string().contains("rows: entry 1"), "{err}");
 }
 
 #[test]

@@ -74,6 +74,7 @@ pub fn choice_from_landmarks(r: DMat3, path: &str, t: &LandmarkTurn) -> Orientat
         long_axis_tilt_deg: [0.0; 2],
         source_up: "+y".to_string(),
         candidates: Vec::new(),
+        proposals_best_distortion: None,
     }
 }
 

@@ -297,13 +297,31 @@ impl Job<'_> {
             }
         }
         let model = self.model("the orientation search")?;
+        // Files that lay along another axis carry no facing: the pose-blind proposals join,
+        // unless landmarks settle the facing (their turn overrides the search beyond
+        // `override_deg`; near the proposals' errors of tens of degrees it could not).
+        let proposals_for_detected_up = !o.intrinsic.enabled
+            && o.intrinsic.when_up_detected
+            && state.up_detected
+            && lm.is_none();
+        let search = if proposals_for_detected_up {
+            report.note = Some(format!(
+                "intrinsic proposals on: the up axis {} was detected",
+                state.up.name()
+            ));
+            let mut s = o.clone();
+            s.intrinsic.enabled = true;
+            std::borrow::Cow::Owned(s)
+        } else {
+            std::borrow::Cow::Borrowed(o)
+        };
         let t = Instant::now();
         let mut choice = search_orientation(
             &sf.map_mesh(&state.source),
             &tf.map_mesh(&state.target),
             model,
             self.cfg,
-            o,
+            &search,
             self.infer_device,
         )?;
         report.metrics.insert(

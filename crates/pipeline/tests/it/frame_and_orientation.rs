@@ -126,6 +126,106 @@ fn a_source_lying_along_z_is_stood_up_once_and_its_results_turned_back() {
 }
 
 #[test]
+fn files_lying_along_another_axis_get_the_intrinsic_proposals() {
+    // SCAPE-like files: the body lies along +X, the target (another shape) turned by 150
+    // degrees about that axis. The frame stage detects +X, so the orientation stage adds the pose-blind
+    // proposals (the files' facing means nothing) and finds the turn; standing files of
+    // the same pair do not get them.
+    let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
+    let upright = model.mesh(&ShapeParams::default(), &Pose::rest());
+    let lay = UpAxis::PosX.to_y_up().transpose();
+    let turn = DMat3::from_rotation_x(150f64.to_radians());
+    let source = Mesh::new(
+        upright.v.iter().map(|p| lay * *p).collect(),
+        upright.f.clone(),
+    );
+    // Another body shape, so that the geodesics differ a little.
+    let heavy = ShapeParams {
+        weight: 0.9,
+        muscle: 0.8,
+        ..ShapeParams::default()
+    };
+    let other = model.mesh(&heavy, &Pose::rest());
+    let shift = DVec3::new(0.5, -0.2, 1.0);
+    let target = Mesh::new(
+        other.v.iter().map(|p| turn * (lay * *p) + shift).collect(),
+        other.f.clone(),
+    );
+    let net = load_default_model(&Device::flex()).expect("the shipped 2D model");
+    let plan = still(vec![
+        Stage::Frame(FrameConfig::default()),
+        Stage::Orient(OrientationSearch::auto()),
+    ]);
+    let out = run(&source, &target, Some(&net), &plan);
+    assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+x", true));
+    let orient = out.stages.iter().find(|s| s.stage == "orient").unwrap();
+    assert!(
+        orient
+            .note
+            .as_deref()
+            .is_some_and(|n| n.contains("intrinsic proposals on")),
+        "{:?}",
+        orient.note
+    );
+    let choice = out.orientation.as_ref().expect("searched");
+    // With proposals, only the turns about the long axis near one are tried (of 16).
+    let yaws = choice
+        .candidates
+        .iter()
+        .filter(|c| c.kind == "up-axis")
+        .count();
+    assert!((1..16).contains(&yaws), "{yaws} long-axis turns scored");
+    let yaws_near = yaws;
+    let best = choice
+        .proposals_best_distortion
+        .expect("the proposals' distortion");
+    assert!(
+        best > 0.0 && best < 0.1,
+        "two shapes of one template keep their geodesics: {best}"
+    );
+    // In the working (Y-up) frame the target is the source turned about +Y.
+    let u = UpAxis::PosX.to_y_up();
+    let truth = u * turn * u.transpose();
+    let err = angle_deg(choice.matrix().transpose() * truth);
+    assert!(err < 15.0, "kept a turn {err:.1} deg from the truth");
+
+    // Proposals whose maps keep the geodesics worse than `max_distortion` are set aside.
+    let mut strict = OrientationSearch::auto();
+    strict.intrinsic.max_distortion = best / 2.0;
+    let strict_plan = still(vec![
+        Stage::Frame(FrameConfig::default()),
+        Stage::Orient(strict),
+    ]);
+    let out = run(&source, &target, Some(&net), &strict_plan);
+    let choice = out.orientation.as_ref().expect("searched");
+    assert_eq!(choice.proposals_best_distortion, Some(best));
+    let yaws = choice
+        .candidates
+        .iter()
+        .filter(|c| c.kind == "up-axis")
+        .count();
+    // Without proposals the fast path runs again, or the yaws far from them are tried too.
+    assert!(
+        choice.path.starts_with("aligned") || yaws > yaws_near,
+        "{}: {yaws} long-axis turns scored without proposals, {yaws_near} with",
+        choice.path
+    );
+
+    // The same bodies standing (+Y in the files): no detected axis, no proposals.
+    let standing = Mesh::new(
+        upright.v.iter().map(|p| *p + shift).collect(),
+        upright.f.clone(),
+    );
+    let out = run(&upright, &standing, Some(&net), &plan);
+    assert_eq!((out.frame.up.as_str(), out.frame.detected), ("+y", false));
+    let orient = out.stages.iter().find(|s| s.stage == "orient").unwrap();
+    assert!(orient.note.is_none(), "{:?}", orient.note);
+    let choice = out.orientation.as_ref().expect("searched");
+    assert!(choice.candidates.iter().all(|c| c.kind != "intrinsic"));
+    assert!(choice.angle_deg < 15.0, "turned {} deg", choice.angle_deg);
+}
+
+#[test]
 fn orientation_search_finds_an_arbitrary_turn_with_a_margin() {
     use stablescore_pipeline::search_orientation;
     let model = TemplateModel::load().expect("template assets (fetched by data_gen)");
