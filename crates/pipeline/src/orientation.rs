@@ -99,6 +99,30 @@ impl OrientationChoice {
     pub fn matrix(&self) -> DMat3 {
         from_rows(self.rotation)
     }
+
+    /// The turns the search scored on the full rig more than `min_deg` from the choice and
+    /// from each other, best score first, at most `n`: `(rotation, full score)`. The
+    /// registration's retry tries them when the chosen turn's map fails its check.
+    pub fn other_turns(&self, n: usize, min_deg: f64) -> Vec<(DMat3, f64)> {
+        let mut scored: Vec<(DMat3, f64)> = self
+            .candidates
+            .iter()
+            .filter_map(|c| Some((from_rows(c.rotation), c.full_score?)))
+            .collect();
+        scored.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let mut kept: Vec<(DMat3, f64)> = Vec::new();
+        let chosen = self.matrix();
+        for (r, s) in scored {
+            if kept.len() >= n {
+                break;
+            }
+            let far = |q: DMat3| angle_deg(q.transpose() * r) > min_deg;
+            if far(chosen) && kept.iter().all(|k| far(k.0)) {
+                kept.push((r, s));
+            }
+        }
+        kept
+    }
 }
 
 pub(crate) fn rows(m: DMat3) -> [[f64; 3]; 3] {

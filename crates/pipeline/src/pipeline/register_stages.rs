@@ -6,7 +6,9 @@ use super::job::*;
 use super::state::State;
 use super::*;
 use crate::geodesic_filter::GeodesicFilterConfig;
+use crate::orientation::angle_deg;
 use crate::plan::*;
+use glam::DMat3;
 use stablescore_register::multires::ProxyDeformation;
 use stablescore_register::{RegisterConfig, RunControl};
 use std::time::Instant;
@@ -129,17 +131,30 @@ impl Job<'_> {
 
     /// The retry ([`RetryConfig`]): when the proxy's map distorts the geodesic distances
     /// well beyond the consistent matches, the proxy stage runs again from the same flows
-    /// with the stricter filter, and the less distorted result is kept.
+    /// with the stricter filter, and from the orientation search's other turns with their
+    /// own flows; the least distorted result is kept (with its turn).
     pub(super) fn retry(
         &self,
         rc: &RetryConfig,
         state: &mut State,
         report: &mut StageReport,
     ) -> anyhow::Result<()> {
-        let Some(p) = state.proxy.as_mut() else {
+        let Some(mut p) = state.proxy.take() else {
             report.note = Some("nothing to retry (no proxy stage ran)".to_string());
             return Ok(());
         };
+        let result = self.retry_proxy(rc, &mut p, state, report);
+        state.proxy = Some(p);
+        result
+    }
+
+    fn retry_proxy(
+        &self,
+        rc: &RetryConfig,
+        p: &mut ProxyRun,
+        state: &mut State,
+        report: &mut StageReport,
+    ) -> anyhow::Result<()> {
         let (Some(g), Some(reference)) = (&self.cfg.geodesic_filter, p.inlier_distortion) else {
             report.note = Some("no check without the geodesic filter".to_string());
             return Ok(());
@@ -185,10 +200,60 @@ impl Job<'_> {
         // 1: the retry filtered the proxy stage's flows again (no 2D model run).
         let reused = if second.guide.flows_cached { 1.0 } else { 0.0 };
         m.insert("proxy_retry_flows_reused".to_string(), reused);
+        let mut best = d1;
         if kept {
             iteration_metrics("proxy", &second, report);
             p.out = second;
             p.fine_filter = Some(strict);
+            best = d2;
+        }
+        // The orientation search's other turns, each from scratch (its own renders and
+        // flows, the plan's filter).
+        let others = match (&state.orientation, &self.landmarks) {
+            (Some(o), None) => o.other_turns(rc.other_turns, rc.other_turn_min_deg),
+            _ => Vec::new(),
+        };
+        let chosen = state
+            .orientation
+            .as_ref()
+            .map_or(DMat3::IDENTITY, |o| o.matrix());
+        for (k, (r, score)) in others.into_iter().enumerate() {
+            if self.control.stopped() {
+                break;
+            }
+            let t = Instant::now();
+            let turned = state.turned_target(r)?;
+            let mut job = self.with(&p.cfg, &p.control);
+            job.diagnostics = turned.diagnostics.clone();
+            let mut flows = None;
+            let out = job.stage(proxy, &turned.target, &p.control, None, Some(&mut flows))?;
+            let d =
+                registration_distortion(proxy, &out.result.vertices, &turned.target, rc.samples)?;
+            let turn_kept = d < rc.other_turn_ratio * best && !out.result.stopped_early;
+            let m = &mut report.metrics;
+            let name = |what: &str| format!("proxy_turn_retry_{k}_{what}");
+            m.insert(name("distortion"), d);
+            m.insert(name("deg"), angle_deg(chosen.transpose() * r));
+            m.insert(name("kept"), if turn_kept { 1.0 } else { 0.0 });
+            m.insert(name("s"), t.elapsed().as_secs_f64());
+            if turn_kept {
+                best = d;
+                iteration_metrics("proxy", &out, report);
+                p.out = out;
+                p.flows = flows;
+                p.inlier_distortion = p.out.guide.inlier_distortion;
+                p.fine_filter = self.cfg.geodesic_filter;
+                state.set_turned_target(turned);
+                if let Some(o) = &mut state.orientation {
+                    o.rotation = crate::orientation::rows(r);
+                    o.angle_deg = angle_deg(r);
+                    o.score = score;
+                    o.path = format!("{}, then turned again by the retry", o.path);
+                }
+                report.note = Some(format!(
+                    "the proxy map of another turn of the search distorts less ({d:.4} against {d1:.4}): kept with it"
+                ));
+            }
         }
         Ok(())
     }

@@ -7,6 +7,13 @@ use crate::plan::UpAxis;
 use glam::DMat3;
 use stablescore_register::frame::Similarity;
 
+/// A target turned by [`State::turned_target`].
+pub(super) struct TurnedTarget {
+    pub(super) target: Mesh,
+    pub(super) diagnostics: Diagnostics,
+    turn: (DMat3, Similarity),
+}
+
 pub(super) struct State {
     /// The source and target as the stages see them.
     pub(super) source: Mesh,
@@ -18,6 +25,8 @@ pub(super) struct State {
     /// The orientation stage's turn `r` of the source (the *target* was turned by `r^T`
     /// about its centre in `frame`, its unit frame before the turn).
     pub(super) turn: Option<(DMat3, Similarity)>,
+    /// The target and diagnostics before that turn (the retry may turn the target again).
+    unturned: Option<(Mesh, Diagnostics)>,
     pub(super) orientation: Option<OrientationChoice>,
     /// The proxy stage's result, for the retry and the fine stage.
     pub(super) proxy: Option<ProxyRun>,
@@ -36,6 +45,7 @@ impl State {
             up: UpAxis::PosY,
             up_detected: false,
             turn: None,
+            unturned: None,
             orientation: None,
             proxy: None,
             out: None,
@@ -60,16 +70,46 @@ impl State {
 
     /// Turns the target by `r^T` about its centre, so that the source turned by `r` would
     /// face like it: the camera rig keeps seeing the source (the user's reference, usually
-    /// facing the front view) as it is.
+    /// facing the front view) as it is. A second call replaces the first turn.
     pub(super) fn turn_target(&mut self, r: DMat3) -> anyhow::Result<()> {
-        let tf = Similarity::unit_frame(&self.target.v, &self.target.f);
+        let turned = self.turned_target(r)?;
+        self.set_turned_target(turned);
+        Ok(())
+    }
+
+    /// The target and diagnostics as [`State::turn_target`] would leave them, and the
+    /// turn's record, without changing the state.
+    pub(super) fn turned_target(&self, r: DMat3) -> anyhow::Result<TurnedTarget> {
+        let (target, diagnostics) = match &self.unturned {
+            Some((t, d)) => (t, d),
+            None => (&self.target, &self.diagnostics),
+        };
+        let tf = Similarity::unit_frame(&target.v, &target.f);
         let turn = |p: DVec3| tf.from_unit(r.transpose() * tf.to_unit(p));
-        for p in &mut self.target.v {
+        let mut target = target.clone();
+        for p in &mut target.v {
             *p = turn(*p);
         }
-        self.diagnostics = self.diagnostics.mapped(|p| p, turn)?;
-        self.turn = Some((r, tf));
-        Ok(())
+        Ok(TurnedTarget {
+            diagnostics: diagnostics.mapped(|p| p, turn)?,
+            target,
+            turn: (r, tf),
+        })
+    }
+
+    /// Takes a [`State::turned_target`] as the working target.
+    pub(super) fn set_turned_target(&mut self, t: TurnedTarget) {
+        if self.unturned.is_none() {
+            let old = (
+                std::mem::replace(&mut self.target, t.target),
+                std::mem::replace(&mut self.diagnostics, t.diagnostics),
+            );
+            self.unturned = Some(old);
+        } else {
+            self.target = t.target;
+            self.diagnostics = t.diagnostics;
+        }
+        self.turn = Some(t.turn);
     }
 
     /// A point of the working target's frame in the input target's frame (the turns undone).

@@ -271,6 +271,33 @@ mod tests {
     }
 
     #[test]
+    fn the_retry_settings_of_a_plan_file_are_checked() {
+        let text = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/plan.toml");
+        let text = std::fs::read_to_string(text).unwrap();
+        for (good, bad, field) in [
+            ("other_turns = 2", "other_turns = 9", "other_turns"),
+            (
+                "other_turn_min_deg = 60.0",
+                "other_turn_min_deg = 200.0",
+                "other_turn_min_deg",
+            ),
+            (
+                "other_turn_ratio = 0.8",
+                "other_turn_ratio = 0.0",
+                "other_turn_ratio",
+            ),
+            ("ratio = 1.3", "ratio = -1.0", "ratio"),
+        ] {
+            assert!(text.contains(good), "{good}");
+            let e = Plan::from_toml_str(&text.replace(good, bad), "my plan.toml")
+                .and_then(|p| p.check("my plan.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("my plan.toml") && e.contains(field), "{e}");
+        }
+    }
+
+    #[test]
     fn the_intrinsic_orientation_flag_turns_the_proposals_on_and_needs_the_stage() {
         let on = PlanEdits {
             intrinsic_orientation: true,

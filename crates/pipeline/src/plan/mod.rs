@@ -320,11 +320,13 @@ impl Plan {
             a.check(what)?;
         }
         for stage in &self.stages {
-            if let Stage::Orient(search) = stage {
-                search
+            match stage {
+                Stage::Orient(search) => search
                     .intrinsic
                     .check()
-                    .map_err(|e| anyhow::anyhow!("{what}: {e}"))?;
+                    .map_err(|e| anyhow::anyhow!("{what}: {e}"))?,
+                Stage::Retry(rc) => rc.check(what)?,
+                _ => {}
             }
         }
         Ok(())

@@ -34,6 +34,18 @@ pub enum Guidance {
 /// near-anchor check (`near_anchors`, `near_agreement`), and the stage whose map distorts
 /// less is kept (the full-resolution stage then uses its filter). Needs the coarse-to-fine
 /// schedule and the geodesic filter; costs one proxy stage on the pairs that trip it.
+///
+/// A map that fails the check may also come from a wrong turn of the orientation stage,
+/// which no filter repairs: the proxy stage then runs from up to `other_turns` other turns
+/// as well ([`crate::orientation::OrientationChoice::other_turns`]: the search's best
+/// full-rig scores more than `other_turn_min_deg` from its choice and from each other),
+/// each with its own flows, and a turn's map replaces the best so far only when it
+/// distorts less than `other_turn_ratio` times as much (0.8: forced on every SCAPE pair, a
+/// wrong turn's map distorted less than the right turn's on four of 16, at 0.89-0.97 of
+/// it, while the one failing map that trips the check distorts 1.56 times as much as its
+/// best other turn's). Not with
+/// landmarks (their turn is trusted). Geodesic distortion does not change with a turn, so
+/// the maps compare as they stand; costs a proxy stage per turn tried.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RetryConfig {
@@ -41,6 +53,29 @@ pub struct RetryConfig {
     pub samples: usize,
     pub near_anchors: usize,
     pub near_agreement: f64,
+    pub other_turns: usize,
+    pub other_turn_min_deg: f64,
+    pub other_turn_ratio: f64,
+}
+
+impl RetryConfig {
+    /// Rejects settings that cannot work; `what` names the plan.
+    pub fn check(&self, what: &str) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.ratio >= 0.0 && (1..=4096).contains(&self.samples),
+            "{what}: the retry needs a `ratio` of 0 or more (infinity: never) and 1 to 4096 `samples`"
+        );
+        anyhow::ensure!(
+            self.other_turns <= 8
+                && self.other_turn_min_deg.is_finite()
+                && (0.0..=180.0).contains(&self.other_turn_min_deg)
+                && self.other_turn_ratio.is_finite()
+                && self.other_turn_ratio > 0.0,
+            "{what}: the retry tries at most 8 `other_turns`, more than `other_turn_min_deg` \
+             (0 to 180 degrees) from the choice, kept below a positive `other_turn_ratio`"
+        );
+        Ok(())
+    }
 }
 
 impl Default for RetryConfig {
@@ -50,6 +85,9 @@ impl Default for RetryConfig {
             samples: 32,
             near_anchors: 12,
             near_agreement: 0.75,
+            other_turns: 2,
+            other_turn_min_deg: 60.0,
+            other_turn_ratio: 0.8,
         }
     }
 }

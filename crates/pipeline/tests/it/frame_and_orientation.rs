@@ -499,3 +499,58 @@ fn without_a_model_the_landmarks_turn_a_body_taken_front_to_back() {
     let worst = worst_offset(&out.result.vertices, &target.v);
     assert!(worst < 1e-3, "largest vertex offset {worst}");
 }
+
+#[test]
+fn other_turns_are_the_best_full_scores_far_from_the_choice_and_each_other() {
+    use stablescore_pipeline::orientation::{OrientationCandidate, OrientationChoice};
+    let yaw = |deg: f64| DMat3::from_rotation_y(deg.to_radians());
+    let rows = |m: DMat3| {
+        let t = m.transpose();
+        [
+            t.x_axis.to_array(),
+            t.y_axis.to_array(),
+            t.z_axis.to_array(),
+        ]
+    };
+    let cand = |deg: f64, full: Option<f64>| OrientationCandidate {
+        kind: "axis".to_string(),
+        rotation: rows(yaw(deg)),
+        angle_deg: deg.abs(),
+        coarse_score: Some(0.5),
+        full_score: full,
+        proposal_distortion: None,
+        proposal_orientation: None,
+    };
+    let choice = OrientationChoice {
+        kind: "axis".to_string(),
+        rotation: rows(yaw(0.0)),
+        angle_deg: 0.0,
+        score: 0.9,
+        margin: 0.1,
+        thin: false,
+        path: "up-axis search".to_string(),
+        elongation: [2.0, 2.0],
+        long_axis_tilt_deg: [0.0, 0.0],
+        source_up: "+y".to_string(),
+        candidates: vec![
+            cand(0.0, Some(0.9)),
+            cand(20.0, Some(0.8)),  // too near the choice
+            cand(170.0, Some(0.4)), // near the better 180
+            cand(180.0, Some(0.5)),
+            cand(-90.0, Some(0.3)),
+            cand(90.0, None),       // no full score
+            cand(100.0, Some(0.2)), // far from all three: a third
+        ],
+        proposals_best_distortion: None,
+    };
+    let others = choice.other_turns(2, 60.0);
+    let degs: Vec<f64> = others
+        .iter()
+        .map(|(r, _)| angle_deg(yaw(0.0).transpose() * *r).round())
+        .collect();
+    assert_eq!(degs, vec![180.0, 90.0], "{others:?}");
+    assert_eq!(others[0].1, 0.5);
+    assert_eq!(others[1].1, 0.3);
+    assert_eq!(choice.other_turns(8, 60.0).len(), 3);
+    assert!(choice.other_turns(0, 60.0).is_empty());
+}

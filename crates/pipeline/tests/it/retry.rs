@@ -3,11 +3,14 @@
 //! the attempt that distorts less is the one kept.
 
 use burn::prelude::Device;
+use glam::DMat3;
 use stablescore_data_gen::Pose;
 
 use crate::common::{run_for, template_pair};
 use stablescore_infer::model::load_default_model;
-use stablescore_pipeline::{Plan, RetryConfig, Stage, StageKind, registration_distortion};
+use stablescore_pipeline::{
+    OrientationSearch, Plan, RetryConfig, Stage, StageKind, registration_distortion,
+};
 
 #[test]
 fn the_retry_runs_above_its_ratio_and_keeps_the_less_distorted_attempt() {
@@ -41,4 +44,73 @@ fn the_retry_runs_above_its_ratio_and_keeps_the_less_distorted_attempt() {
     let t = run(f64::INFINITY);
     assert!(t.contains_key("proxy_check_distortion"));
     assert!(!t.contains_key("proxy_retry_distortion"));
+}
+
+/// A target facing away, and an orientation stage whose identity prior is too strong to
+/// turn it: the chosen identity's map fails the check, the half turn the search scored is
+/// tried, distorts less, and is kept with its turn, which the outputs undo.
+#[test]
+fn a_wrong_turn_is_replaced_by_the_searchs_other_turn_when_its_map_distorts_less() {
+    let (_, source, mut target) = template_pair(&Pose::rest(), &Pose::rest(), |s| s.muscle = 0.8);
+    let half = DMat3::from_rotation_y(std::f64::consts::PI);
+    for p in &mut target.v {
+        *p = half * *p;
+    }
+    let net = load_default_model(&Device::flex()).unwrap();
+    let run = |other_turns: usize| {
+        let mut cfg = Plan::shipped()
+            .with(Stage::Orient(OrientationSearch {
+                turn_prior: 10.0,
+                ..OrientationSearch::auto()
+            }))
+            .with(Stage::Retry(RetryConfig {
+                ratio: 0.0,
+                other_turns,
+                ..RetryConfig::default()
+            }));
+        cfg.register.multires.fine_iterations = 10;
+        run_for(&source, &target, Some(&net), &cfg, 80)
+    };
+    // The mean distance of the registered source to the true images (same template).
+    let error = |out: &stablescore_pipeline::PipelineOutput| {
+        let n = target.v.len() as f64;
+        let sum: f64 = out
+            .result
+            .vertices
+            .iter()
+            .zip(&target.v)
+            .map(|(a, b)| (*a - *b).length())
+            .sum();
+        sum / n
+    };
+    let stuck = run(0);
+    let o = stuck.orientation.as_ref().unwrap();
+    assert!(
+        o.angle_deg < 1.0,
+        "the prior keeps the identity: {}",
+        o.angle_deg
+    );
+    assert!(!stuck.timings.contains_key("proxy_turn_retry_0_distortion"));
+
+    let out = run(2);
+    let t = &out.timings;
+    let (d1, d) = (
+        t["proxy_check_distortion"],
+        t["proxy_turn_retry_0_distortion"],
+    );
+    assert!(
+        t["proxy_turn_retry_0_deg"] > 150.0,
+        "{}",
+        t["proxy_turn_retry_0_deg"]
+    );
+    assert_eq!(t["proxy_turn_retry_0_kept"], 1.0, "{d} against {d1}");
+    assert!(d < d1, "{d} against {d1}");
+    let o = out.orientation.as_ref().unwrap();
+    assert!(o.angle_deg > 150.0, "{}", o.angle_deg);
+    assert!(o.path.ends_with("turned again by the retry"), "{}", o.path);
+    let (e0, e1) = (error(&stuck), error(&out));
+    assert!(
+        e1 < 0.5 * e0,
+        "registered {e1} from the other turn against {e0}"
+    );
 }
