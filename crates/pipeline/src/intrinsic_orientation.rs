@@ -43,7 +43,8 @@ pub struct IntrinsicConfig {
     /// landmarks are given (on in the shipped plan): files that lie along another axis follow
     /// no convention, so the way they face says nothing either, and the identity prior has
     /// nothing to stand on. The SCAPE scans lie along X, turned by 3 to 177 degrees about it:
-    /// all 16 pairs 11.84 -> 6.93, wrong turns 4 -> 1; standing files (the template tiers)
+    /// all 16 pairs 11.84 -> 6.93, wrong turns 4 -> 1 (5.48 with the retry's other turns,
+    /// [`crate::RetryConfig`]); standing files (the template tiers)
     /// never reach it. Landmarks settle the facing better (their turn overrides the search
     /// beyond `landmarks.override_deg`, which a proposal tens of degrees off escapes).
     pub when_up_detected: bool,

@@ -1,6 +1,7 @@
 //! The retry of a broken-looking proxy stage ([`RetryConfig`]): the check records the proxy
 //! map's distortion against the filter's reference, a retry runs only above the ratio, and
-//! the attempt that distorts less is the one kept.
+//! the attempt that distorts less is the one kept, a registration from another turn of the
+//! orientation search included.
 
 use burn::prelude::Device;
 use glam::DMat3;
