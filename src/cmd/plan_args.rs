@@ -72,8 +72,9 @@ pub struct PlanArgs {
     pub no_geodesic_filter: bool,
     /// Never retry the proxy stage (by default, when its map distorts the body's geodesic
     /// distances well beyond what the consistent matches show, i.e. a limb in the wrong
-    /// place, it runs again from the same flows with a stricter match filter and the less
-    /// distorted result is kept).
+    /// place, it runs again from the same flows with a stricter match filter, and from the
+    /// orientation search's two best other turns with their own flows; the less distorted
+    /// result is kept, another turn's only when clearly less distorted, with that turn).
     #[arg(long)]
     pub no_retry: bool,
     /// Keep the registered mesh as the registration leaves it (by default each part of the
