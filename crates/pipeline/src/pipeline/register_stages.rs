@@ -248,7 +248,10 @@ impl Job<'_> {
                     o.rotation = crate::orientation::rows(r);
                     o.angle_deg = angle_deg(r);
                     o.score = score;
-                    o.path = format!("{}, then turned again by the retry", o.path);
+                    const AGAIN: &str = ", then turned again by the retry";
+                    if !o.path.ends_with(AGAIN) {
+                        o.path.push_str(AGAIN);
+                    }
                 }
                 report.note = Some(format!(
                     "the proxy map of another turn of the search distorts less ({d:.4} against {d1:.4}): kept with it"
