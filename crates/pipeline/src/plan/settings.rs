@@ -43,9 +43,9 @@ pub enum Guidance {
 /// distorts less than `other_turn_ratio` times as much (0.8: forced on every SCAPE pair, a
 /// wrong turn's map distorted less than the right turn's on four of 16, at 0.89-0.97 of
 /// it, while the one failing map that trips the check distorts 1.56 times as much as its
-/// best other turn's). Not with
-/// landmarks (their turn is trusted). Geodesic distortion does not change with a turn, so
-/// the maps compare as they stand; costs a proxy stage per turn tried.
+/// best other turn's). Not with landmarks (their turn is trusted). Geodesic distortion
+/// does not change with a turn, so the maps compare as they stand; costs a proxy stage per
+/// turn tried.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RetryConfig {
@@ -67,7 +67,6 @@ impl RetryConfig {
         );
         anyhow::ensure!(
             self.other_turns <= 8
-                && self.other_turn_min_deg.is_finite()
                 && (0.0..=180.0).contains(&self.other_turn_min_deg)
                 && self.other_turn_ratio.is_finite()
                 && self.other_turn_ratio > 0.0,
