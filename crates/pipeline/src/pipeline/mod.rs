@@ -263,32 +263,60 @@ pub fn registration_distortion(
     target: &Mesh,
     samples: usize,
 ) -> anyhow::Result<f64> {
+    Ok(distortions(source, registered, target, samples, false)?.0)
+}
+
+/// [`registration_distortion`] both ways: `(forward, backward)`, the backward map sending
+/// each target vertex to the source vertex whose registered position is nearest it,
+/// measured from `samples` samples of the target. A target part that no source part was
+/// registered onto takes its images from a neighbour's: the forward map may keep the
+/// distances while the backward one cannot.
+pub fn registration_distortions(
+    source: &Mesh,
+    registered: &[DVec3],
+    target: &Mesh,
+    samples: usize,
+) -> anyhow::Result<(f64, f64)> {
+    let (forward, backward) = distortions(source, registered, target, samples, true)?;
+    Ok((forward, backward.unwrap_or(f64::NAN)))
+}
+
+fn distortions(
+    source: &Mesh,
+    registered: &[DVec3],
+    target: &Mesh,
+    samples: usize,
+    both: bool,
+) -> anyhow::Result<(f64, Option<f64>)> {
     use stablescore_mesh::geodesic::{EdgeGraph, map_distortion};
     crate::patch_fit::ensure_one_per_vertex("registration_distortion", registered, source)?;
-    let knn = stablescore_mesh::knn::PointKnn::new(&target.v)?;
-    let map: Vec<u32> = knn
-        .nearest_many(registered)
-        .iter()
-        .map(|h| h.0 as u32)
-        .collect();
+    let nearest = |points: &[DVec3], queries: &[DVec3]| -> anyhow::Result<Vec<u32>> {
+        let knn = stablescore_mesh::knn::PointKnn::new(points)?;
+        Ok(knn
+            .nearest_many(queries)
+            .iter()
+            .map(|h| h.0 as u32)
+            .collect())
+    };
+    let forward = nearest(&target.v, registered)?;
+    let backward = both.then(|| nearest(registered, &target.v)).transpose()?;
     let (gs, gt) = rayon::join(
         || EdgeGraph::new(&source.v, &source.f),
         || EdgeGraph::new(&target.v, &target.f),
     );
     let (gs, gt) = (gs?, gt?);
-    let samples = gs.farthest_point_sampling(samples, 0);
     let scale = |m: &Mesh| {
         stablescore_mesh::ops::face_areas(&m.v, &m.f)
             .iter()
             .sum::<f64>()
             .sqrt()
     };
-    Ok(map_distortion(
-        &gs,
-        &gt,
-        &map,
-        &samples,
-        scale(source),
-        scale(target),
-    ))
+    let (ss, st) = (scale(source), scale(target));
+    let samples_s = gs.farthest_point_sampling(samples, 0);
+    let d_forward = map_distortion(&gs, &gt, &forward, &samples_s, ss, st);
+    let d_backward = backward.map(|map| {
+        let samples_t = gt.farthest_point_sampling(samples, 0);
+        map_distortion(&gt, &gs, &map, &samples_t, st, ss)
+    });
+    Ok((d_forward, d_backward))
 }

@@ -165,9 +165,11 @@ impl Job<'_> {
         }
         let proxy = &p.prep.proxy;
         let t = Instant::now();
-        let d1 = registration_distortion(proxy, &p.out.result.vertices, &state.target, rc.samples)?;
+        let (d1, d1b) =
+            registration_distortions(proxy, &p.out.result.vertices, &state.target, rc.samples)?;
         let m = &mut report.metrics;
         m.insert("proxy_check_distortion".to_string(), d1);
+        m.insert("proxy_check_backward".to_string(), d1b);
         m.insert("proxy_check_reference".to_string(), reference);
         m.insert("proxy_check_s".to_string(), t.elapsed().as_secs_f64());
         if d1 <= rc.ratio * reference {

@@ -9,8 +9,10 @@ use stablescore_data_gen::Pose;
 
 use crate::common::{run_for, template_pair};
 use stablescore_infer::model::load_default_model;
+use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
     OrientationSearch, Plan, RetryConfig, Stage, StageKind, registration_distortion,
+    registration_distortions,
 };
 
 #[test]
@@ -45,6 +47,48 @@ fn the_retry_runs_above_its_ratio_and_keeps_the_less_distorted_attempt() {
     let t = run(f64::INFINITY);
     assert!(t.contains_key("proxy_check_distortion"));
     assert!(!t.contains_key("proxy_retry_distortion"));
+}
+
+/// A source without one of the target's hands, registered onto the target as it stands:
+/// every source vertex lands on its own image, so the map source -> target keeps the
+/// geodesic distances, while the target's hand can only take its images from the wrist
+/// (one source part covering two target parts): the backward distortion sees it.
+#[test]
+fn a_part_registered_onto_nothing_is_seen_by_the_backward_distortion() {
+    let (_, _, target) = template_pair(&Pose::rest(), &Pose::rest(), |_| {});
+    let reach = target.v.iter().map(|p| p.x).fold(f64::MIN, f64::max);
+    let kept: Vec<bool> = target.v.iter().map(|p| p.x < 0.75 * reach).collect();
+    let mut index = vec![u32::MAX; target.v.len()];
+    let mut v = Vec::new();
+    for (i, p) in target.v.iter().enumerate() {
+        if kept[i] {
+            index[i] = v.len() as u32;
+            v.push(*p);
+        }
+    }
+    let f: Vec<[u32; 3]> = target
+        .f
+        .iter()
+        .filter(|t| t.iter().all(|&i| kept[i as usize]))
+        .map(|t| t.map(|i| index[i as usize]))
+        .collect();
+    let removed = target.v.len() - v.len();
+    assert!(
+        removed * 50 > target.v.len() && removed * 5 < target.v.len(),
+        "{removed} of {} vertices cut",
+        target.v.len()
+    );
+    let source = Mesh::new(v, f);
+    let (forward, backward) = registration_distortions(&source, &source.v, &target, 32).unwrap();
+    let alone = registration_distortion(&source, &source.v, &target, 32).unwrap();
+    assert_eq!(forward, alone);
+    // The cut changes the source's area, hence its unit frame's scale (about 0.013 here),
+    // and nothing else.
+    assert!(forward < 0.02, "{forward}");
+    assert!(backward > 2.0 * forward, "{backward} against {forward}");
+    // The full source registered onto itself: both ways undistorted.
+    let (f2, b2) = registration_distortions(&target, &target.v, &target, 32).unwrap();
+    assert!(f2.abs() < 1e-12 && b2.abs() < 1e-12, "{f2} {b2}");
 }
 
 /// A target facing away, and an orientation stage whose identity prior is too strong to
