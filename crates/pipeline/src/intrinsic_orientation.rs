@@ -66,6 +66,8 @@ pub struct IntrinsicConfig {
     /// scans of one person give 0.043-0.080 for their best (the 16 SCAPE pairs); a human's
     /// five extremities matched on a quadruped's six give maps that keep them far worse.
     pub max_distortion: f64,
+    /// Keep the rotation of the proposal nearest the best-scored turn, not that turn.
+    pub turn_from_proposal: bool,
 }
 
 impl Default for IntrinsicConfig {
@@ -81,6 +83,7 @@ impl Default for IntrinsicConfig {
             keep: 4,
             radius_deg: 25.0,
             max_distortion: 0.1,
+            turn_from_proposal: true,
         }
     }
 }
@@ -125,12 +128,16 @@ impl IntrinsicConfig {
 
 /// One proposal: the rotation taking the source to face like the target, and the
 /// distortion of the map it was fitted to.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct IntrinsicProposal {
     pub rotation: DMat3,
     pub distortion: f64,
     /// [`cell_map_orientation`] of the map: negative for a mirrored one.
     pub orientation: Option<f64>,
+    /// The map the rotation was fitted to: (source vertex, target vertex) pairs.
+    pub map: Vec<(u32, u32)>,
+    /// The target extremity each source extremity was assigned to.
+    pub assignment: Vec<usize>,
 }
 
 /// Every permutation of `0..k` (lexicographic).
@@ -267,6 +274,7 @@ pub fn intrinsic_proposals(
     let mut out: Vec<IntrinsicProposal> = ranked
         .par_iter()
         .filter_map(|(_, p)| {
+            let assignment = p;
             let permuted: Vec<Vec<f64>> = p.iter().map(|&i| ft[i].clone()).collect();
             let first = nearest_rows(&cs, &coordinates(&permuted, &sub_t));
             // The landmarks' images: the first map's target of the subset vertex nearest
@@ -310,7 +318,7 @@ pub fn intrinsic_proposals(
             let p: Vec<DVec3> = pairs.iter().map(|x| src_v[x.0 as usize]).collect();
             let q: Vec<DVec3> = pairs.iter().map(|x| tgt_v[x.1 as usize]).collect();
             let (rotation, _) = rigid_fit(&p, &q, &vec![1.0; p.len()]);
-            let image = cell_map(ss, st, pairs);
+            let image = cell_map(ss, st, pairs.clone());
             let distortion = image_distortion(ss, st, &image)?;
             let orientation =
                 cell_map_orientation((ss, src_v, &src_n), (st, tgt_v, &tgt_n), &image);
@@ -318,6 +326,8 @@ pub fn intrinsic_proposals(
                 rotation,
                 distortion,
                 orientation,
+                map: pairs,
+                assignment: assignment.clone(),
             })
         })
         .collect();
@@ -406,7 +416,7 @@ mod tests {
             &cfg,
         );
         assert!(!props.is_empty());
-        let best = props[0];
+        let best = &props[0];
         let err = crate::orientation::angle_deg(best.rotation.transpose() * turn);
         assert!(
             err < 5.0,

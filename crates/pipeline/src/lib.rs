@@ -53,8 +53,8 @@ pub use outputs::{Maps, correspondence_maps, write_outputs};
 pub use patch_fit::{PatchFit, PatchFitConfig, PatchFitReport, fit_patches};
 pub use pipeline::{
     Diagnostics, FrameReport, PipelineOutput, RunContext, SourcePreparation, StageReport,
-    has_appearance, registration_distortion, registration_distortions, render_rgb_views,
-    render_views, run_pipeline,
+    has_appearance, registration_distortion, registration_distortions, registration_turn,
+    render_rgb_views, render_views, run_pipeline,
 };
 pub use plan::{
     FrameConfig, Guidance, Plan, RegisterStage, Resolution, RetryConfig, Stage, StageKind, UpAxis,

@@ -48,7 +48,7 @@ pub use crate::plan::OrientationSearch;
 use crate::plan::{Plan, UpAxis};
 
 /// Samples of each mesh's [`GeodesicSketch`].
-const SKETCH_SAMPLES: usize = 128;
+pub const SKETCH_SAMPLES: usize = 128;
 
 /// One scored candidate.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -668,6 +668,35 @@ pub fn search_orientation(
         };
         if bs - id < search.turn_prior {
             best = 0;
+        }
+    }
+    // The proposal's own turn: the best-scored turn near proposals chose them, but the 2D
+    // scores are nearly flat over tens of degrees of yaw, and the rigid fit of a right
+    // intrinsic map is the nearer one (diagnostic in docs/benchmarks.md).
+    if search.intrinsic.turn_from_proposal {
+        let r = from_rows(cands[best].rotation);
+        // The first in rank order (least distorted) of those near it whose map keeps the
+        // surface's orientation: a mirrored map's fit is no better than the 2D scores.
+        let near = all_proposals
+            .iter()
+            .take(search.intrinsic.keep)
+            .filter(|p| p.orientation.is_none_or(|o| o >= 0.0))
+            .map(|p| (angle_deg(p.rotation.transpose() * r), p.rotation))
+            .find(|(d, _)| *d <= search.intrinsic.radius_deg);
+        if let Some((d, p)) = near
+            && d > 0.0
+        {
+            let score = cands[best].full_score;
+            cands.push(OrientationCandidate {
+                kind: "intrinsic".to_string(),
+                rotation: rows(p),
+                angle_deg: angle_deg(p),
+                coarse_score: None,
+                full_score: score,
+                proposal_distortion: None,
+                proposal_orientation: None,
+            });
+            best = cands.len() - 1;
         }
     }
     let br = from_rows(cands[best].rotation);

@@ -11,6 +11,7 @@
 //! | `error-parts` | `PAIRS_DIR BATCH_DIR` | where on the body the error sits (template-connectivity sources) |
 //! | `patch-fit` | `PAIRS_DIR BATCH_DIR [KEY=VALUE ...]` | the patch fit on finished registrations (e.g. of `--no-patch-fit`), for its settings |
 //! | `trilaterate` | `PAIR_DIR [ANCHORS] [NEAR]` | how well geodesic trilateration places vertices from true anchors |
+//! | `proposals` | `SOURCE TARGET gt.txt\|A.vts,B.vts` | the intrinsic orientation proposals: each turn against the truth's, and its map's error |
 //! | `spectral` | `SOURCE TARGET REG_DIR gt.txt\|A.vts,B.vts` | the spectral refinement of a finished registration, per basis and size |
 //!
 //! `PAIR_DIR` / `PAIRS_DIR` come from `gen-pairs`; `REG_DIR` / `BATCH_DIR` from `register`,
@@ -20,6 +21,7 @@ mod error_parts;
 mod flow_accuracy;
 mod pair;
 mod patch_fit;
+mod proposals;
 mod spectral;
 mod trilaterate;
 
@@ -34,8 +36,9 @@ fn main() -> anyhow::Result<()> {
         "patch-fit" => patch_fit::run(rest),
         "trilaterate" => trilaterate::run(rest),
         "spectral" => spectral::run(rest),
+        "proposals" => proposals::run(rest),
         other => anyhow::bail!(
-            "unknown command {other:?}: flow-accuracy, error-parts, patch-fit, trilaterate or spectral"
+            "unknown command {other:?}: flow-accuracy, error-parts, patch-fit, trilaterate, spectral or proposals"
         ),
     }
 }

@@ -67,6 +67,20 @@ pub fn run(a: &[String]) -> anyhow::Result<()> {
         e.median,
         distortion(&base)
     );
+    let snapped: Vec<stablescore_mesh::geodesic::SurfacePoint> = base
+        .iter()
+        .map(|(f, w)| {
+            let k = (0..3).max_by(|&a, &b| w[a].total_cmp(&w[b])).unwrap_or(0);
+            let mut b = [0.0; 3];
+            b[k] = 1.0;
+            (*f, b)
+        })
+        .collect();
+    let es = pair.score_map(&snapped)?;
+    println!(
+        "registration snapped to vertices: mean {:.3} median {:.3}",
+        es.mean, es.median
+    );
     if a.get(4).is_some_and(|x| x == "--distortion-only") {
         return Ok(());
     }

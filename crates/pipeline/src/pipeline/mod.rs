@@ -254,6 +254,28 @@ pub fn run_pipeline(
     Ok(out)
 }
 
+/// The turn a registration made: the rigid fit of the source's vertices onto their
+/// registered positions (area-weighted, the target's frame), and its angle in degrees (the
+/// retry stage reports it as `proxy_check_turn_deg`). The orientation stage turned the
+/// target to face like the source, so this is what the registration found left to turn:
+/// 2.5-14 degrees on the SCAPE pairs that register, 20-66 on standing template pairs that
+/// register well (it turns bodies between poses), 24-29 on two SCAPE failures. It says
+/// neither which way the right turn lies nor whether the map is right: a report.
+pub fn registration_turn(source: &Mesh, registered: &[DVec3]) -> (glam::DMat3, f64) {
+    let mut w = vec![0.0; source.v.len()];
+    for (t, a) in source
+        .f
+        .iter()
+        .zip(stablescore_mesh::ops::face_areas(&source.v, &source.f))
+    {
+        for &i in t {
+            w[i as usize] += a / 3.0;
+        }
+    }
+    let (r, _) = crate::articulated_start::rigid_fit(&source.v, registered, &w);
+    (r, crate::orientation::angle_deg(r))
+}
+
 /// Metric distortion (unit frames) of the map `source -> target` that sends each source
 /// vertex to the target vertex nearest its registered position `registered` (the target's
 /// frame), measured from `samples` geodesic farthest-point samples of the source.

@@ -172,6 +172,10 @@ impl Job<'_> {
         m.insert("proxy_check_backward".to_string(), d1b);
         m.insert("proxy_check_reference".to_string(), reference);
         m.insert("proxy_check_s".to_string(), t.elapsed().as_secs_f64());
+        m.insert(
+            "proxy_check_turn_deg".to_string(),
+            registration_turn(proxy, &p.out.result.vertices).1,
+        );
         if d1 <= rc.ratio * reference {
             return Ok(());
         }

@@ -12,7 +12,7 @@ use stablescore_infer::model::load_default_model;
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::{
     OrientationSearch, Plan, RetryConfig, Stage, StageKind, registration_distortion,
-    registration_distortions,
+    registration_distortions, registration_turn,
 };
 
 #[test]
@@ -158,4 +158,24 @@ fn a_wrong_turn_is_replaced_by_the_searchs_other_turn_when_its_map_distorts_less
         e1 < 0.5 * e0,
         "registered {e1} from the other turn against {e0}"
     );
+}
+
+/// The registration's own turn is the rigid fit of the source onto its registered
+/// positions: a body turned and moved as a whole gives that turn, the body in place none.
+#[test]
+fn a_registrations_own_turn_is_the_rigid_fit_of_its_map() {
+    let (_, source, _) = template_pair(&Pose::rest(), &Pose::rest(), |_| {});
+    let axis = glam::DVec3::new(1.0, 2.0, 3.0).normalize();
+    let r = DMat3::from_axis_angle(axis, 30f64.to_radians());
+    let moved: Vec<glam::DVec3> = source
+        .v
+        .iter()
+        .map(|p| r * *p + glam::DVec3::new(0.3, -0.2, 0.1))
+        .collect();
+    let (fit, deg) = registration_turn(&source, &moved);
+    assert!((deg - 30.0).abs() < 1e-6, "{deg}");
+    let diff = (fit - r).to_cols_array();
+    assert!(diff.iter().all(|x| x.abs() < 1e-9), "{fit:?} against {r:?}");
+    let (_, none) = registration_turn(&source, &source.v);
+    assert!(none.abs() < 1e-6, "{none}");
 }
