@@ -1,6 +1,7 @@
 //! The intrinsic orientation proposals of a pair against its ground truth:
 //! `diagnose proposals SOURCE TARGET gt.txt|A.vts,B.vts [KEY=VALUE ...]` (fields of
-//! `[stages.intrinsic]`). Per proposal, in the orientation
+//! `[stages.intrinsic]`; `DUMP=DIR` in the environment writes each proposal's map to
+//! `DIR/proposal_K.txt`). Per proposal, in the orientation
 //! stage's rank order: its turn's angle from the truth's rigid fit, its map's distortion and
 //! orientation, and the map's error (Euclidean distance on the target from the true image, /
 //! sqrt(target area) x100, over the mapped source vertices that have a truth).
@@ -71,7 +72,13 @@ pub fn run(a: &[String]) -> anyhow::Result<()> {
     cfg.keep = 6;
     let props = intrinsic_proposals(&src, &tgt, &ss, &st, &cfg);
     println!("{}: {} proposals", pair.name, props.len());
+    // DUMP=DIR (environment): each proposal's map as `DIR/proposal_K.txt`, "source target" lines.
+    let dump = std::env::var_os("DUMP").map(std::path::PathBuf::from);
     for (k, p) in props.iter().enumerate() {
+        if let Some(dir) = &dump {
+            let text: String = p.map.iter().map(|(i, j)| format!("{i} {j}\n")).collect();
+            std::fs::write(dir.join(format!("proposal_{k}.txt")), text)?;
+        }
         let errs: Vec<f64> = p
             .map
             .iter()
