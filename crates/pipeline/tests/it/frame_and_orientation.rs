@@ -188,6 +188,26 @@ fn files_lying_along_another_axis_get_the_intrinsic_proposals() {
     let truth = u * turn * u.transpose();
     let err = angle_deg(choice.matrix().transpose() * truth);
     assert!(err < 15.0, "kept a turn {err:.1} deg from the truth");
+    // The turn kept is a proposal's own rigid fit (`turn_from_proposal`), not the
+    // best-scored yaw near it: two rest poses give a near-exact fit.
+    assert_eq!(choice.kind, "intrinsic");
+    let mut scored = OrientationSearch::auto();
+    scored.intrinsic.turn_from_proposal = false;
+    let out = run(
+        &source,
+        &target,
+        Some(&net),
+        &still(vec![
+            Stage::Frame(FrameConfig::default()),
+            Stage::Orient(scored),
+        ]),
+    );
+    let by_score = out.orientation.as_ref().expect("searched");
+    let err_scored = angle_deg(by_score.matrix().transpose() * truth);
+    assert!(
+        err <= err_scored + 0.5 && err < 5.0,
+        "the proposal's turn {err:.1} deg from the truth, the best-scored turn {err_scored:.1}"
+    );
 
     // Proposals whose maps keep the geodesics worse than `max_distortion` are set aside.
     let mut strict = OrientationSearch::auto();
