@@ -258,9 +258,10 @@ pub fn run_pipeline(
 /// registered positions (area-weighted, the target's frame), and its angle in degrees (the
 /// retry stage reports it as `proxy_check_turn_deg`). The orientation stage turned the
 /// target to face like the source, so this is what the registration found left to turn:
-/// 2.5-14 degrees on the SCAPE pairs that register, 20-66 on standing template pairs that
-/// register well (it turns bodies between poses), 24-29 on two SCAPE failures. It says
-/// neither which way the right turn lies nor whether the map is right: a report.
+/// 2.5-14 degrees on the SCAPE pairs that register, 24-29 on two SCAPE failures, and 5-67 on
+/// the 48 template-tier pairs, which register well (28 of them above 20: between poses the
+/// registration turns the body itself). It says neither which way the right turn lies nor
+/// whether the map is right: a report.
 pub fn registration_turn(source: &Mesh, registered: &[DVec3]) -> (glam::DMat3, f64) {
     let mut w = vec![0.0; source.v.len()];
     for (t, a) in source
