@@ -66,7 +66,11 @@ pub struct IntrinsicConfig {
     /// scans of one person give 0.043-0.080 for their best (the 16 SCAPE pairs); a human's
     /// five extremities matched on a quadruped's six give maps that keep them far worse.
     pub max_distortion: f64,
-    /// Keep the rotation of the proposal nearest the best-scored turn, not that turn.
+    /// Keep a proposal's own rotation instead of the best-scored turn near it: the first in
+    /// rank order within `radius_deg` of that turn whose map keeps the surface's
+    /// orientation (the turn itself when none is). The 2D scores are nearly flat over tens
+    /// of degrees of yaw: on the SCAPE pairs the best-scored turns were 14-22 degrees off the
+    /// truth's where the best proposal was 2-8 (all 16 pairs 5.48 -> 5.02).
     pub turn_from_proposal: bool,
 }
 

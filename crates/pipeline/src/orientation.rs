@@ -686,6 +686,7 @@ pub fn search_orientation(
         if let Some((d, p)) = near
             && d > 0.0
         {
+            // It carries the full score of the turn that chose it.
             let score = cands[best].full_score;
             cands.push(OrientationCandidate {
                 kind: "intrinsic".to_string(),
