@@ -1,8 +1,8 @@
 //! The intrinsic orientation proposals of a pair against its ground truth:
 //! `diagnose proposals SOURCE TARGET gt.txt|A.vts,B.vts [KEY=VALUE ...]` (fields of
 //! `[stages.intrinsic]`; `DUMP=DIR` in the environment writes each proposal's map to
-//! `DIR/proposal_K.txt`). Per proposal, in the orientation
-//! stage's rank order: its turn's angle from the truth's rigid fit, its map's distortion and
+//! `DIR/proposal_K.txt`). Per proposal (all six assignments: `keep` is set to 6), in the
+//! orientation stage's rank order: its turn's angle from the truth's rigid fit, its map's distortion and
 //! orientation, and the map's error (Euclidean distance on the target from the true image, /
 //! sqrt(target area) x100, over the mapped source vertices that have a truth).
 
@@ -12,7 +12,7 @@ use glam::{DMat3, DVec3};
 use stablescore_mesh::Mesh;
 use stablescore_pipeline::geodesic_sketch::GeodesicSketch;
 use stablescore_pipeline::intrinsic_orientation::{IntrinsicConfig, intrinsic_proposals};
-use stablescore_pipeline::orientation::SKETCH_SAMPLES;
+use stablescore_pipeline::orientation::{SKETCH_SAMPLES, angle_deg};
 
 use crate::pair::TruthPair;
 
@@ -35,13 +35,6 @@ fn kabsch(p: &[DVec3], q: &[DVec3]) -> DMat3 {
         h + DMat3::from_cols(b * a.x, b * a.y, b * a.z)
     });
     stablescore_mesh::linalg::closest_rotation(h)
-}
-
-fn angle_deg(r: DMat3) -> f64 {
-    ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) / 2.0)
-        .clamp(-1.0, 1.0)
-        .acos()
-        .to_degrees()
 }
 
 pub fn run(a: &[String]) -> anyhow::Result<()> {

@@ -263,16 +263,7 @@ pub fn run_pipeline(
 /// registration turns the body itself). It says neither which way the right turn lies nor
 /// whether the map is right: a report.
 pub fn registration_turn(source: &Mesh, registered: &[DVec3]) -> (glam::DMat3, f64) {
-    let mut w = vec![0.0; source.v.len()];
-    for (t, a) in source
-        .f
-        .iter()
-        .zip(stablescore_mesh::ops::face_areas(&source.v, &source.f))
-    {
-        for &i in t {
-            w[i as usize] += a / 3.0;
-        }
-    }
+    let w = stablescore_mesh::ops::mass_matrix(&source.v, &source.f);
     let (r, _) = crate::articulated_start::rigid_fit(&source.v, registered, &w);
     (r, crate::orientation::angle_deg(r))
 }
