@@ -233,6 +233,43 @@ pub fn vertex_adjacency(n: usize, f: &[[u32; 3]]) -> Vec<Vec<u32>> {
     adj
 }
 
+/// Signed mean curvature per vertex, `H_i = (L V)_i · n_i / (2 M_ii)` with `L` the
+/// [`cotan_laplacian`] (positive convention: `L V = -Δ V = 2 H n M`), `M` the
+/// [`mass_matrix`] and `n` unit normals given by the caller: positive where the surface
+/// bends away from `n` (a sphere of radius `r` with outward normals: `1/r`). Zero at
+/// vertices of no area.
+pub fn mean_curvature(v: &[DVec3], f: &[[u32; 3]], n: &[DVec3]) -> Vec<f64> {
+    let l = cotan_laplacian(v, f);
+    let m = mass_matrix(v, f);
+    let lv: Vec<Vec<f64>> = (0..3)
+        .map(|c| spmv(&l, &v.iter().map(|p| p[c]).collect::<Vec<_>>()))
+        .collect();
+    (0..v.len())
+        .map(|i| {
+            if m[i] <= 0.0 {
+                return 0.0;
+            }
+            DVec3::new(lv[0][i], lv[1][i], lv[2][i]).dot(n[i]) / (2.0 * m[i])
+        })
+        .collect()
+}
+
+/// `iterations` rounds of one-ring averaging, `u_i <- (u_i + sum_{j ~ i} u_j) / (1 + deg i)`
+/// (`adj` from [`vertex_adjacency`]): a diffusion whose spread grows as the square root
+/// of the rounds, about `sqrt(iterations)` edge lengths.
+pub fn ring_average(values: &[f64], adj: &[Vec<u32>], iterations: usize) -> Vec<f64> {
+    let mut u = values.to_vec();
+    for _ in 0..iterations {
+        u = (0..u.len())
+            .map(|i| {
+                let s: f64 = adj[i].iter().map(|&j| u[j as usize]).sum();
+                (u[i] + s) / (1 + adj[i].len()) as f64
+            })
+            .collect();
+    }
+    u
+}
+
 /// Sparse matrix-vector product `y = A x` for the crate's sparse type.
 pub fn spmv(a: &SparseMatrix, x: &[f64]) -> Vec<f64> {
     assert_eq!(a.ncols(), x.len(), "spmv: dimension mismatch");

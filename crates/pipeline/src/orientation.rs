@@ -42,7 +42,7 @@ use stablescore_mesh::Mesh;
 use stablescore_mesh::linalg::{rotation_between, sym_eigen3};
 
 use crate::geodesic_sketch::GeodesicSketch;
-use crate::intrinsic_orientation::intrinsic_proposals;
+use crate::intrinsic_orientation::{intrinsic_proposals, settle_ranking};
 use crate::orientation_scorer::Scorer;
 pub use crate::plan::OrientationSearch;
 use crate::plan::{Plan, UpAxis};
@@ -89,10 +89,15 @@ pub struct OrientationChoice {
     /// "+x" when the source's long axis lies along that axis, see [`long_axis_up`]).
     pub source_up: String,
     pub candidates: Vec<OrientationCandidate>,
-    /// The lowest map distortion of the intrinsic proposals, when they were made; above
-    /// `intrinsic.max_distortion` the search went without them.
+    /// The lowest map distortion of the intrinsic proposals (every ZoomOut start), when
+    /// they were made; when the best-ranked is not sure and the first start's best is above
+    /// `intrinsic.max_distortion`, the search went without them.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub proposals_best_distortion: Option<f64>,
+    /// Whether the first proposal was sure by curvature ([`settle_ranking`]), when there
+    /// were proposals.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub proposal_sure: Option<bool>,
 }
 
 impl OrientationChoice {
@@ -293,14 +298,11 @@ pub fn search_orientation(
     };
     // Maps that keep no geodesic distances well say nothing of the turn.
     let proposals_best_distortion = all_proposals.iter().map(|p| p.distortion).reduce(f64::min);
-    if proposals_best_distortion.is_some_and(|d| d > search.intrinsic.max_distortion) {
-        all_proposals.clear();
-    }
-    let proposals: Vec<DMat3> = all_proposals
-        .iter()
-        .take(search.intrinsic.keep)
-        .map(|p| p.rotation)
-        .collect();
+    // Unsure proposals fall back to the distortion ranking, and are set aside when even
+    // the best of those keeps no geodesic distances well.
+    let sure = settle_ranking(&mut all_proposals, &search.intrinsic);
+    let proposal_sure = (!all_proposals.is_empty()).then_some(sure);
+    let proposals: Vec<DMat3> = all_proposals.iter().map(|p| p.rotation).collect();
     // Whether `r` is near an intrinsic proposal (any turn is, without proposals).
     let near_proposal = |r: DMat3| {
         proposals.is_empty()
@@ -375,6 +377,7 @@ pub fn search_orientation(
                 source_up: "+y".to_string(),
                 candidates: cands,
                 proposals_best_distortion,
+                proposal_sure,
             }
         };
     // The full rig's source renders and embeddings are made on first use: the fast path
@@ -537,7 +540,7 @@ pub fn search_orientation(
             add("principal", r, &mut cands);
         }
     }
-    for p in all_proposals.iter().take(search.intrinsic.keep) {
+    for p in &all_proposals {
         if let Some(i) = add("intrinsic", p.rotation, &mut cands) {
             cands[i].proposal_distortion = Some(p.distortion);
             cands[i].proposal_orientation = p.orientation;
@@ -619,14 +622,26 @@ pub fn search_orientation(
             }
         }
     } else {
-        for p in &proposals {
+        // The search's own proposals first, a sure one last: its picks are those of the
+        // search without it, and the sure one's best gets a full score however near a
+        // pick it is (it is judged apart from them).
+        let order_p: Vec<(&DMat3, bool)> = if sure {
+            proposals[1..]
+                .iter()
+                .map(|p| (p, false))
+                .chain(std::iter::once((&proposals[0], true)))
+                .collect()
+        } else {
+            proposals.iter().map(|p| (p, false)).collect()
+        };
+        for (p, is_sure) in order_p {
             let near = |i: usize| {
                 angle_deg(p.transpose() * from_rows(cands[i].rotation))
                     <= search.intrinsic.radius_deg
             };
             if let Some(&i) = order.iter().find(|&&i| near(i)) {
                 let r = from_rows(cands[i].rotation);
-                if apart(&picked, r) {
+                if (is_sure && !picked.contains(&i)) || apart(&picked, r) {
                     picked.push(i);
                 }
             }
@@ -653,6 +668,33 @@ pub fn search_orientation(
         })
         .expect("scored");
     let mut best = best;
+    // A sure proposal (by curvature) holds unless the 2D scores near the others (the
+    // search as it was without it) are high enough to be trusted: they cannot tell a bent
+    // scan's turns apart, but they do know a template body's front from its back, whose
+    // bends say less.
+    if sure {
+        let near_of = |ps: &[DMat3], i: usize| {
+            ps.iter().any(|p| {
+                angle_deg(p.transpose() * from_rows(cands[i].rotation))
+                    <= search.intrinsic.radius_deg
+            })
+        };
+        let best_near = |ps: &[DMat3]| {
+            (0..cands.len())
+                .filter(|&i| cands[i].full_score.is_some() && near_of(ps, i))
+                .fold(None::<usize>, |acc, i| match acc {
+                    Some(a) if cands[a].full_score >= cands[i].full_score => Some(a),
+                    _ => Some(i),
+                })
+        };
+        let others = best_near(&proposals[1..]);
+        best = match (others, best_near(&proposals[..1])) {
+            (Some(o), _) if cands[o].full_score.unwrap_or(0.0) >= search.intrinsic.trust_score => o,
+            (_, Some(h)) => h,
+            (Some(o), None) => o,
+            (None, None) => best,
+        };
+    }
     let bs = cands[best].full_score.unwrap_or(0.0);
     // The identity prior: a turn must beat the meshes as they are by `turn_prior` on the
     // full rig (a symmetric shape, or a turn within the noise, stays unturned), unless the
@@ -679,7 +721,6 @@ pub fn search_orientation(
         // surface's orientation: a mirrored map's fit is no better than the 2D scores.
         let near = all_proposals
             .iter()
-            .take(search.intrinsic.keep)
             .filter(|p| p.orientation.is_none_or(|o| o >= 0.0))
             .map(|p| (angle_deg(p.rotation.transpose() * r), p.rotation))
             .find(|(d, _)| *d <= search.intrinsic.radius_deg);

@@ -351,3 +351,57 @@ fn check_indices_names_the_bad_face() {
         }
     );
 }
+
+#[test]
+fn mean_curvature_of_a_sphere_is_one_over_its_radius() {
+    // On the sphere's own vertices (jitter would add bumps: curvature is a second
+    // derivative).
+    let (v, f) = primitives::icosphere(4);
+    let r = 2.5;
+    let v: Vec<DVec3> = v.into_iter().map(|p| p * r).collect();
+    let out: Vec<DVec3> = v.iter().map(|p| p.normalize()).collect();
+    let h = ops::mean_curvature(&v, &f, &out);
+    let mean = h.iter().sum::<f64>() / h.len() as f64;
+    assert!((mean - 1.0 / r).abs() < 0.01 / r, "mean {mean}");
+    let worst = h.iter().map(|&x| (x * r - 1.0).abs()).fold(0.0, f64::max);
+    // Pointwise, the barycentric mass is not the vertex's Voronoi area where triangles
+    // differ in shape (the icosphere's are irregular near its twelve valence-5 vertices).
+    assert!(worst < 0.2, "a vertex is {worst} of 1/r off");
+    // Inward normals flip the sign.
+    let inward: Vec<DVec3> = out.iter().map(|n| -*n).collect();
+    let hi = ops::mean_curvature(&v, &f, &inward);
+    assert!(h.iter().zip(&hi).all(|(a, b)| (a + b).abs() < 1e-12));
+    // A flat grid bends nowhere.
+    let (gv, gf) = primitives::grid(6, 5, 0.3, 0.2);
+    let up = vec![DVec3::Z; gv.len()];
+    assert!(
+        ops::mean_curvature(&gv, &gf, &up)
+            .iter()
+            .all(|x| x.abs() < 1e-12)
+    );
+}
+
+#[test]
+fn ring_average_keeps_constants_and_spreads_a_spike() {
+    let (v, f) = primitives::icosphere(2);
+    let adj = ops::vertex_adjacency(v.len(), &f);
+    let c = ops::ring_average(&vec![3.0; v.len()], &adj, 5);
+    assert!(c.iter().all(|x| (x - 3.0).abs() < 1e-12));
+    let mut spike = vec![0.0; v.len()];
+    spike[0] = 1.0;
+    let one = ops::ring_average(&spike, &adj, 1);
+    // One round: the vertex keeps 1/(1+deg), each neighbour gets 1/(1+its deg).
+    assert!((one[0] - 1.0 / (1 + adj[0].len()) as f64).abs() < 1e-12);
+    for &j in &adj[0] {
+        let j = j as usize;
+        assert!((one[j] - 1.0 / (1 + adj[j].len()) as f64).abs() < 1e-12);
+    }
+    let far = (0..v.len())
+        .find(|&i| i != 0 && !adj[0].contains(&(i as u32)))
+        .unwrap();
+    assert_eq!(one[far], 0.0);
+    // More rounds flatten it.
+    let many = ops::ring_average(&spike, &adj, 50);
+    let max = many.iter().cloned().fold(0.0, f64::max);
+    assert!(max < 0.1 * one[0], "{max}");
+}

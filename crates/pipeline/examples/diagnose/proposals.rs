@@ -2,8 +2,8 @@
 //! `diagnose proposals SOURCE TARGET gt.txt|A.vts,B.vts [KEY=VALUE ...]` (fields of
 //! `[stages.intrinsic]`; `DUMP=DIR` in the environment writes each proposal's map to
 //! `DIR/proposal_K.txt`). Per proposal (all six assignments: `keep` is set to 6), in the
-//! orientation stage's rank order: its turn's angle from the truth's rigid fit, its map's distortion and
-//! orientation, and the map's error (Euclidean distance on the target from the true image, /
+//! orientation stage's rank order: its turn's angle from the truth's rigid fit, its map's distortion,
+//! orientation and curvature agreement, and the map's error (Euclidean distance on the target from the true image, /
 //! sqrt(target area) x100, over the mapped source vertices that have a truth).
 
 use std::path::Path;
@@ -82,11 +82,12 @@ pub fn run(a: &[String]) -> anyhow::Result<()> {
         let mean = errs.iter().sum::<f64>() / errs.len().max(1) as f64 * 100.0;
         let wrong = errs.iter().filter(|&&e| e > 0.1).count() as f64 / errs.len().max(1) as f64;
         println!(
-            "  {k} {:?}: {:5.1} deg off the truth's turn, distortion {:.4}, orientation {:+.2}, map error {:.2} (beyond 0.1: {:.0}%, {} scored)",
+            "  {k} {:?}: {:5.1} deg off the truth's turn, distortion {:.4}, orientation {:+.2}, curvature {:.3}, map error {:.2} (beyond 0.1: {:.0}%, {} scored)",
             p.assignment,
             angle_deg(truth_turn.transpose() * p.rotation),
             p.distortion,
             p.orientation.unwrap_or(f64::NAN),
+            p.curvature.unwrap_or(f64::NAN),
             mean,
             wrong * 100.0,
             errs.len()

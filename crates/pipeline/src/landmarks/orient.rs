@@ -75,6 +75,7 @@ pub fn choice_from_landmarks(r: DMat3, path: &str, t: &LandmarkTurn) -> Orientat
         source_up: "+y".to_string(),
         candidates: Vec::new(),
         proposals_best_distortion: None,
+        proposal_sure: None,
     }
 }
 

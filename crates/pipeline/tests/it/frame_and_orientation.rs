@@ -189,8 +189,10 @@ fn files_lying_along_another_axis_get_the_intrinsic_proposals() {
     let err = angle_deg(choice.matrix().transpose() * truth);
     assert!(err < 15.0, "kept a turn {err:.1} deg from the truth");
     // The turn kept is a proposal's own rigid fit (`turn_from_proposal`), not the
-    // best-scored yaw near it: two rest poses give a near-exact fit.
+    // best-scored yaw near it: two rest poses give a near-exact fit. Two shapes of one
+    // template: the proposals were made and ranked.
     assert_eq!(choice.kind, "intrinsic");
+    assert!(choice.proposal_sure.is_some());
     let mut scored = OrientationSearch::auto();
     scored.intrinsic.turn_from_proposal = false;
     let out = run(
@@ -207,6 +209,40 @@ fn files_lying_along_another_axis_get_the_intrinsic_proposals() {
     assert!(
         err <= err_scored + 0.5 && err < 5.0,
         "the proposal's turn {err:.1} deg from the truth, the best-scored turn {err_scored:.1}"
+    );
+
+    // Where the 2D scores are trusted (`trust_score` reached), the choice is the search's
+    // without curvature; where they never are, a sure proposal's turn holds.
+    let with = |edit: &dyn Fn(&mut OrientationSearch)| {
+        let mut o = OrientationSearch::auto();
+        edit(&mut o);
+        let out = run(
+            &source,
+            &target,
+            Some(&net),
+            &still(vec![Stage::Frame(FrameConfig::default()), Stage::Orient(o)]),
+        );
+        out.orientation.expect("searched")
+    };
+    let plain = with(&|o| o.intrinsic.curvature_radius = 0.0);
+    assert_eq!(plain.proposal_sure, Some(false));
+    let trusted = with(&|o| o.intrinsic.trust_score = -1.0);
+    let apart = angle_deg(trusted.matrix().transpose() * plain.matrix());
+    // Two shapes of one template agree in curvature: the best proposal is sure.
+    assert_eq!(trusted.proposal_sure, Some(true));
+    // The same choice up to the refinement about the up axis (the candidates near the sure
+    // proposal join the coarse ranking).
+    assert!(
+        apart < 2.0,
+        "trusted 2D scores: {apart:.3} deg from the search without curvature"
+    );
+    // Never trusting them keeps the sure proposal's own turn (on these smooth template
+    // bodies it is the half turn: the case `trust_score` is for; the shipped choice is
+    // right, above).
+    let held = with(&|o| o.intrinsic.trust_score = 2.0);
+    assert_eq!(
+        (held.kind.as_str(), held.proposal_sure),
+        ("intrinsic", Some(true))
     );
 
     // Proposals whose maps keep the geodesics worse than `max_distortion` are set aside.
@@ -562,6 +598,7 @@ fn other_turns_are_the_best_full_scores_far_from_the_choice_and_each_other() {
             cand(100.0, Some(0.2)), // far from all three: a third
         ],
         proposals_best_distortion: None,
+        proposal_sure: None,
     };
     let others = choice.other_turns(2, 60.0);
     let degs: Vec<f64> = others
