@@ -48,14 +48,12 @@ pub struct IntrinsicConfig {
     /// tens of degrees off, and it turned a pair that faced alike (9393 pair 2, 0.78 ->
     /// 66.06; docs/benchmarks.md).
     pub enabled: bool,
-    /// Propose when the frame stage detected an up axis other than the files' +Y and no
-    /// landmarks are given (on in the shipped plan): files that lie along another axis follow
+    /// Propose when the frame stage detected an up axis other than the files' +Y (on in the
+    /// shipped plan, with landmarks or without): files that lie along another axis follow
     /// no convention, so the way they face says nothing either, and the identity prior has
     /// nothing to stand on. The SCAPE scans lie along X, turned by 3 to 177 degrees about it:
-    /// all 16 pairs 11.84 -> 6.93, wrong turns 4 -> 1 (5.48 with the retry's other turns,
-    /// [`crate::RetryConfig`]); standing files (the template tiers)
-    /// never reach it. Landmarks settle the facing better (their turn overrides the search
-    /// beyond `landmarks.override_deg`, which a proposal tens of degrees off escapes).
+    /// all 16 pairs 11.84 without proposals, 3.27 with them (2.72 with 5 landmarks, 3.44
+    /// with landmarks and no proposals); standing files (the template tiers) never reach it.
     pub when_up_detected: bool,
     pub extremities: usize,
     pub permutations: usize,

@@ -298,12 +298,10 @@ impl Job<'_> {
         }
         let model = self.model("the orientation search")?;
         // Files that lay along another axis carry no facing: the pose-blind proposals join,
-        // unless landmarks settle the facing (their turn overrides the search beyond
-        // `override_deg`; near the proposals' errors of tens of degrees it could not).
-        let proposals_for_detected_up = !o.intrinsic.enabled
-            && o.intrinsic.when_up_detected
-            && state.up_detected
-            && lm.is_none();
+        // with landmarks too (SCAPE, 5 landmarks: all 16 pairs 3.44 without them, 2.72 with
+        // the curvature-ranked proposals; docs/benchmarks.md, "Landmarks").
+        let proposals_for_detected_up =
+            !o.intrinsic.enabled && o.intrinsic.when_up_detected && state.up_detected;
         let search = if proposals_for_detected_up {
             report.note = Some(format!(
                 "intrinsic proposals on: the up axis {} was detected",
