@@ -494,7 +494,7 @@ pub fn intrinsic_proposals(
         })
         .flatten()
         .collect();
-    rank_proposals(&mut out);
+    rank_proposals(&mut out, true);
     out
 }
 
@@ -516,11 +516,7 @@ pub fn settle_ranking(proposals: &mut Vec<IntrinsicProposal>, cfg: &IntrinsicCon
         .cloned();
     // The first start's (the sure one may be among them too: the list stays as it was).
     proposals.retain(|p| p.start == 0);
-    // The rest by distortion (the ranking reads the curvature where both have one).
-    for p in proposals.iter_mut() {
-        p.curvature = None;
-    }
-    rank_proposals(proposals);
+    rank_proposals(proposals, false);
     let best = proposals.iter().map(|p| p.distortion).reduce(f64::min);
     if best.is_some_and(|d| d > cfg.max_distortion) {
         proposals.clear();
@@ -536,13 +532,13 @@ pub fn settle_ranking(proposals: &mut Vec<IntrinsicProposal>, cfg: &IntrinsicCon
 }
 
 /// The proposals' order: maps that keep the surface's orientation first (a mirrored map's
-/// fit is the body turned to face the other way), then by curvature agreement (higher
-/// first) where both have one, else by distortion (lower first).
-pub fn rank_proposals(proposals: &mut [IntrinsicProposal]) {
+/// fit is the body turned to face the other way), then, with `by_curvature`, by curvature
+/// agreement (higher first) where both have one, else by distortion (lower first).
+pub fn rank_proposals(proposals: &mut [IntrinsicProposal], by_curvature: bool) {
     let mirrored = |p: &IntrinsicProposal| p.orientation.is_some_and(|o| o < 0.0);
     proposals.sort_by(|a, b| {
         let by_fit = match (a.curvature, b.curvature) {
-            (Some(x), Some(y)) => y.total_cmp(&x),
+            (Some(x), Some(y)) if by_curvature => y.total_cmp(&x),
             _ => a.distortion.total_cmp(&b.distortion),
         };
         mirrored(a).cmp(&mirrored(b)).then(by_fit)
@@ -683,14 +679,14 @@ mod tests {
             p(0.06, 0.7, Some(0.70), 2),
             p(0.07, 0.1, Some(0.85), 3),
         ];
-        rank_proposals(&mut v);
+        rank_proposals(&mut v, true);
         let order: Vec<usize> = v.iter().map(|x| x.assignment[0]).collect();
         assert_eq!(order, vec![3, 1, 2, 0]);
         // Without curvature, by distortion.
         for x in &mut v {
             x.curvature = None;
         }
-        rank_proposals(&mut v);
+        rank_proposals(&mut v, true);
         let order: Vec<usize> = v.iter().map(|x| x.assignment[0]).collect();
         assert_eq!(order, vec![2, 3, 1, 0]);
 
@@ -711,26 +707,26 @@ mod tests {
         };
         let tags = |v: &[IntrinsicProposal]| v.iter().map(|x| x.assignment[0]).collect::<Vec<_>>();
         let mut v = fresh();
-        rank_proposals(&mut v);
+        rank_proposals(&mut v, true);
         assert!(settle_ranking(&mut v, &cfg));
         assert_eq!(tags(&v), vec![3, 2, 3]);
         let mut v = fresh();
         for x in &mut v {
             x.curvature = x.curvature.map(|c| c - 0.5);
         }
-        rank_proposals(&mut v);
+        rank_proposals(&mut v, true);
         assert!(!settle_ranking(&mut v, &cfg));
         assert_eq!(tags(&v), vec![2, 3]);
         let mut v = fresh();
         v[3].distortion = cfg.max_distortion + 0.01;
-        rank_proposals(&mut v);
+        rank_proposals(&mut v, true);
         assert!(!settle_ranking(&mut v, &cfg));
         // Other starts' proposals only as the sure one; none when the first start's best is
         // beyond `max_distortion`.
         let mut v = fresh();
         v[3].start = 1;
         v[2].start = 1;
-        rank_proposals(&mut v);
+        rank_proposals(&mut v, true);
         assert!(settle_ranking(&mut v, &cfg));
         assert_eq!(tags(&v), vec![3, 1, 0]);
         assert_eq!(v[0].start, 1);
@@ -740,7 +736,7 @@ mod tests {
         }
         v[3].start = 1;
         v[3].distortion = 0.01;
-        rank_proposals(&mut v);
+        rank_proposals(&mut v, true);
         assert!(settle_ranking(&mut v, &cfg));
         assert_eq!(tags(&v), vec![3]);
     }

@@ -303,13 +303,13 @@ pub fn search_orientation(
     let sure = settle_ranking(&mut all_proposals, &search.intrinsic);
     let proposal_sure = (!all_proposals.is_empty()).then_some(sure);
     let proposals: Vec<DMat3> = all_proposals.iter().map(|p| p.rotation).collect();
-    // Whether `r` is near an intrinsic proposal (any turn is, without proposals).
-    let near_proposal = |r: DMat3| {
-        proposals.is_empty()
-            || proposals
-                .iter()
-                .any(|p| angle_deg(p.transpose() * r) <= search.intrinsic.radius_deg)
+    // Whether `r` is within `radius_deg` of one of `ps`.
+    let near_one = |ps: &[DMat3], r: DMat3| {
+        ps.iter()
+            .any(|p| angle_deg(p.transpose() * r) <= search.intrinsic.radius_deg)
     };
+    // Whether `r` is near an intrinsic proposal (any turn is, without proposals).
+    let near_proposal = |r: DMat3| proposals.is_empty() || near_one(&proposals, r);
     let coarse = Scorer::new(
         src,
         tgt,
@@ -659,36 +659,24 @@ pub fn search_orientation(
     if !search.refine_coarse {
         refine(&mut cands, true)?;
     }
-    let best = (0..cands.len())
-        .filter(|&i| cands[i].full_score.is_some())
-        .filter(|&i| near_proposal(from_rows(cands[i].rotation)))
-        .fold(None::<usize>, |acc, i| match acc {
-            Some(a) if cands[a].full_score >= cands[i].full_score => Some(a),
-            _ => Some(i),
-        })
-        .expect("scored");
-    let mut best = best;
+    // The best full-scored candidate whose turn `keep` admits (ties to the earlier).
+    let best_scored = |keep: &dyn Fn(DMat3) -> bool| {
+        (0..cands.len())
+            .filter(|&i| cands[i].full_score.is_some() && keep(from_rows(cands[i].rotation)))
+            .fold(None::<usize>, |acc, i| match acc {
+                Some(a) if cands[a].full_score >= cands[i].full_score => Some(a),
+                _ => Some(i),
+            })
+    };
+    let mut best = best_scored(&near_proposal).expect("scored");
     // A sure proposal (by curvature) holds unless the 2D scores near the others (the
     // search as it was without it) are high enough to be trusted: they cannot tell a bent
     // scan's turns apart, but they do know a template body's front from its back, whose
     // bends say less.
     if sure {
-        let near_of = |ps: &[DMat3], i: usize| {
-            ps.iter().any(|p| {
-                angle_deg(p.transpose() * from_rows(cands[i].rotation))
-                    <= search.intrinsic.radius_deg
-            })
-        };
-        let best_near = |ps: &[DMat3]| {
-            (0..cands.len())
-                .filter(|&i| cands[i].full_score.is_some() && near_of(ps, i))
-                .fold(None::<usize>, |acc, i| match acc {
-                    Some(a) if cands[a].full_score >= cands[i].full_score => Some(a),
-                    _ => Some(i),
-                })
-        };
-        let others = best_near(&proposals[1..]);
-        best = match (others, best_near(&proposals[..1])) {
+        let others = best_scored(&|r| near_one(&proposals[1..], r));
+        let held = best_scored(&|r| near_one(&proposals[..1], r));
+        best = match (others, held) {
             (Some(o), _) if cands[o].full_score.unwrap_or(0.0) >= search.intrinsic.trust_score => o,
             (_, Some(h)) => h,
             (Some(o), None) => o,

@@ -1,10 +1,11 @@
 //! The intrinsic orientation proposals of a pair against its ground truth:
 //! `diagnose proposals SOURCE TARGET gt.txt|A.vts,B.vts [KEY=VALUE ...]` (fields of
 //! `[stages.intrinsic]`; `DUMP=DIR` in the environment writes each proposal's map to
-//! `DIR/proposal_K.txt`). Per proposal (all six assignments: `keep` is set to 6), in the
-//! orientation stage's rank order: its turn's angle from the truth's rigid fit, its map's distortion,
-//! orientation and curvature agreement, and the map's error (Euclidean distance on the target from the true image, /
-//! sqrt(target area) x100, over the mapped source vertices that have a truth).
+//! `DIR/proposal_K.txt`). Per proposal (every assignment and ZoomOut start), in the
+//! ranking's order (curvature agreement, mirrored maps last): its turn's angle from the
+//! truth's rigid fit, its map's distortion, orientation and curvature agreement, and the
+//! map's error (Euclidean distance on the target from the true image, / sqrt(target area)
+//! x100, over the mapped source vertices that have a truth).
 
 use std::path::Path;
 
@@ -61,8 +62,7 @@ pub fn run(a: &[String]) -> anyhow::Result<()> {
         .iter()
         .map(|kv| kv.replacen('=', " = ", 1) + "\n")
         .collect();
-    let mut cfg: IntrinsicConfig = toml::from_str(&text)?;
-    cfg.keep = 6;
+    let cfg: IntrinsicConfig = toml::from_str(&text)?;
     let props = intrinsic_proposals(&src, &tgt, &ss, &st, &cfg);
     println!("{}: {} proposals", pair.name, props.len());
     // DUMP=DIR (environment): each proposal's map as `DIR/proposal_K.txt`, "source target" lines.
