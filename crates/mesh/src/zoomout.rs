@@ -343,17 +343,59 @@ fn nearest_rows_unchecked(database: MatRef<'_, f64>, queries: MatRef<'_, f64>) -
             );
             for (c, (o, bst)) in out.iter_mut().zip(best.iter_mut()).enumerate() {
                 let col = &g.col_as_slice(c)[..len];
-                for (j, (&dj, &gj)) in dn[d0..d0 + len].iter().zip(col).enumerate() {
-                    let v = dj - 2.0 * gj;
-                    if v < *bst {
-                        *bst = v;
-                        *o = (d0 + j) as u32;
-                    }
+                if let Some((v, j)) = argmin_shifted(&dn[d0..d0 + len], col)
+                    && v < *bst
+                {
+                    *bst = v;
+                    *o = (d0 + j) as u32;
                 }
             }
         }
     });
     out
+}
+
+/// `min_j d[j] - 2 g[j]` and its lowest index `j` (`None` when empty). Eight lanes keep
+/// their own minimum and index (a loop the compiler vectorises, where the one-lane scan
+/// branches on every element); the lanes are merged by value, then index, so the result
+/// is the sequential scan's, ties included.
+fn argmin_shifted(d: &[f64], g: &[f64]) -> Option<(f64, usize)> {
+    const L: usize = 8;
+    let n = d.len().min(g.len());
+    let mut val = [f64::INFINITY; L];
+    let mut idx = [usize::MAX; L];
+    let full = n / L * L;
+    for (b, (dc, gc)) in d[..full]
+        .chunks_exact(L)
+        .zip(g[..full].chunks_exact(L))
+        .enumerate()
+    {
+        for l in 0..L {
+            let v = dc[l] - 2.0 * gc[l];
+            let better = v < val[l];
+            val[l] = if better { v } else { val[l] };
+            idx[l] = if better { b * L + l } else { idx[l] };
+        }
+    }
+    let mut best: Option<(f64, usize)> = None;
+    let mut take = |v: f64, j: usize| {
+        if best.is_none_or(|(bv, bj)| v < bv || (v == bv && j < bj)) {
+            best = Some((v, j));
+        }
+    };
+    for l in 0..L {
+        if idx[l] != usize::MAX {
+            take(val[l], idx[l]);
+        }
+    }
+    for j in full..n {
+        let v = d[j] - 2.0 * g[j];
+        // Strictly smaller only: an equal value at a higher index loses.
+        if best.is_none_or(|(bv, _)| v < bv) {
+            best = Some((v, j));
+        }
+    }
+    best
 }
 
 /// The checks every ZoomOut entry point makes: a valid schedule, `k_max` eigenpairs on both
@@ -387,27 +429,51 @@ fn schedule(opts: &ZoomOutOptions) -> Vec<usize> {
 fn refine(
     a: &LbSpectrum,
     b: &LbSpectrum,
-    mut map: Vec<u32>,
+    map: Vec<u32>,
     rows: Option<&[u32]>,
     opts: &ZoomOutOptions,
 ) -> Result<(Vec<u32>, Mat<f64>)> {
+    let samples = fast_samples(a, opts);
+    refine_with(a, b, map, rows, opts, samples.as_deref())
+}
+
+/// The rows of `a` fast ZoomOut ([`ZoomOutOptions::n_samples`]) iterates on:
+/// farthest-point samples in the spectral embedding of the first `min(k0, 16)`
+/// eigenfunctions, at least `2 k_max` of them; `None` for exact ZoomOut (no `n_samples`,
+/// or not fewer than the vertices). They depend on `a`, `k0`, `k_max` and `n_samples`
+/// alone: a caller refining many maps on one spectrum computes them once
+/// ([`zoomout_forward_with_samples`]).
+pub fn fast_samples(a: &LbSpectrum, opts: &ZoomOutOptions) -> Option<Vec<u32>> {
+    let ns = opts.n_samples?.max(2 * opts.k_max);
+    (ns < a.n()).then(|| {
+        let emb = a.eigenvectors.subcols(0, opts.k0.clamp(1, 16).min(a.k()));
+        farthest_point_samples(emb, ns)
+    })
+}
+
+/// [`refine`] with the samples given (`None`: every vertex, exact ZoomOut).
+fn refine_with(
+    a: &LbSpectrum,
+    b: &LbSpectrum,
+    mut map: Vec<u32>,
+    rows: Option<&[u32]>,
+    opts: &ZoomOutOptions,
+    samples: Option<&[u32]>,
+) -> Result<(Vec<u32>, Mat<f64>)> {
     let mut c = Mat::<f64>::zeros(0, 0);
-    let n_samples = opts.n_samples.map(|s| s.max(2 * opts.k_max));
-    match n_samples {
-        Some(ns) if ns < a.n() => {
-            let emb = a.eigenvectors.subcols(0, opts.k0.min(16));
-            let s = farthest_point_samples(emb, ns);
+    match samples {
+        Some(s) => {
             let mut map_s: Vec<u32> = s.iter().map(|&i| map[i as usize]).collect();
             for k in schedule(opts) {
-                c = fit_subsampled(a, b, &s, &map_s, k)?;
-                let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, Some(&s));
+                c = fit_subsampled(a, b, s, &map_s, k)?;
+                let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, Some(s));
                 map_s = nearest_rows_unchecked(d.as_ref(), q.as_ref());
             }
             // The full map once, at `k_max`: only where it is asked for.
             let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, rows);
             return Ok((nearest_rows_unchecked(d.as_ref(), q.as_ref()), c));
         }
-        _ => {
+        None => {
             for k in schedule(opts) {
                 c = functional_map_unchecked(a, b, &map, k);
                 let (q, d) = embeddings(a, b, c.as_ref(), opts.adjoint, None);
@@ -477,19 +543,62 @@ pub fn zoomout_forward(
     rows: Option<&[u32]>,
     opts: &ZoomOutOptions,
 ) -> Result<Vec<u32>> {
+    let samples = fast_samples(source, opts);
+    zoomout_forward_with_samples(
+        source,
+        target,
+        source_to_target,
+        rows,
+        opts,
+        samples.as_deref(),
+    )
+}
+
+/// [`zoomout_forward`] iterating on the given source rows (from [`fast_samples`] with the
+/// same options, or any rows: fast ZoomOut on them; `None`: exact ZoomOut, every vertex).
+///
+/// Errors as [`zoomout_forward`] does, and on a sample out of range or fewer samples
+/// than `k_max` (they would not determine the functional map).
+pub fn zoomout_forward_with_samples(
+    source: &LbSpectrum,
+    target: &LbSpectrum,
+    source_to_target: &[u32],
+    rows: Option<&[u32]>,
+    opts: &ZoomOutOptions,
+    samples: Option<&[u32]>,
+) -> Result<Vec<u32>> {
     check_inputs(source, target, source_to_target, opts)?;
-    if let Some((i, &j)) = rows
-        .unwrap_or(&[])
-        .iter()
-        .enumerate()
-        .find(|(_, j)| **j as usize >= source.n())
+    for (what, list) in [("rows", rows), ("samples", samples)] {
+        if let Some((i, &j)) = list
+            .unwrap_or(&[])
+            .iter()
+            .enumerate()
+            .find(|(_, j)| **j as usize >= source.n())
+        {
+            return invalid(format!(
+                "{what}: entry {i} is vertex {j}, but the source has only {} vertices",
+                source.n()
+            ));
+        }
+    }
+    if let Some(s) = samples
+        && s.len() < opts.k_max
     {
         return invalid(format!(
-            "rows: entry {i} is vertex {j}, but the source has only {} vertices",
-            source.n()
+            "samples: {} rows cannot determine a {k}x{k} functional map",
+            s.len(),
+            k = opts.k_max
         ));
     }
-    Ok(refine(source, target, source_to_target.to_vec(), rows, opts)?.0)
+    Ok(refine_with(
+        source,
+        target,
+        source_to_target.to_vec(),
+        rows,
+        opts,
+        samples,
+    )?
+    .0)
 }
 
 /// Closest point to `p` on the triangle `(a, b, c)` in `R^k`, as barycentrics, and the

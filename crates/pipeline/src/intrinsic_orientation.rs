@@ -34,6 +34,7 @@ use rayon::prelude::*;
 
 use crate::articulated_start::rigid_fit;
 use stablescore_mesh::Mesh;
+use stablescore_mesh::zoomout::ZoomOutOptions;
 
 use crate::geodesic_sketch::{
     GeodesicSketch, cell_map, cell_map_orientation, image_distortion, outward_normals,
@@ -409,6 +410,25 @@ pub fn intrinsic_proposals(
         let knn = stablescore_mesh::knn::PointKnn::new(&points).ok()?;
         Some(knn.nearest_many(src_v).into_iter().map(|x| x.0).collect())
     });
+    // Each start's options and fast-ZoomOut samples (the same for every assignment).
+    let starts: Vec<(ZoomOutOptions, Option<Vec<u32>>)> = match &spectra {
+        Some((sa, _)) => cfg
+            .zoomout_starts
+            .iter()
+            .map(|&k0| {
+                let opts = ZoomOutOptions {
+                    k0: k0.clamp(1, cfg.zoomout_k),
+                    k_max: cfg.zoomout_k,
+                    step: 4,
+                    n_samples: Some(800),
+                    ..Default::default()
+                };
+                let samples = stablescore_mesh::zoomout::fast_samples(sa, &opts);
+                (opts, samples)
+            })
+            .collect(),
+        None => Vec::new(),
+    };
     let mut out: Vec<IntrinsicProposal> = ranked
         .par_iter()
         .filter_map(|(_, p)| {
@@ -441,22 +461,16 @@ pub fn intrinsic_proposals(
                     let full: Vec<u32> = nearest.iter().map(|&j| pairs[j].1).collect();
                     // One direction, at the kept vertices only (the proposals read no more).
                     let rows: Vec<u32> = keep_s.iter().map(|&i| i as u32).collect();
-                    cfg.zoomout_starts
+                    starts
                         .iter()
-                        .map(|&k0| {
-                            let opts = stablescore_mesh::zoomout::ZoomOutOptions {
-                                k0: k0.clamp(1, cfg.zoomout_k),
-                                k_max: cfg.zoomout_k,
-                                step: 4,
-                                n_samples: Some(800),
-                                ..Default::default()
-                            };
-                            stablescore_mesh::zoomout::zoomout_forward(
+                        .map(|(opts, samples)| {
+                            stablescore_mesh::zoomout::zoomout_forward_with_samples(
                                 sa,
                                 sb,
                                 &full,
                                 Some(&rows),
-                                &opts,
+                                opts,
+                                samples.as_deref(),
                             )
                             .map(|z| rows.iter().copied().zip(z).collect())
                             .unwrap_or_else(|_| pairs.clone())

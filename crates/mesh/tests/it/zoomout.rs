@@ -9,8 +9,8 @@ use stablescore_mesh::ops::primitives;
 use stablescore_mesh::sample::{self, SplitMix64};
 use stablescore_mesh::spectral::{LbOptions, LbSpectrum, lb_eigen};
 use stablescore_mesh::zoomout::{
-    ZoomOutOptions, functional_map, nearest_rows, pointwise_map, surface_points, zoomout,
-    zoomout_forward,
+    ZoomOutOptions, fast_samples, functional_map, nearest_rows, pointwise_map, surface_points,
+    zoomout, zoomout_forward, zoomout_forward_with_samples,
 };
 
 type Tri = (Vec<DVec3>, Vec<[u32; 3]>);
@@ -139,6 +139,43 @@ fn the_forward_form_gives_zoomout_s_map_at_the_rows_asked_for() {
 }
 
 #[test]
+fn samples_computed_once_give_the_same_maps() {
+    // The proposals compute the fast samples once per spectrum and start: the maps from
+    // them are zoomout_forward's; no samples is exact ZoomOut; bad samples are errors.
+    let (src, tgt, perm) = pair();
+    let (ss, st) = (spectrum(&src, 50), spectrum(&tgt, 50));
+    let rows: Vec<u32> = (0..perm.len() as u32).step_by(5).collect();
+    let o = ZoomOutOptions {
+        adjoint: true,
+        n_samples: Some(300),
+        ..opts()
+    };
+    let samples = fast_samples(&ss, &o).expect("300 samples of a larger mesh");
+    assert_eq!(samples.len(), 300);
+    assert!(
+        fast_samples(&ss, &opts()).is_none(),
+        "exact ZoomOut has no samples"
+    );
+    for seed in [11, 12] {
+        let init = noisy(&perm, &tgt.0, 0.3, 0.12, seed);
+        let want = zoomout_forward(&ss, &st, &init, Some(&rows), &o).unwrap();
+        let got =
+            zoomout_forward_with_samples(&ss, &st, &init, Some(&rows), &o, Some(&samples)).unwrap();
+        assert_eq!(got, want, "seed {seed}");
+        let exact = zoomout_forward(&ss, &st, &init, Some(&rows), &opts()).unwrap();
+        let none = zoomout_forward_with_samples(&ss, &st, &init, Some(&rows), &opts(), None);
+        assert_eq!(none.unwrap(), exact, "seed {seed}");
+    }
+    let init = noisy(&perm, &tgt.0, 0.3, 0.12, 11);
+    let out_of_range = [0u32, perm.len() as u32];
+    let err = zoomout_forward_with_samples(&ss, &st, &init, None, &o, Some(&out_of_range));
+    assert!(err.unwrap_err().to_string().contains("samples: entry 1"));
+    let too_few: Vec<u32> = (0..10).collect();
+    let err = zoomout_forward_with_samples(&ss, &st, &init, None, &o, Some(&too_few));
+    assert!(err.unwrap_err().to_string().contains("10 rows"));
+}
+
+#[test]
 fn refines_a_noisy_map_on_a_near_isometric_pair_both_ways() {
     let (src, tgt, perm) = pair();
     let (ss, st) = (spectrum(&src, 50), spectrum(&tgt, 50));
@@ -251,6 +288,35 @@ fn nearest_rows_matches_a_naive_search() {
         let best = (0..3000).min_by(|&a, &b| d(a).total_cmp(&d(b))).unwrap();
         assert!(d(j as usize) <= d(best) + 1e-12, "query {i}: {j} vs {best}");
     }
+}
+
+#[test]
+fn nearest_rows_ties_go_to_the_lowest_index() {
+    // A database of 5000 rows (two blocks of the search, and a tail past the last full
+    // lane group) where each of 7 distinct rows repeats: every query's answer is the
+    // first copy of its nearest row, wherever the copies fall.
+    let mut rng = SplitMix64::new(5);
+    let distinct = Mat::<f64>::from_fn(7, 4, |_, _| rng.next_f64());
+    let n = 5003;
+    let db = Mat::<f64>::from_fn(n, 4, |j, c| distinct[((j * 3 + j / 7) % 7, c)]);
+    let first = |r: usize| (0..n).find(|&j| (j * 3 + j / 7) % 7 == r).unwrap();
+    let q = Mat::<f64>::from_fn(40, 4, |i, c| {
+        distinct[(i % 7, c)] + 1e-3 * ((i + c) % 3) as f64
+    });
+    let nn = nearest_rows(db.as_ref(), q.as_ref()).unwrap();
+    for (i, &j) in nn.iter().enumerate() {
+        let d = |k: usize| {
+            (0..4)
+                .map(|c| (distinct[(k, c)] - q[(i, c)]).powi(2))
+                .sum::<f64>()
+        };
+        let r = (0..7).min_by(|&a, &b| d(a).total_cmp(&d(b))).unwrap();
+        assert_eq!(j as usize, first(r), "query {i}");
+    }
+    // Only a few rows, fewer than a lane group.
+    let small = Mat::<f64>::from_fn(3, 4, |j, c| distinct[(j % 2, c)]);
+    let nn = nearest_rows(small.as_ref(), distinct.subrows(0, 2)).unwrap();
+    assert_eq!(nn, vec![0, 1]);
 }
 
 #[test]
