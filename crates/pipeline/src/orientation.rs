@@ -98,6 +98,11 @@ pub struct OrientationChoice {
     /// were proposals.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub proposal_sure: Option<bool>,
+    /// When the kept turn is the sure proposal's own: its map at the source's geodesic
+    /// extremities, `(source vertex, target vertex)` of the searched meshes (the
+    /// pipeline's proposal landmarks, `landmarks.from_proposal`); else empty.
+    #[serde(skip)]
+    pub proposal_extremities: Vec<(u32, u32)>,
 }
 
 impl OrientationChoice {
@@ -378,6 +383,7 @@ pub fn search_orientation(
                 candidates: cands,
                 proposals_best_distortion,
                 proposal_sure,
+                proposal_extremities: Vec::new(),
             }
         };
     // The full rig's source renders and embeddings are made on first use: the fast path
@@ -703,16 +709,19 @@ pub fn search_orientation(
     // The proposal's own turn: the best-scored turn near proposals chose them, but the 2D
     // scores are nearly flat over tens of degrees of yaw, and the rigid fit of a right
     // intrinsic map is the nearer one (diagnostic in docs/benchmarks.md).
+    let mut adopted = None;
     if search.intrinsic.turn_from_proposal {
         let r = from_rows(cands[best].rotation);
         // The first in rank order (least distorted) of those near it whose map keeps the
         // surface's orientation: a mirrored map's fit is no better than the 2D scores.
         let near = all_proposals
             .iter()
-            .filter(|p| p.orientation.is_none_or(|o| o >= 0.0))
-            .map(|p| (angle_deg(p.rotation.transpose() * r), p.rotation))
-            .find(|(d, _)| *d <= search.intrinsic.radius_deg);
-        if let Some((d, p)) = near
+            .enumerate()
+            .filter(|(_, p)| p.orientation.is_none_or(|o| o >= 0.0))
+            .map(|(k, p)| (angle_deg(p.rotation.transpose() * r), p.rotation, k))
+            .find(|(d, _, _)| *d <= search.intrinsic.radius_deg);
+        adopted = near.map(|x| x.2);
+        if let Some((d, p, _)) = near
             && d > 0.0
         {
             // It carries the full score of the turn that chose it.
@@ -741,7 +750,28 @@ pub fn search_orientation(
         let bc = cands[best].coarse_score.unwrap_or(bs);
         if rc.is_finite() { bc - rc } else { bs }
     };
-    Ok(choice(cands, best, bs, margin, path))
+    let mut out = choice(cands, best, bs, margin, path);
+    if let (true, Some(0), Some((ss, _))) = (sure, adopted, &sketches) {
+        let n = search.intrinsic.extremities.min(ss.samples.len());
+        out.proposal_extremities = map_at(&all_proposals[0].map, &ss.samples[..n], &src.v);
+    }
+    Ok(out)
+}
+
+/// The images under `map` (`(source vertex, target vertex)` pairs) of the source vertices
+/// `at`: each from the pair whose source vertex is nearest it (the proposals' maps cover a
+/// subset of the vertices).
+fn map_at(map: &[(u32, u32)], at: &[usize], v: &[DVec3]) -> Vec<(u32, u32)> {
+    at.iter()
+        .filter_map(|&a| {
+            map.iter()
+                .min_by(|x, y| {
+                    let d = |p: &(u32, u32)| v[p.0 as usize].distance_squared(v[a]);
+                    d(x).total_cmp(&d(y))
+                })
+                .map(|&(_, t)| (a as u32, t))
+        })
+        .collect()
 }
 
 /// The fast path's half turn (`cands[1]`, after the identity `cands[0]`): both get full

@@ -64,6 +64,14 @@ pub struct LandmarkConfig {
     /// two different poses can be tens of degrees off (on SCAPE dev pairs a straight body
     /// against a bent one: 85 degrees off where the search was right).
     pub override_deg: f64,
+    /// Without the user's landmarks: when the orientation kept the turn of a sure intrinsic
+    /// proposal, its map at this many of the source's geodesic extremities (hands, feet,
+    /// head) joins the later stages as landmarks (checked like the user's; 0: off). The
+    /// proposal's map comes from the surfaces' intrinsic geometry alone, where a bent scan's
+    /// 2D matches are poor.
+    pub from_proposal: usize,
+    /// The weight of the proposal's landmarks, as a share of `weight`.
+    pub proposal_weight: f64,
 }
 
 impl Default for LandmarkConfig {
@@ -77,6 +85,8 @@ impl Default for LandmarkConfig {
             large_residual: 5.0,
             aligned_deg: 20.0,
             override_deg: 120.0,
+            from_proposal: 5,
+            proposal_weight: 1.0,
         }
     }
 }
@@ -89,11 +99,12 @@ impl LandmarkConfig {
                 && ok(self.max_disagreement)
                 && ok(self.patch_fit_slack)
                 && ok(self.large_residual)
+                && ok(self.proposal_weight)
                 && (0.0..=1.0).contains(&self.wrong_weight)
                 && (0.0..=180.0).contains(&self.aligned_deg)
                 && (0.0..=180.0).contains(&self.override_deg),
-            "{what}: [landmarks] weight, max_disagreement, patch_fit_slack and large_residual \
-             must be finite and >= 0, wrong_weight in [0, 1], aligned_deg and override_deg \
+            "{what}: [landmarks] weight, max_disagreement, patch_fit_slack, large_residual and \
+             proposal_weight must be finite and >= 0, wrong_weight in [0, 1], aligned_deg and override_deg \
              in [0, 180]"
         );
         Ok(())

@@ -76,6 +76,7 @@ pub fn choice_from_landmarks(r: DMat3, path: &str, t: &LandmarkTurn) -> Orientat
         candidates: Vec::new(),
         proposals_best_distortion: None,
         proposal_sure: None,
+        proposal_extremities: Vec::new(),
     }
 }
 

@@ -136,6 +136,7 @@ impl Job<'_> {
         Ok(Guide {
             loss: Box::new(loss),
             prior: None,
+            proposal_agreed: None,
             record: GuideRecord {
                 source_views: r.source_images,
                 target_views: r.target_images,
@@ -168,16 +169,26 @@ impl Job<'_> {
         };
         let mut prior = None;
         let mut inlier_distortion = None;
+        let mut proposal_agreed = None;
         if let Some(g) = &cfg.geodesic_filter {
             let t = Instant::now();
             let (src, tgt) = viewed_meshes(reg, r);
             let (keep, report, mut anchors) = geodesic_consistency(src, tgt, &flows, g)?;
             // The landmarks join the inlier anchors (the re-matching's and the layout
-            // prior's), as rows the layout prior's check never drops.
+            // prior's), as rows the layout prior's check never drops; the proposal's only
+            // where the inlier anchors near them agree.
+            let agreed = match (&anchors, &self.landmarks) {
+                (Some(a), Some(l)) if l.from_proposal => {
+                    let lp = cfg.layout_prior.clone().unwrap_or_default();
+                    Some(proposal_agreement(reg, l, a, g, lp.check_near, lp.check_share)?)
+                }
+                _ => None,
+            };
             let landmark_rows = match (&mut anchors, &self.landmarks) {
-                (Some(a), Some(l)) => landmark_anchors(reg, l, a)?,
+                (Some(a), Some(l)) => landmark_anchors(reg, l, agreed.as_deref(), a)?,
                 _ => 0..0,
             };
+            proposal_agreed = agreed;
             timings.insert(
                 "geo_landmark_anchors".to_string(),
                 landmark_rows.len() as f64,
@@ -256,6 +267,7 @@ impl Job<'_> {
         Ok(Guide {
             loss: Box::new(loss),
             prior,
+            proposal_agreed,
             record: GuideRecord {
                 source_views: r.source_images.clone(),
                 target_views: r.target_images.clone(),
@@ -341,6 +353,7 @@ impl Job<'_> {
 fn landmark_anchors(
     reg: &Registrar,
     l: &LandmarkPoints,
+    agreed: Option<&[bool]>,
     anchors: &mut AnchorDistances,
 ) -> anyhow::Result<std::ops::Range<usize>> {
     use stablescore_mesh::geodesic::EdgeGraph;
@@ -357,8 +370,9 @@ fn landmark_anchors(
         .iter()
         .zip(&l.target)
         .zip(&l.weights)
-        .filter(|(_, w)| **w >= 1.0)
-        .map(|((p, q), _)| (sk.nearest(sfr.to_unit(*p)).0, tk.nearest(tfr.to_unit(*q)).0))
+        .enumerate()
+        .filter(|(k, (_, w))| **w >= 1.0 && agreed.is_none_or(|a| a[*k]))
+        .map(|(_, ((p, q), _))| (sk.nearest(sfr.to_unit(*p)).0, tk.nearest(tfr.to_unit(*q)).0))
         .collect();
     let rows: Vec<(Vec<f64>, Vec<f64>)> = pairs
         .par_iter()
@@ -370,6 +384,37 @@ fn landmark_anchors(
         anchors.dt.push(dt);
     }
     Ok(start..anchors.pairs.len())
+}
+
+/// Per landmark of `l`, whether at least `share` of the `near` inlier anchors nearest it on
+/// the source agree with it (graph geodesics on the stage's meshes, the filter's
+/// tolerances): a hand placed on the other hand keeps its distances to far anchors, not to
+/// those on its own arm. True where no anchor reaches both.
+fn proposal_agreement(
+    reg: &Registrar,
+    l: &LandmarkPoints,
+    anchors: &AnchorDistances,
+    filter: &GeodesicFilterConfig,
+    near: usize,
+    share: f64,
+) -> anyhow::Result<Vec<bool>> {
+    use stablescore_mesh::knn::PointKnn;
+    let (sv, tv) = (reg.source_vertices(), reg.target_vertices());
+    let (sk, tk) = (PointKnn::new(sv)?, PointKnn::new(tv)?);
+    let (sfr, tfr) = (reg.source_frame(), reg.target_frame());
+    let cfg = GeodesicFilterConfig {
+        near_anchors: near.max(1),
+        near_agreement: share,
+        ..filter.clone()
+    };
+    Ok(l.source
+        .iter()
+        .zip(&l.target)
+        .map(|(p, q)| {
+            let (s, t) = (sk.nearest(sfr.to_unit(*p)).0, tk.nearest(tfr.to_unit(*q)).0);
+            anchors.agrees(s, t, &cfg, 0.0)
+        })
+        .collect())
 }
 
 /// Invalidates the flow pixels that `keep` (per view, per pixel) does not keep.

@@ -45,6 +45,11 @@ pub(super) struct LandmarkPoints {
     pub(super) source: Vec<glam::DVec3>,
     pub(super) target: Vec<glam::DVec3>,
     pub(super) weights: Vec<f64>,
+    /// The landmark term's weight as a share of `landmarks.weight` (1 for the user's).
+    pub(super) scale: f64,
+    /// The orientation's proposal landmarks, not the user's: each stage keeps only those
+    /// its flows' inlier anchors near them agree with, and the patch fit none.
+    pub(super) from_proposal: bool,
 }
 
 impl LandmarkPoints {
@@ -60,6 +65,8 @@ impl LandmarkPoints {
             source: s,
             target: t,
             weights: check.weights.clone(),
+            scale: 1.0,
+            from_proposal: false,
         }
     }
 }
@@ -69,6 +76,9 @@ pub(super) struct Guide {
     pub(super) loss: Box<dyn stablescore_register::Loss>,
     pub(super) prior: Option<Prior>,
     pub(super) record: GuideRecord,
+    /// Per proposal landmark, whether the flows' inlier anchors near it agree with it
+    /// (`None`: no proposal landmarks, or no anchors to judge them).
+    pub(super) proposal_agreed: Option<Vec<bool>>,
 }
 
 /// The layout prior's pull: its term, starting weight and the share of the run over which
@@ -144,7 +154,7 @@ impl Job<'_> {
                 // Landmarks hold their patches (pinned in the fit, vetoed if moved away);
                 // not the ones the check found wrong.
                 let anchors: Vec<PatchAnchor> = match &self.landmarks {
-                    Some(l) => l
+                    Some(l) if !l.from_proposal => l
                         .source_points
                         .iter()
                         .zip(&l.target)
@@ -152,7 +162,7 @@ impl Job<'_> {
                         .filter(|(_, w)| **w >= 1.0)
                         .map(|((&point, &goal), _)| PatchAnchor { point, goal })
                         .collect(),
-                    None => Vec::new(),
+                    _ => Vec::new(),
                 };
                 let slack = self.cfg.landmarks.patch_fit_slack;
                 let fit = fit_patches_with(
@@ -377,8 +387,10 @@ impl Job<'_> {
                 Some(self.guidance(&reg, source, target, &mut timings, cache)?)
             }
         };
+        let mut agreed = None;
         let record = match guide {
             Some(g) => {
+                agreed = g.proposal_agreed;
                 reg.add_loss(self.cfg.register.lambda_flow, g.loss);
                 if let Some(p) = g.prior {
                     if let (None, Some(cfg)) = (carry, &self.cfg.articulated_start) {
@@ -395,15 +407,28 @@ impl Job<'_> {
         let runs = !(control.iterations == Some(0) && carry.is_some());
         if let (Some(l), true) = (&self.landmarks, runs && self.cfg.landmarks.weight > 0.0) {
             let t = Instant::now();
+            let weights: Vec<f64> = match &agreed {
+                Some(a) => l
+                    .weights
+                    .iter()
+                    .zip(a)
+                    .map(|(w, &ok)| if ok { *w } else { 0.0 })
+                    .collect(),
+                None => l.weights.clone(),
+            };
+            if let Some(a) = &agreed {
+                let n = a.iter().filter(|&&ok| ok).count();
+                timings.insert("proposal_landmarks_agreed".to_string(), n as f64);
+            }
             let loss = crate::landmarks::LandmarkLoss::for_registrar(
                 &reg,
                 &l.source,
                 &l.target,
-                &l.weights,
+                &weights,
                 self.cfg.register.chamfer.eps,
                 &self.device,
             )?;
-            reg.add_loss(self.cfg.landmarks.weight, Box::new(loss));
+            reg.add_loss(self.cfg.landmarks.weight * l.scale, Box::new(loss));
             timings.insert("landmarks_s".to_string(), t.elapsed().as_secs_f64());
         }
         let t = Instant::now();

@@ -7,7 +7,7 @@
 //! - `guidance`: flows (computed once per proxy stage and reused by the retry), filters,
 //!   the layout prior.
 
-use crate::landmarks::{LandmarkReport, Landmarks, check_landmarks};
+use crate::landmarks::{LandmarkCheck, LandmarkReport, Landmarks, check_landmarks};
 use crate::oracle::OracleMap;
 use crate::orientation::OrientationChoice;
 use crate::plan::{Plan, StageKind};
@@ -223,11 +223,20 @@ pub fn run_pipeline(
         landmarks: None,
     };
     let mut state = State::new(source, target, &run.diagnostics);
+    // The sure proposal's landmarks, once the orientation has kept its turn.
+    let mut from_proposal: Option<(Landmarks, LandmarkCheck)> = None;
     for stage in &plan.stages {
         job.diagnostics = state.diagnostics.clone();
-        job.landmarks = landmarks
-            .as_ref()
-            .map(|(l, c, _)| Arc::new(LandmarkPoints::new(l, &state.source, &state.target, c)));
+        job.landmarks = match (&landmarks, &from_proposal) {
+            (Some((l, c, _)), _) => Some(LandmarkPoints::new(l, &state.source, &state.target, c)),
+            (None, Some((l, c))) => Some(LandmarkPoints {
+                scale: plan.landmarks.proposal_weight,
+                from_proposal: true,
+                ..LandmarkPoints::new(l, &state.source, &state.target, c)
+            }),
+            (None, None) => None,
+        }
+        .map(Arc::new);
         let t = std::time::Instant::now();
         let mut report = StageReport::new(stage.kind());
         // Stopped (Ctrl-C, or a caller's flag): the optional stages are skipped, so the
@@ -242,6 +251,14 @@ pub fn run_pipeline(
             continue;
         }
         job.run_stage(stage, &mut state, &mut report)?;
+        if stage.kind() == StageKind::Orient && landmarks.is_none() {
+            from_proposal = proposal_landmarks(source, target, &state, &plan.landmarks)?;
+            if let Some((l, c)) = &from_proposal {
+                let m = &mut report.metrics;
+                m.insert("proposal_landmarks".into(), l.len() as f64);
+                m.insert("proposal_landmarks_wrong".into(), c.wrong.len() as f64);
+            }
+        }
         report.seconds = t.elapsed().as_secs_f64();
         state.reports.push(report);
     }
@@ -252,6 +269,53 @@ pub fn run_pipeline(
         residuals: Vec::new(),
     });
     Ok(out)
+}
+
+/// The landmarks of the sure proposal whose turn the orientation kept
+/// ([`crate::orientation::OrientationChoice::proposal_extremities`]), the first
+/// `cfg.from_proposal`, checked as the user's are (on the input meshes: the working meshes
+/// share their vertices); `None` when off or there are fewer than 3.
+fn proposal_landmarks(
+    source: &Mesh,
+    target: &Mesh,
+    state: &State,
+    cfg: &crate::landmarks::LandmarkConfig,
+) -> anyhow::Result<Option<(Landmarks, LandmarkCheck)>> {
+    let pairs = match &state.orientation {
+        Some(o) if cfg.from_proposal >= 3 => &o.proposal_extremities,
+        _ => return Ok(None),
+    };
+    let n = cfg.from_proposal.min(pairs.len());
+    if n < 3 {
+        return Ok(None);
+    }
+    // A vertex as a corner of one of its faces.
+    let corner = |m: &Mesh, v: u32| {
+        m.f.iter().enumerate().find_map(|(i, f)| {
+            f.iter().position(|&c| c == v).map(|c| {
+                let mut b = [0.0; 3];
+                b[c] = 1.0;
+                (i as u32, b)
+            })
+        })
+    };
+    let pairs: Vec<crate::landmarks::LandmarkPair> = pairs[..n]
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &(s, t))| {
+            Some(crate::landmarks::LandmarkPair {
+                name: format!("proposal {}", k + 1),
+                source: corner(source, s)?,
+                target: corner(target, t)?,
+            })
+        })
+        .collect();
+    if pairs.len() < 3 {
+        return Ok(None);
+    }
+    let l = Landmarks { pairs };
+    let check = check_landmarks(source, target, &l, cfg)?;
+    Ok(Some((l, check)))
 }
 
 /// The turn a registration made: the rigid fit of the source's vertices onto their

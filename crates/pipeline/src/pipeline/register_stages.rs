@@ -215,8 +215,13 @@ impl Job<'_> {
         }
         // The orientation search's other turns, each from scratch (its own renders and
         // flows, the plan's filter).
+        // (Not with the user's landmarks: they fix the turn. The proposal's belong to the
+        // chosen turn and stay out of the others' runs.)
         let others = match (&state.orientation, &self.landmarks) {
             (Some(o), None) => o.other_turns(rc.other_turns, rc.other_turn_min_deg),
+            (Some(o), Some(l)) if l.from_proposal => {
+                o.other_turns(rc.other_turns, rc.other_turn_min_deg)
+            }
             _ => Vec::new(),
         };
         let chosen = state
@@ -231,6 +236,7 @@ impl Job<'_> {
             let turned = state.turned_target(r)?;
             let mut job = self.with(&p.cfg, &p.control);
             job.diagnostics = turned.diagnostics.clone();
+            job.landmarks = None;
             let mut flows = None;
             let out = job.stage(proxy, &turned.target, &p.control, None, Some(&mut flows))?;
             let d =
