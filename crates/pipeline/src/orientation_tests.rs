@@ -110,3 +110,16 @@ fn shared_views_score_as_the_turned_target_does() {
     }
     assert!(shared[0] > 0.0, "identity keeps some pixels: {}", shared[0]);
 }
+
+#[test]
+fn a_map_is_read_at_a_vertex_through_its_nearest_mapped_vertex() {
+    // Vertices on a line at x = 0..5; the map covers 0, 2 and 4.
+    let v: Vec<DVec3> = (0..6).map(|i| DVec3::new(i as f64, 0.0, 0.0)).collect();
+    let map = [(0u32, 10u32), (2, 12), (4, 14)];
+    // 2 is mapped itself; 3 is nearest 2 (a tie with 4 goes to the first pair); 5 to 4.
+    assert_eq!(
+        map_at(&map, &[2, 3, 5], &v),
+        vec![(2, 12), (3, 12), (5, 14)]
+    );
+    assert!(map_at(&[], &[1], &v).is_empty());
+}

@@ -72,6 +72,10 @@ pub struct LandmarkConfig {
     pub from_proposal: usize,
     /// The weight of the proposal's landmarks, as a share of `weight`.
     pub proposal_weight: f64,
+    /// A stage takes the proposal's landmarks only when the geodesic filter kept less than
+    /// this share of its 2D matches (poor matches: a bent scan's); with good matches they
+    /// add little and a wrong one costs (docs/benchmarks.md, "Proposal landmarks").
+    pub proposal_max_kept: f64,
 }
 
 impl Default for LandmarkConfig {
@@ -87,6 +91,7 @@ impl Default for LandmarkConfig {
             override_deg: 120.0,
             from_proposal: 5,
             proposal_weight: 1.0,
+            proposal_max_kept: 0.6,
         }
     }
 }
@@ -100,11 +105,12 @@ impl LandmarkConfig {
                 && ok(self.patch_fit_slack)
                 && ok(self.large_residual)
                 && ok(self.proposal_weight)
+                && (0.0..=1.0).contains(&self.proposal_max_kept)
                 && (0.0..=1.0).contains(&self.wrong_weight)
                 && (0.0..=180.0).contains(&self.aligned_deg)
                 && (0.0..=180.0).contains(&self.override_deg),
             "{what}: [landmarks] weight, max_disagreement, patch_fit_slack, large_residual and \
-             proposal_weight must be finite and >= 0, wrong_weight in [0, 1], aligned_deg and override_deg \
+             proposal_weight must be finite and >= 0, wrong_weight and proposal_max_kept in [0, 1], aligned_deg and override_deg \
              in [0, 180]"
         );
         Ok(())

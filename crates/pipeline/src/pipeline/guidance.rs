@@ -177,10 +177,23 @@ impl Job<'_> {
             // The landmarks join the inlier anchors (the re-matching's and the layout
             // prior's), as rows the layout prior's check never drops; the proposal's only
             // where the inlier anchors near them agree.
+            let kept_share = report.kept as f64 / report.votes.max(1) as f64;
             let agreed = match (&anchors, &self.landmarks) {
+                (_, Some(l))
+                    if l.from_proposal && kept_share >= cfg.landmarks.proposal_max_kept =>
+                {
+                    Some(vec![false; l.source.len()])
+                }
                 (Some(a), Some(l)) if l.from_proposal => {
                     let lp = cfg.layout_prior.clone().unwrap_or_default();
-                    Some(proposal_agreement(reg, l, a, g, lp.check_near, lp.check_share)?)
+                    Some(proposal_agreement(
+                        reg,
+                        l,
+                        a,
+                        g,
+                        lp.check_near,
+                        lp.check_share,
+                    )?)
                 }
                 _ => None,
             };

@@ -398,3 +398,65 @@ fn distortions(
     });
     Ok((d_forward, d_backward))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::landmarks::LandmarkConfig;
+
+    #[test]
+    fn proposal_landmarks_are_the_extremities_pairs_at_their_vertices() {
+        let (v, f) = stablescore_mesh::ops::primitives::grid(6, 5, 0.2, 0.2);
+        let source = Mesh::new(v.clone(), f.clone());
+        let target = Mesh::new(v.iter().map(|p| *p * 2.0).collect(), f);
+        let mut state = State::new(&source, &target, &Diagnostics::default());
+        let cfg = |n: usize| LandmarkConfig {
+            from_proposal: n,
+            ..LandmarkConfig::default()
+        };
+        // No orientation yet: none.
+        assert!(
+            proposal_landmarks(&source, &target, &state, &cfg(5))
+                .unwrap()
+                .is_none()
+        );
+        let turn = crate::landmarks::orient::LandmarkTurn {
+            rotation: glam::DMat3::IDENTITY,
+            angle_deg: 0.0,
+            residual: 0.0,
+            used: 0,
+        };
+        let mut choice =
+            crate::landmarks::orient::choice_from_landmarks(glam::DMat3::IDENTITY, "t", &turn);
+        choice.proposal_extremities = vec![(0, 29), (5, 24), (24, 5), (29, 0), (14, 15)];
+        state.orientation = Some(choice);
+        let (l, check) = proposal_landmarks(&source, &target, &state, &cfg(4))
+            .unwrap()
+            .expect("4 pairs asked for, 5 there");
+        assert_eq!(l.len(), 4);
+        assert_eq!(check.weights.len(), 4);
+        assert_eq!(l.pairs[0].name, "proposal 1");
+        let (ps, pt) = l.positions(&source, &target);
+        for (k, &(s, t)) in [(0u32, 29u32), (5, 24), (24, 5), (29, 0)]
+            .iter()
+            .enumerate()
+        {
+            assert!(ps[k].distance(source.v[s as usize]) < 1e-12, "source {k}");
+            assert!(pt[k].distance(target.v[t as usize]) < 1e-12, "target {k}");
+        }
+        // Off, or fewer than 3 asked for.
+        for n in [0, 2] {
+            let got = proposal_landmarks(&source, &target, &state, &cfg(n)).unwrap();
+            assert!(got.is_none(), "from_proposal = {n}");
+        }
+        // Fewer than 3 extremities: none.
+        if let Some(o) = state.orientation.as_mut() {
+            o.proposal_extremities.truncate(2);
+        }
+        assert!(
+            proposal_landmarks(&source, &target, &state, &cfg(5))
+                .unwrap()
+                .is_none()
+        );
+    }
+}

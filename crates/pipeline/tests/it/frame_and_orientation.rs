@@ -244,6 +244,21 @@ fn files_lying_along_another_axis_get_the_intrinsic_proposals() {
         (held.kind.as_str(), held.proposal_sure),
         ("intrinsic", Some(true))
     );
+    // The sure proposal's turn kept: its map at the source's 5 geodesic extremities comes
+    // with it (the later stages' proposal landmarks), at distinct vertices of both meshes.
+    let ex = &held.proposal_extremities;
+    assert_eq!(ex.len(), 5, "{ex:?}");
+    let distinct = |k: fn(&(u32, u32)) -> u32| {
+        let mut v: Vec<u32> = ex.iter().map(k).collect();
+        v.sort_unstable();
+        v.dedup();
+        v.len()
+    };
+    assert_eq!((distinct(|p| p.0), distinct(|p| p.1)), (5, 5), "{ex:?}");
+    // A turn from the 2D scores far from the sure proposal's brings none.
+    if angle_deg(trusted.matrix().transpose() * held.matrix()) > 25.0 {
+        assert!(trusted.proposal_extremities.is_empty());
+    }
 
     // Proposals whose maps keep the geodesics worse than `max_distortion` are set aside.
     let mut strict = OrientationSearch::auto();
@@ -599,6 +614,7 @@ fn other_turns_are_the_best_full_scores_far_from_the_choice_and_each_other() {
         ],
         proposals_best_distortion: None,
         proposal_sure: None,
+        proposal_extremities: Vec::new(),
     };
     let others = choice.other_turns(2, 60.0);
     let degs: Vec<f64> = others
