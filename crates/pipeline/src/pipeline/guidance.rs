@@ -185,7 +185,7 @@ impl Job<'_> {
                     Some(vec![false; l.source.len()])
                 }
                 (Some(a), Some(l)) if l.from_proposal => {
-                    let lp = cfg.layout_prior.clone().unwrap_or_default();
+                    let lp = cfg.layout_prior.unwrap_or_default();
                     Some(proposal_agreement(
                         reg,
                         l,
@@ -418,7 +418,7 @@ fn proposal_agreement(
     let cfg = GeodesicFilterConfig {
         near_anchors: near.max(1),
         near_agreement: share,
-        ..filter.clone()
+        ..*filter
     };
     Ok(l.source
         .iter()
