@@ -244,32 +244,39 @@ fn fit_subsampled(
 }
 
 /// `count` farthest-point samples (starting at vertex 0) in the embedding `x` (n x d).
+/// Each round adds the sample's squared distances column by column (the loop over the
+/// points vectorises; the sum runs over the columns in order, as a row's would), keeping
+/// each point's least distance; the next sample is the first point farthest from them.
 fn farthest_point_samples(x: MatRef<'_, f64>, count: usize) -> Vec<u32> {
     const CHUNK: usize = 4096;
     let (n, d) = (x.nrows(), x.ncols());
-    let rows: Vec<f64> = (0..n)
-        .flat_map(|i| (0..d).map(move |c| x[(i, c)]))
+    let cols: Vec<Vec<f64>> = (0..d)
+        .map(|c| (0..n).map(|i| x[(i, c)]).collect())
         .collect();
     let mut dist = vec![f64::INFINITY; n];
     let mut out = Vec::with_capacity(count.min(n));
     let mut cur = 0usize;
     while out.len() < count.min(n) {
         out.push(cur as u32);
-        let p = &rows[cur * d..cur * d + d];
+        let p: Vec<f64> = cols.iter().map(|col| col[cur]).collect();
         let (far, _) = dist
             .par_chunks_mut(CHUNK)
             .enumerate()
             .map(|(ci, ch)| {
+                let i0 = ci * CHUNK;
+                let mut e = vec![0.0f64; ch.len()];
+                for (col, &pc) in cols.iter().zip(&p) {
+                    for (ei, &xi) in e.iter_mut().zip(&col[i0..i0 + ch.len()]) {
+                        *ei += (xi - pc) * (xi - pc);
+                    }
+                }
                 let mut best = (0usize, -1.0f64);
-                for (o, di) in ch.iter_mut().enumerate() {
-                    let i = ci * CHUNK + o;
-                    let r = &rows[i * d..i * d + d];
-                    let e: f64 = p.iter().zip(r).map(|(u, v)| (u - v) * (u - v)).sum();
-                    if e < *di {
-                        *di = e;
+                for (o, (di, &ei)) in ch.iter_mut().zip(&e).enumerate() {
+                    if ei < *di {
+                        *di = ei;
                     }
                     if *di > best.1 {
-                        best = (i, *di);
+                        best = (i0 + o, *di);
                     }
                 }
                 best

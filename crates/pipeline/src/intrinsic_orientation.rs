@@ -258,11 +258,16 @@ fn nearest_rows(a: &[Vec<f64>], b: &[Vec<f64>]) -> Vec<usize> {
 
 /// Geodesic coordinates: per vertex of `subset`, its distances from each of `rows`
 /// (one Dijkstra field per row).
-fn coordinates(fields: &[Vec<f64>], subset: &[usize]) -> Vec<Vec<f64>> {
+fn coordinates<F: AsRef<[f64]>>(fields: &[F], subset: &[usize]) -> Vec<Vec<f64>> {
     subset
         .iter()
-        .map(|&i| fields.iter().map(|d| d[i]).collect())
+        .map(|&i| fields.iter().map(|d| d.as_ref()[i]).collect())
         .collect()
+}
+
+/// Whether every field is finite at vertex `i` (reached from its source).
+fn finite<F: AsRef<[f64]>>(fields: &[F], i: usize) -> bool {
+    fields.iter().all(|d| d.as_ref()[i].is_finite())
 }
 
 /// Signed mean curvature ([`stablescore_mesh::ops::mean_curvature`], outward normals `n`)
@@ -375,7 +380,6 @@ pub fn intrinsic_proposals(
     ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
     ranked.truncate(cfg.permutations);
 
-    let finite = |fields: &[Vec<f64>], i: usize| fields.iter().all(|d| d[i].is_finite());
     let sub_s = stride_subset(src_v.len(), cfg.max_vertices, |i| finite(&fs, i));
     let sub_t = stride_subset(tgt_v.len(), cfg.max_vertices, |i| finite(&ft, i));
     if sub_s.len() < 3 || sub_t.len() < 3 {
@@ -429,22 +433,41 @@ pub fn intrinsic_proposals(
             .collect(),
         None => Vec::new(),
     };
-    let mut out: Vec<IntrinsicProposal> = ranked
+    // The subset vertex nearest each landmark in geodesic coordinates (the same for every
+    // assignment).
+    let landmark_rows: Vec<usize> = landmarks
+        .iter()
+        .map(|&l| {
+            let c: Vec<f64> = fs.iter().map(|d| d[l]).collect();
+            nearest_rows(&[c], &cs)[0]
+        })
+        .collect();
+    // The landmarks' images per assignment: the first map's target of those subset
+    // vertices.
+    let images: Vec<Vec<usize>> = ranked
         .par_iter()
-        .filter_map(|(_, p)| {
-            let assignment = p;
+        .map(|(_, p)| {
             let permuted: Vec<Vec<f64>> = p.iter().map(|&i| ft[i].clone()).collect();
             let first = nearest_rows(&cs, &coordinates(&permuted, &sub_t));
-            // The landmarks' images: the first map's target of the subset vertex nearest
-            // each landmark in geodesic coordinates.
-            let images: Vec<usize> = landmarks
-                .iter()
-                .map(|&l| {
-                    let c: Vec<f64> = fs.iter().map(|d| d[l]).collect();
-                    sub_t[first[nearest_rows(&[c], &cs)[0]]]
-                })
-                .collect();
-            let gl: Vec<Vec<f64>> = images.iter().map(|&i| st.graph.dijkstra(i)).collect();
+            landmark_rows.iter().map(|&r| sub_t[first[r]]).collect()
+        })
+        .collect();
+    // Their distance fields, once per target vertex (assignments share many images: 78 of
+    // 144 distinct on a SCAPE pair).
+    let mut distinct: Vec<usize> = images.iter().flatten().copied().collect();
+    distinct.sort_unstable();
+    distinct.dedup();
+    let fields: Vec<Vec<f64>> = distinct.par_iter().map(|&i| st.graph.dijkstra(i)).collect();
+    let field_of = |i: usize| -> &Vec<f64> {
+        // `distinct` holds every image.
+        &fields[distinct.binary_search(&i).unwrap_or(0)]
+    };
+    let mut out: Vec<IntrinsicProposal> = ranked
+        .par_iter()
+        .zip(&images)
+        .filter_map(|((_, p), images)| {
+            let assignment = p;
+            let gl: Vec<&Vec<f64>> = images.iter().map(|&i| field_of(i)).collect();
             let keep_t: Vec<usize> = sub_t.iter().copied().filter(|&i| finite(&gl, i)).collect();
             if keep_t.len() < 3 {
                 return None;

@@ -291,6 +291,47 @@ fn nearest_rows_matches_a_naive_search() {
 }
 
 #[test]
+fn fast_samples_are_farthest_point_samples_of_the_low_eigenfunctions() {
+    // A naive farthest-point sampling (from vertex 0; the next sample is the first point
+    // whose least squared distance to the samples is largest) in the first min(k0, 16)
+    // eigenfunctions gives the same rows, in the same order.
+    let (src, _, _) = pair();
+    let ss = spectrum(&src, 50);
+    for k0 in [5, 20] {
+        let o = ZoomOutOptions {
+            k0,
+            n_samples: Some(120),
+            ..opts()
+        };
+        let d = k0.min(16);
+        let dist = |i: usize, j: usize| -> f64 {
+            (0..d)
+                .map(|c| (ss.eigenvectors[(i, c)] - ss.eigenvectors[(j, c)]).powi(2))
+                .sum()
+        };
+        // At least 2 k_max samples.
+        let want_n = 120usize.max(2 * o.k_max);
+        let mut want = vec![0usize];
+        let mut least: Vec<f64> = (0..ss.n()).map(|i| dist(i, 0)).collect();
+        while want.len() < want_n {
+            let mut far = 0;
+            for i in 0..ss.n() {
+                if least[i] > least[far] {
+                    far = i;
+                }
+            }
+            want.push(far);
+            for (i, l) in least.iter_mut().enumerate() {
+                *l = l.min(dist(i, far));
+            }
+        }
+        let got = fast_samples(&ss, &o).expect("fewer samples than vertices");
+        let got: Vec<usize> = got.iter().map(|&i| i as usize).collect();
+        assert_eq!(got, want, "k0 {k0}");
+    }
+}
+
+#[test]
 fn nearest_rows_ties_go_to_the_lowest_index() {
     // A database of 5000 rows (two blocks of the search, and a tail past the last full
     // lane group) where each of 7 distinct rows repeats: every query's answer is the
