@@ -55,8 +55,6 @@ pub struct Bvh {
     tris: Vec<[DVec3; 3]>,
     /// Original face index of each triangle in leaf order.
     face_ids: Vec<u32>,
-    /// Leaf-order index of each original face (the inverse of `face_ids`).
-    leaf_of: Vec<u32>,
 }
 
 #[derive(Copy, Clone)]
@@ -167,15 +165,10 @@ impl Bvh {
             }
         }
         let tris = order.iter().map(|&t| tri_of(&f[t as usize])).collect();
-        let mut leaf_of = vec![0u32; order.len()];
-        for (k, &t) in order.iter().enumerate() {
-            leaf_of[t as usize] = k as u32;
-        }
         Ok(Self {
             nodes,
             tris,
             face_ids: order,
-            leaf_of,
         })
     }
 
@@ -193,36 +186,7 @@ impl Bvh {
     /// nearer child first and pruning nodes whose box is farther than the best hit.
     /// Ties between faces go to whichever is found first.
     pub fn closest_point(&self, p: DVec3) -> ClosestHit {
-        self.closest_point_within(p, f64::INFINITY)
-    }
-
-    /// [`Bvh::closest_point`] started from a face near the answer (e.g. the last answer for
-    /// a point that moved a little): its distance bounds the search, which then prunes most
-    /// of the tree. The answer is `closest_point`'s, ties included: the bound is a little
-    /// above the hint's distance, so every closest triangle is still visited, in the same
-    /// order. A hint that is not a face is ignored.
-    pub fn closest_point_hinted(&self, p: DVec3, hint: u32) -> ClosestHit {
-        let Some(&k) = self.leaf_of.get(hint as usize) else {
-            return self.closest_point(p);
-        };
-        let [a, b, c] = self.tris[k as usize];
-        let (q, _) = closest_point_triangle(p, a, b, c);
-        let d2 = (q - p).length_squared();
-        self.closest_point_within(p, d2 * (1.0 + 1e-9) + f64::MIN_POSITIVE)
-    }
-
-    /// [`Bvh::closest_point_hinted`] for many points, in parallel (rayon).
-    pub fn closest_points_hinted(&self, ps: &[DVec3], hints: &[u32]) -> Vec<ClosestHit> {
-        ps.par_iter()
-            .zip(hints.par_iter())
-            .map(|(&p, &h)| self.closest_point_hinted(p, h))
-            .collect()
-    }
-
-    /// The closest point among the triangles nearer than `sqrt(bound_d2)` (which must
-    /// exceed the true distance squared; infinity: all).
-    fn closest_point_within(&self, p: DVec3, bound_d2: f64) -> ClosestHit {
-        let mut best_d2 = bound_d2;
+        let mut best_d2 = f64::INFINITY;
         let mut best = (0usize, DVec3::ZERO, [1.0, 0.0, 0.0]);
         let mut stack: Vec<(u32, f64)> = Vec::with_capacity(64);
         stack.push((0, 0.0));

@@ -98,23 +98,12 @@ fn refreshed<T: BuiltAt>(
     refresh_every: usize,
     build: impl FnOnce() -> T,
 ) -> &T {
-    refreshed_from(slot, iter, refresh_every, |_| build())
-}
-
-/// [`refreshed`] whose `build` sees the stale value (a warm start), `None` on first use.
-fn refreshed_from<T: BuiltAt>(
-    slot: &mut Option<T>,
-    iter: usize,
-    refresh_every: usize,
-    build: impl FnOnce(Option<&T>) -> T,
-) -> &T {
     let stale = match slot.as_ref() {
         None => true,
         Some(c) => iter < c.built_at() || iter - c.built_at() >= refresh_every,
     };
     if stale {
-        let fresh = build(slot.as_ref());
-        *slot = Some(fresh);
+        *slot = Some(build());
     }
     slot.as_ref().expect("just refreshed")
 }
@@ -152,8 +141,6 @@ struct ChamferMatches {
     built_at: usize,
     /// Closest target surface point of each deformed source vertex.
     closest: Vec<DVec3>,
-    /// Its target face (the next refresh's starting bound: the vertices move little).
-    closest_faces: Vec<u32>,
     /// Per target point: the corners and barycentrics of its closest point on the deformed
     /// source (the nearest vertex `[i, i, i]`, `[1, 0, 0]` in the vertex variant).
     nearest: Vec<([u32; 3], [f64; 3])>,
@@ -198,23 +185,13 @@ impl ChamferLoss {
         self
     }
 
-    /// The matches at the host positions `host`; with the `previous` matches of the same
-    /// vertices, each closest-point search starts from its previous face (the same answer,
-    /// faster: [`Bvh::closest_point_hinted`]).
-    fn compute_matches(
-        &self,
-        host: &[DVec3],
-        iter: usize,
-        previous: Option<&ChamferMatches>,
-    ) -> ChamferMatches {
-        let hits = match previous {
-            Some(p) if p.closest_faces.len() == host.len() => self
-                .target_bvh
-                .closest_points_hinted(host, &p.closest_faces),
-            _ => self.target_bvh.closest_points(host),
-        };
-        let closest: Vec<DVec3> = hits.iter().map(|h| h.point).collect();
-        let closest_faces: Vec<u32> = hits.iter().map(|h| h.face).collect();
+    fn compute_matches(&self, host: &[DVec3], iter: usize) -> ChamferMatches {
+        let closest: Vec<DVec3> = self
+            .target_bvh
+            .closest_points(host)
+            .iter()
+            .map(|h| h.point)
+            .collect();
         let knn = PointKnn::new(host).expect("deformed vertices are finite and non-empty");
         let nn: Vec<u32> = knn
             .nearest_many(&self.target_points)
@@ -246,7 +223,6 @@ impl ChamferLoss {
         ChamferMatches {
             built_at: iter,
             closest,
-            closest_faces,
             nearest,
         }
     }
@@ -255,8 +231,8 @@ impl ChamferLoss {
     /// refreshed when stale): `(source -> target, target -> source)`.
     fn host_directions(&self, phi: &[DVec3], iter: usize) -> (HostValue, HostValue) {
         let mut m = self.matches.lock().expect("chamfer cache poisoned");
-        let c = refreshed_from(&mut m, iter, self.refresh_every, |previous| {
-            self.compute_matches(phi, iter, previous)
+        let c = refreshed(&mut m, iter, self.refresh_every, || {
+            self.compute_matches(phi, iter)
         });
         let to_closest: Vec<DVec3> = phi.iter().zip(&c.closest).map(|(p, q)| *p - *q).collect();
         let (a, grad_a) = mean_rho(&to_closest, self.metric, self.eps);

@@ -72,42 +72,6 @@ fn brute_closest(v: &[DVec3], f: &[[u32; 3]], p: DVec3) -> f64 {
 }
 
 #[test]
-fn a_hinted_search_gives_the_unhinted_answer_ties_included() {
-    // Queries near the surface, near vertices (where several faces tie), on the surface,
-    // and far off; hints near the answer, far from it, and out of range: every hit is the
-    // plain search's, face and barycentrics alike.
-    let (mut v, f) = primitives::icosphere(3);
-    let mut r = lcg(29);
-    for p in &mut v {
-        *p *= 1.0 + 0.1 * r();
-    }
-    let bvh = Bvh::new(&v, &f).unwrap();
-    let mut queries: Vec<DVec3> = (0..600).map(|_| DVec3::new(r(), r(), r()) * 1.4).collect();
-    // Off a vertex along its direction from the centre: the closest point is the vertex,
-    // a corner of about 6 faces.
-    queries.extend(v.iter().step_by(7).map(|p| *p * 1.05));
-    queries.extend(
-        f.iter()
-            .step_by(11)
-            .map(|t| (v[t[0] as usize] + v[t[1] as usize] + v[t[2] as usize]) / 3.0),
-    );
-    queries.push(DVec3::new(30.0, -4.0, 2.0));
-    let plain = bvh.closest_points(&queries);
-    let n = f.len() as u32;
-    for hints in [
-        plain.iter().map(|h| h.face).collect::<Vec<u32>>(),
-        plain.iter().map(|h| (h.face + 1) % n).collect(),
-        (0..queries.len() as u32).map(|i| (i * 97) % n).collect(),
-        vec![n + 5; queries.len()],
-    ] {
-        let hinted = bvh.closest_points_hinted(&queries, &hints);
-        for (k, (a, b)) in plain.iter().zip(&hinted).enumerate() {
-            assert_eq!(a, b, "query {k} {}, hint {}", queries[k], hints[k]);
-        }
-    }
-}
-
-#[test]
 fn bvh_matches_brute_force_on_irregular_sphere() {
     let (mut v, f) = primitives::icosphere(3);
     let mut r = lcg(17);
