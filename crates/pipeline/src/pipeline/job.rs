@@ -405,26 +405,35 @@ impl Job<'_> {
         // The landmarks pull at full weight from the first iteration of every stage that
         // runs iterations (proxy, retry, fine, full).
         let runs = !(control.iterations == Some(0) && carry.is_some());
-        if let (Some(l), true) = (&self.landmarks, runs && self.cfg.landmarks.weight > 0.0) {
-            let t = Instant::now();
-            let weights: Vec<f64> = match &agreed {
-                Some(a) => l
-                    .weights
+        // The proposal's landmarks only as the guidance judged them (none without its
+        // geodesic filter).
+        let weights: Option<Vec<f64>> = self.landmarks.as_ref().map(|l| match &agreed {
+            Some(a) => {
+                let n = a.iter().filter(|&&ok| ok).count();
+                timings.insert("proposal_landmarks_agreed".to_string(), n as f64);
+                l.weights
                     .iter()
                     .zip(a)
                     .map(|(w, &ok)| if ok { *w } else { 0.0 })
-                    .collect(),
-                None => l.weights.clone(),
-            };
-            if let Some(a) = &agreed {
-                let n = a.iter().filter(|&&ok| ok).count();
-                timings.insert("proposal_landmarks_agreed".to_string(), n as f64);
+                    .collect()
             }
+            None if l.from_proposal => vec![0.0; l.weights.len()],
+            None => l.weights.clone(),
+        });
+        let weighed =
+            |l: &LandmarkPoints| !l.from_proposal || weights.iter().flatten().any(|&w| w > 0.0);
+        if let (Some(l), Some(weights), true) = (
+            &self.landmarks,
+            &weights,
+            runs && self.cfg.landmarks.weight > 0.0,
+        ) && weighed(l)
+        {
+            let t = Instant::now();
             let loss = crate::landmarks::LandmarkLoss::for_registrar(
                 &reg,
                 &l.source,
                 &l.target,
-                &weights,
+                weights,
                 self.cfg.register.chamfer.eps,
                 &self.device,
             )?;
