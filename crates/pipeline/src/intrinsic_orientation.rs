@@ -459,8 +459,10 @@ pub fn intrinsic_proposals(
     distinct.dedup();
     let fields: Vec<Vec<f64>> = distinct.par_iter().map(|&i| st.graph.dijkstra(i)).collect();
     let field_of = |i: usize| -> &Vec<f64> {
-        // `distinct` holds every image.
-        &fields[distinct.binary_search(&i).unwrap_or(0)]
+        let k = distinct
+            .binary_search(&i)
+            .expect("every image is in `distinct`");
+        &fields[k]
     };
     let mut out: Vec<IntrinsicProposal> = ranked
         .par_iter()

@@ -45,10 +45,9 @@ pub(super) struct LandmarkPoints {
     pub(super) source: Vec<glam::DVec3>,
     pub(super) target: Vec<glam::DVec3>,
     pub(super) weights: Vec<f64>,
-    /// The landmark term's weight as a share of `landmarks.weight` (1 for the user's).
-    pub(super) scale: f64,
     /// The orientation's proposal landmarks, not the user's: each stage keeps only those
-    /// its flows' inlier anchors near them agree with, and the patch fit none.
+    /// its flows' inlier anchors near them agree with (at `landmarks.proposal_weight` of
+    /// the term's weight), and the patch fit none.
     pub(super) from_proposal: bool,
 }
 
@@ -65,7 +64,6 @@ impl LandmarkPoints {
             source: s,
             target: t,
             weights: check.weights.clone(),
-            scale: 1.0,
             from_proposal: false,
         }
     }
@@ -406,28 +404,26 @@ impl Job<'_> {
         // runs iterations (proxy, retry, fine, full).
         let runs = !(control.iterations == Some(0) && carry.is_some());
         // The proposal's landmarks only as the guidance judged them (none without its
-        // geodesic filter).
-        let weights: Option<Vec<f64>> = self.landmarks.as_ref().map(|l| match &agreed {
+        // geodesic filter, no term when it kept none); `agreed` comes only with them.
+        let weights: Option<Vec<f64>> = self.landmarks.as_ref().and_then(|l| match &agreed {
             Some(a) => {
                 let n = a.iter().filter(|&&ok| ok).count();
                 timings.insert("proposal_landmarks_agreed".to_string(), n as f64);
-                l.weights
+                let w: Vec<f64> = l
+                    .weights
                     .iter()
                     .zip(a)
                     .map(|(w, &ok)| if ok { *w } else { 0.0 })
-                    .collect()
+                    .collect();
+                (n > 0).then_some(w)
             }
-            None if l.from_proposal => vec![0.0; l.weights.len()],
-            None => l.weights.clone(),
+            None => (!l.from_proposal).then(|| l.weights.clone()),
         });
-        let weighed =
-            |l: &LandmarkPoints| !l.from_proposal || weights.iter().flatten().any(|&w| w > 0.0);
         if let (Some(l), Some(weights), true) = (
             &self.landmarks,
             &weights,
             runs && self.cfg.landmarks.weight > 0.0,
-        ) && weighed(l)
-        {
+        ) {
             let t = Instant::now();
             let loss = crate::landmarks::LandmarkLoss::for_registrar(
                 &reg,
@@ -437,7 +433,12 @@ impl Job<'_> {
                 self.cfg.register.chamfer.eps,
                 &self.device,
             )?;
-            reg.add_loss(self.cfg.landmarks.weight * l.scale, Box::new(loss));
+            let share = if l.from_proposal {
+                self.cfg.landmarks.proposal_weight
+            } else {
+                1.0
+            };
+            reg.add_loss(self.cfg.landmarks.weight * share, Box::new(loss));
             timings.insert("landmarks_s".to_string(), t.elapsed().as_secs_f64());
         }
         let t = Instant::now();

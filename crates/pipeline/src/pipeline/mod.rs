@@ -230,7 +230,6 @@ pub fn run_pipeline(
         job.landmarks = match (&landmarks, &from_proposal) {
             (Some((l, c, _)), _) => Some(LandmarkPoints::new(l, &state.source, &state.target, c)),
             (None, Some((l, c))) => Some(LandmarkPoints {
-                scale: plan.landmarks.proposal_weight,
                 from_proposal: true,
                 ..LandmarkPoints::new(l, &state.source, &state.target, c)
             }),
@@ -289,30 +288,25 @@ fn proposal_landmarks(
     if n < 3 {
         return Ok(None);
     }
-    // A vertex as a corner of one of its faces.
-    let corner = |m: &Mesh, v: u32| {
-        m.f.iter().enumerate().find_map(|(i, f)| {
-            f.iter().position(|&c| c == v).map(|c| {
-                let mut b = [0.0; 3];
-                b[c] = 1.0;
-                (i as u32, b)
-            })
-        })
+    // Each vertex at a corner of a face that uses it (a sketch sample always has one).
+    let (s, t): (Vec<u32>, Vec<u32>) = pairs[..n].iter().copied().unzip();
+    let points = stablescore_register::correspond::vertex_points;
+    let (Ok(sp), Ok(tp)) = (
+        points(&source.f, source.v.len(), &s),
+        points(&target.f, target.v.len(), &t),
+    ) else {
+        return Ok(None);
     };
-    let pairs: Vec<crate::landmarks::LandmarkPair> = pairs[..n]
-        .iter()
+    let pairs: Vec<crate::landmarks::LandmarkPair> = sp
+        .into_iter()
+        .zip(tp)
         .enumerate()
-        .filter_map(|(k, &(s, t))| {
-            Some(crate::landmarks::LandmarkPair {
-                name: format!("proposal {}", k + 1),
-                source: corner(source, s)?,
-                target: corner(target, t)?,
-            })
+        .map(|(k, (source, target))| crate::landmarks::LandmarkPair {
+            name: format!("proposal {}", k + 1),
+            source,
+            target,
         })
         .collect();
-    if pairs.len() < 3 {
-        return Ok(None);
-    }
     let l = Landmarks { pairs };
     let check = check_landmarks(source, target, &l, cfg)?;
     Ok(Some((l, check)))
